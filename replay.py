@@ -1,0 +1,203 @@
+"""Episode files and the chunk datasets D_E (expert) and D_A (agent) of Algorithm 1.
+
+One episode per compressed .npz file, keys compatible with the Dreamer / V-D4RL pixel datasets.
+Time indexing (row t of every key belongs together; T agent steps give T+1 rows):
+
+    row t        0          1          2        ...      T
+    image      o_0        o_1        o_2               o_T        uint8 (T+1, 64, 64, 3)
+    state      s_0        s_1        s_2               s_T        float32 (T+1, D), optional
+    action     0          a_0        a_1               a_{T-1}    float32 (T+1, A): led to o_t
+    reward     0          r_0        r_1               r_{T-1}    float32 (T+1,): came with o_t
+    is_first   1          0          0                 0
+    is_last    0          0          0                 1
+
+So row t carries exactly what the RSSM needs at time t (Sec. 3.3): h_t = f(h_{t-1}, u_{t-1},
+a_{t-1}) consumes action[t], the reward likelihood p(r_{t-1}|u_t, h_t) predicts reward[t], and the
+policy prior p(a_t|u_t, h_t) is fitted to action[t+1].
+"""
+import collections
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+REQUIRED = ("action", "reward", "discount", "is_first", "is_last", "is_terminal")
+OBS_KEYS = ("image", "state")
+
+
+class EpisodeError(ValueError):
+    """A bad episode file; the message names the file and the problem."""
+
+
+def save_episode(path, episode):
+    """Validate and write `episode` to `path` atomically (temporary file, then os.replace)."""
+    path = Path(path)
+    validate(episode, path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, **episode)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    return path
+
+
+def load_episode(path, keys=None):
+    """Load (only `keys`, if given) from one .npz episode, validated. Raises EpisodeError."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            names = set(f.files)
+            wanted = [k for k in f.files if keys is None or k in keys or k in REQUIRED]
+            missing = [k for k in (keys or ()) if k not in names]
+            if missing:
+                raise EpisodeError(f"{path}: missing key(s) {missing}; it has {sorted(names)}")
+            episode = {k: f[k] for k in wanted}
+    except EpisodeError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
+        raise EpisodeError(f"{path}: not a readable .npz episode ({type(e).__name__}: {e}); "
+                           "delete or re-record it") from e
+    if not any(k in names for k in OBS_KEYS):
+        raise EpisodeError(f"{path}: has neither 'image' nor 'state' observations")
+    return validate(_normalise(episode), path, need_obs=False)
+
+
+def _normalise(ep):
+    """Accept V-D4RL variants: (T+1, 1) rewards/discounts, float64 actions."""
+    for k in ("reward", "discount"):
+        if k in ep and ep[k].ndim == 2 and ep[k].shape[1] == 1:
+            ep[k] = ep[k][:, 0]
+    for k in ("action", "reward", "discount", "state", "dense_reward"):
+        if k in ep and np.issubdtype(ep[k].dtype, np.floating):
+            ep[k] = ep[k].astype(np.float32, copy=False)
+    for k in ("is_first", "is_last", "is_terminal"):
+        if k in ep:
+            ep[k] = ep[k].astype(bool, copy=False)
+    return ep
+
+
+def validate(ep, path="<episode>", need_obs=True):
+    """Check keys, shapes and dtypes; return `ep` or raise EpisodeError naming the problem."""
+    missing = [k for k in REQUIRED if k not in ep]
+    if missing:
+        raise EpisodeError(f"{path}: missing key(s) {missing}; it has {sorted(ep)}")
+    if need_obs and not any(k in ep for k in OBS_KEYS):
+        raise EpisodeError(f"{path}: has neither 'image' nor 'state' observations")
+    n = len(ep["action"])
+    if n < 2:
+        raise EpisodeError(f"{path}: {n} rows; an episode needs at least 2 (o_0 and o_1)")
+    expect = {"action": 2, "reward": 1, "discount": 1, "is_first": 1, "is_last": 1,
+              "is_terminal": 1, "image": 4, "state": 2, "dense_reward": 1}
+    for k, ndim in expect.items():
+        if k not in ep:
+            continue
+        v = np.asarray(ep[k])
+        if v.ndim != ndim or len(v) != n:
+            raise EpisodeError(f"{path}: key {k!r} has shape {v.shape}, expected {ndim} dims "
+                               f"with {n} rows (as 'action')")
+    if "image" in ep:
+        if ep["image"].dtype != np.uint8 or ep["image"].shape[-1] != 3:
+            raise EpisodeError(f"{path}: 'image' must be uint8 (T+1, H, W, 3), got "
+                               f"{ep['image'].dtype} {ep['image'].shape}")
+    for k in ("action", "reward", "state"):
+        if k in ep and not np.issubdtype(np.asarray(ep[k]).dtype, np.floating):
+            raise EpisodeError(f"{path}: {k!r} must be floating point, got {ep[k].dtype}")
+    return ep
+
+
+def episode_from_rows(rows, actions):
+    """Stack env rows (envs.DMCEnv) and the T actions taken into one episode dict.
+
+    `actions[t]` is a_t, taken at o_t; it is stored in row t+1 (see the table above).
+    """
+    assert len(rows) == len(actions) + 1, (len(rows), len(actions))
+    ep = {k: np.stack([r[k] for r in rows]) for k in rows[0]}
+    a = np.asarray(actions, np.float32)
+    ep["action"] = np.concatenate([np.zeros_like(a[:1]), a], 0)
+    return _normalise(ep)
+
+
+class EpisodeDataset:
+    """A set of episodes sampled as B chunks of L consecutive rows, never across episodes.
+
+    Episodes live on disk (`directory`, one .npz each) and/or in memory. Disk episodes are read on
+    demand through an LRU cache bounded by `cache_bytes`, so a dataset of 10,000 expert episodes
+    (~60 GB of uint8 pixels) need not fit in RAM. Images stay uint8 until a batch is formed.
+    """
+
+    def __init__(self, directory=None, keys=("image", "action", "reward"), cache_bytes=2 << 30,
+                 min_length=2):
+        self.keys, self.cache_bytes = tuple(keys), cache_bytes
+        self._paths, self._lengths, self._memory = [], [], []  # _memory[i]: dict or None
+        self._cache, self._cached_bytes = collections.OrderedDict(), 0
+        self.directory = Path(directory) if directory is not None else None
+        if self.directory is not None:
+            files = sorted(self.directory.glob("*.npz"))
+            for p in files:
+                ep = load_episode(p, keys=("reward",))
+                self._append(p, len(ep["reward"]), None)
+
+    def __len__(self):
+        return len(self._lengths)
+
+    @property
+    def steps(self):
+        """Agent steps held: T per episode of T+1 rows."""
+        return int(sum(self._lengths)) - len(self)
+
+    def _append(self, path, length, episode):
+        self._paths.append(path)
+        self._lengths.append(length)
+        self._memory.append(episode)
+
+    def add(self, episode, path=None):
+        """Add an episode; with `path` it is also written there (atomically) and kept in memory."""
+        validate(episode)
+        if path is not None:
+            save_episode(path, episode)
+        self._append(path, len(episode["action"]), {k: episode[k] for k in self.keys
+                                                      if k in episode})
+
+    def episode(self, i):
+        if self._memory[i] is not None:
+            return self._memory[i]
+        if i in self._cache:
+            self._cache.move_to_end(i)
+            return self._cache[i]
+        ep = load_episode(self._paths[i], keys=self.keys)
+        ep = {k: ep[k] for k in self.keys}
+        self._cache[i] = ep
+        self._cached_bytes += sum(v.nbytes for v in ep.values())
+        while self._cached_bytes > self.cache_bytes and len(self._cache) > 1:
+            _, old = self._cache.popitem(last=False)
+            self._cached_bytes -= sum(v.nbytes for v in old.values())
+        return ep
+
+    def sample(self, batch, length, rng):
+        """B chunks of L rows, batch-major: {key: (B, L, ...)}, each chunk inside one episode.
+
+        An episode is drawn with probability proportional to its number of chunk starts, so
+        every chunk of every episode is equally likely (uniform over chunks).
+        """
+        lengths = np.asarray(self._lengths)
+        starts = np.maximum(lengths - length + 1, 0)
+        if starts.sum() == 0:
+            raise ValueError(f"no episode has {length} rows to sample a chunk of length {length} "
+                             f"(longest has {lengths.max() if len(lengths) else 0})")
+        idx = rng.choice(len(lengths), size=batch, p=starts / starts.sum())
+        chunks = collections.defaultdict(list)
+        for i in idx:
+            ep = self.episode(i)
+            s = rng.integers(0, starts[i])
+            for k in self.keys:
+                chunks[k].append(ep[k][s:s + length])
+        return {k: np.stack(v) for k, v in chunks.items()}

@@ -1,0 +1,7 @@
+"""Headless rendering for the whole suite: must be set before dm_control is first imported."""
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))

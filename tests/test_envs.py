@@ -1,0 +1,90 @@
+import numpy as np
+import pytest
+
+import envs
+
+
+@pytest.mark.parametrize("task,repeat,steps", [("cheetah_run", 4, 250), ("walker_walk", 2, 500)])
+def test_episode_length_follows_action_repeat(task, repeat, steps):
+    env = envs.make(task, obs="state", render=False)
+    assert env.action_repeat == repeat and env.max_steps == steps
+    env.reset()
+    n, row = 0, {"is_last": False}
+    while not row["is_last"]:
+        row = env.step(np.zeros(env.action_dim))
+        n += 1
+    assert n == steps
+    assert not row["is_terminal"]  # the time limit is not a termination
+
+
+def test_paper_defaults_for_quadruped_and_other_domains():
+    assert envs.default_action_repeat("quadruped_walk") == 2
+    assert envs.default_action_repeat("cartpole_swingup") == 8
+    assert envs.default_action_repeat("acrobot_swingup") == envs.DEFAULT_ACTION_REPEAT
+    assert envs.CAMERA.get("quadruped") == 2
+
+
+def test_both_observation_kinds_every_step():
+    env = envs.make("walker_walk", obs="pixels", seed=1)
+    for row in (env.reset(), env.step(np.zeros(env.action_dim))):
+        assert row["image"].shape == (64, 64, 3) and row["image"].dtype == np.uint8
+        assert row["state"].shape == (24,) and row["state"].dtype == np.float32
+        assert row["image"].std() > 0  # a real picture, not a blank buffer
+    assert env.state_dim == 24
+
+
+def test_image_size_argument():
+    env = envs.make("cheetah_run", size=32)
+    assert env.reset()["image"].shape == (32, 32, 3)
+
+
+def test_fast_render_close_to_default_quality():
+    fast, slow = envs.make("walker_walk", seed=3), envs.make("walker_walk", seed=3,
+                                                              fast_render=False)
+    a, b = fast.reset()["image"].astype(float), slow.reset()["image"].astype(float)
+    assert 0 < np.abs(a - b).mean() < 8  # shadows differ a little, the scene is the same
+
+
+@pytest.mark.parametrize("rewards,expected", [([0.2, 0.49], 0.0), ([0.5, 0.3], 0.5),
+                                              ([0.7, 0.9, 0.1, 0.6], 2.2), ([1.0], 1.0)])
+def test_sparse_transform_per_simulator_step(rewards, expected):
+    assert envs.sparse_reward(rewards) == pytest.approx(expected)
+
+
+def test_sparse_env_reward_matches_dense_simulator_rewards():
+    env = envs.make("walker_walk", obs="state", sparse=True, seed=0, render=False)
+    env.reset()
+    for _ in range(5):
+        row = env.step(np.zeros(env.action_dim))
+        # summing <= R per-step rewards each in [0, 1]: sparse <= dense, and 0 if dense < 0.5
+        assert row["reward"] <= row["dense_reward"] + 1e-6
+        if row["dense_reward"] < 0.5:
+            assert row["reward"] == 0.0
+
+
+def test_seed_gives_identical_first_observation():
+    a, b, c = (envs.make("cheetah_run", seed=s).reset() for s in (7, 7, 8))
+    np.testing.assert_array_equal(a["image"], b["image"])
+    np.testing.assert_array_equal(a["state"], b["state"])
+    assert not np.array_equal(a["state"], c["state"])
+
+
+def test_unknown_task_lists_valid_tasks():
+    with pytest.raises(ValueError, match="unknown task 'walker_fly'.*walker_walk"):
+        envs.make("walker_fly")
+
+
+def test_bad_actions():
+    env = envs.make("cheetah_run", obs="state", render=False)
+    env.reset()
+    with pytest.raises(ValueError, match="action shape"):
+        env.step(np.zeros(3))
+    with pytest.raises(ValueError, match="not finite"):
+        env.step(np.full(env.action_dim, np.nan))
+    env.step(np.full(env.action_dim, 5.0))  # clipped to [-1, 1], documented
+
+
+def test_max_steps_shortens_episode():
+    env = envs.make("cheetah_run", obs="state", render=False, max_steps=3)
+    env.reset()
+    assert [env.step(np.zeros(6))["is_last"] for _ in range(3)] == [False, False, True]

@@ -1,0 +1,106 @@
+import numpy as np
+import pytest
+
+import replay
+
+
+def fake_episode(T=10, A=2, seed=0, image=True, offset=0):
+    rng = np.random.default_rng(seed)
+    ep = {"action": rng.uniform(-1, 1, (T + 1, A)).astype(np.float32),
+          "reward": (np.arange(T + 1) + offset).astype(np.float32),  # row index, to trace chunks
+          "discount": np.ones(T + 1, np.float32),
+          "is_first": np.eye(1, T + 1, 0, dtype=bool)[0], "is_last": np.eye(1, T + 1, T,
+                                                                              dtype=bool)[0],
+          "is_terminal": np.zeros(T + 1, bool),
+          "state": rng.normal(size=(T + 1, 5)).astype(np.float32)}
+    ep["action"][0] = 0
+    if image:
+        ep["image"] = rng.integers(0, 255, (T + 1, 64, 64, 3), dtype=np.uint8)
+    return ep
+
+
+def test_npz_round_trip(tmp_path):
+    ep = fake_episode()
+    replay.save_episode(tmp_path / "ep.npz", ep)
+    back = replay.load_episode(tmp_path / "ep.npz")
+    assert set(back) == set(ep)
+    for k in ep:
+        np.testing.assert_array_equal(back[k], ep[k])
+        assert back[k].dtype == ep[k].dtype
+
+
+def test_atomic_write_leaves_no_partial_file(tmp_path, monkeypatch):
+    def crash(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(np, "savez_compressed", crash)
+    with pytest.raises(KeyboardInterrupt):
+        replay.save_episode(tmp_path / "ep.npz", fake_episode())
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_corrupt_file_error_names_file(tmp_path):
+    path = tmp_path / "bad.npz"
+    replay.save_episode(path, fake_episode())
+    path.write_bytes(path.read_bytes()[:100])  # truncated, as a crash mid-copy would leave it
+    with pytest.raises(replay.EpisodeError, match="bad.npz.*not a readable"):
+        replay.load_episode(path)
+
+
+@pytest.mark.parametrize("change,message", [
+    (lambda e: e.pop("is_first"), "missing key"),
+    (lambda e: e.update(image=e["image"].astype(np.float32)), "uint8"),
+    (lambda e: e.update(reward=e["reward"][:-1]), "'reward' has shape"),
+    (lambda e: (e.pop("image"), e.pop("state")), "neither"),
+])
+def test_validation_names_problem(tmp_path, change, message):
+    ep = fake_episode()
+    change(ep)
+    np.savez_compressed(tmp_path / "x.npz", **ep)
+    with pytest.raises(replay.EpisodeError, match=message):
+        replay.load_episode(tmp_path / "x.npz")
+
+
+def test_vd4rl_style_column_rewards_load(tmp_path):
+    ep = fake_episode()
+    ep["reward"], ep["action"] = ep["reward"][:, None], ep["action"].astype(np.float64)
+    ep.pop("state")
+    np.savez_compressed(tmp_path / "v.npz", **ep)
+    back = replay.load_episode(tmp_path / "v.npz")
+    assert back["reward"].shape == (11,) and back["action"].dtype == np.float32
+
+
+def test_episode_from_rows_time_indexing():
+    rows = [{"state": np.full(3, t, np.float32), "reward": np.float32(t), "discount": 1.0,
+             "is_first": t == 0, "is_last": t == 2, "is_terminal": False} for t in range(3)]
+    ep = replay.episode_from_rows(rows, [[0.5], [-0.5]])
+    np.testing.assert_array_equal(ep["action"][:, 0], [0.0, 0.5, -0.5])  # row t+1 holds a_t
+    np.testing.assert_array_equal(ep["reward"], [0, 1, 2])
+
+
+@pytest.mark.parametrize("on_disk", [False, True])
+def test_chunks_shapes_dtypes_and_never_cross_episodes(tmp_path, on_disk):
+    eps = [fake_episode(T=T, seed=i, offset=1000 * i) for i, T in enumerate([9, 4, 30])]
+    if on_disk:
+        for i, ep in enumerate(eps):
+            replay.save_episode(tmp_path / f"{i}.npz", ep)
+        data = replay.EpisodeDataset(tmp_path, cache_bytes=1)  # cache of one episode
+    else:
+        data = replay.EpisodeDataset()
+        for ep in eps:
+            data.add(ep)
+    assert len(data) == 3 and data.steps == 9 + 4 + 30
+    batch = data.sample(64, 8, np.random.default_rng(0))
+    assert batch["image"].shape == (64, 8, 64, 64, 3) and batch["image"].dtype == np.uint8
+    assert batch["action"].shape == (64, 8, 2) and batch["reward"].shape == (64, 8)
+    r = batch["reward"]
+    assert np.all(np.diff(r, axis=1) == 1)  # consecutive rows of one episode
+    assert np.all(r // 1000 != 1)  # the 5-row episode is too short for L=8
+    starts = {int(x) for x in r[:, 0]}
+    assert len(starts) > 5  # many different chunk starts are drawn
+
+
+def test_disk_dataset_needs_long_enough_episode(tmp_path):
+    replay.save_episode(tmp_path / "0.npz", fake_episode(T=3))
+    data = replay.EpisodeDataset(tmp_path)
+    with pytest.raises(ValueError, match="length 50"):
+        data.sample(2, 50, np.random.default_rng(0))
