@@ -1,0 +1,153 @@
+"""Every hyperparameter of FENet in one dataclass, with the paper's symbol and Appendix A default.
+
+The command-line flags of train.py and baselines.py are generated from these fields
+(`add_arguments`), so a flag and its documentation cannot drift apart.
+"""
+import argparse
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Optional
+
+MODES = ("imitation_rl", "imitation_pretrained_rl", "rl_only", "imitation_only")  # Sec. 4.4
+
+
+def doc(text, **kwargs):
+    return field(metadata={"help": text}, **kwargs)
+
+
+@dataclass
+class Config:
+    # -- experiment -------------------------------------------------------------------------
+    task: str = doc("DeepMind Control task, 'domain_task' (paper: cheetah_run, walker_walk, "
+                    "quadruped_walk)", default="walker_walk")
+    sparse: bool = doc("sparse rewards, Sec. 4.2: simulator-step rewards below 0.5 become 0",
+                       default=False)
+    obs: str = doc("observation kind: 'pixels' (paper, 64x64x3) or 'state' (CPU experiments)",
+                   default="pixels")
+    mode: str = doc("training mode, Sec. 4.4 ablation: " + ", ".join(MODES),
+                    default="imitation_rl")
+    expert: str = doc("expert quality for D_E, Sec. 4.3: 'optimal' or 'suboptimal'",
+                      default="optimal")
+    expert_dir: Optional[str] = doc("directory of expert .npz episodes (V-D4RL style works); "
+                                    "overrides --expert", default=None)
+    seed: int = doc("seed for random, numpy, torch and the environment", default=0)
+    device: str = doc("'auto' (cuda when available), 'cpu' or 'cuda'", default="auto")
+    logdir: str = doc("parent directory of run directories", default="runs")
+    episodes: int = doc("environment episodes collected after the seed episodes (the 'while "
+                        "not converged' loop of Algorithm 1)", default=500)
+    # -- Algorithm 1 inputs, Appendix A ------------------------------------------------------
+    seed_episodes: int = doc("S, random seed episodes in D_A (paper 40)", default=40)
+    expert_episodes: int = doc("N, expert episodes in D_E (paper 10,000; default 100 so a run "
+                               "starts in minutes)", default=100)
+    collect_interval: int = doc("C, update steps per collected episode (paper 100)",
+                                default=100)
+    batch_size: Optional[int] = doc("B, chunks per dataset; default 25 for imitation_rl, 50 for "
+                                    "the other modes (paper)", default=None)
+    chunk_length: int = doc("L, rows per chunk (paper 50)", default=50)
+    burn_in: int = doc("burn-in rows per chunk that only recover h_t (paper 20)", default=20)
+    lr: float = doc("alpha, Adam learning rate for theta, phi, psi, omega (paper 1e-3)",
+                    default=1e-3)
+    grad_clip: float = doc("gradient norms above this are scaled down (paper 1000)",
+                           default=1000.0)
+    gamma: float = doc("gamma, discount factor (paper 0.99)", default=0.99)
+    target_rate: float = doc("rho, target smoothing rate: omega_targ moves this fraction toward "
+                             "omega per update (paper 0.01)", default=0.01)
+    expl_noise: float = doc("std of the Normal(0, .) action exploration noise (paper 0.3)",
+                            default=0.3)
+    free_nats: float = doc("floor on KL(q(u_t)||p(u_t)) between hidden states (paper 3)",
+                           default=3.0)
+    policy_kl_floor: float = doc("floor on KL(q_psi||p_theta) between policies (paper 0.6)",
+                                 default=0.6)
+    reward_scale: float = doc("scale of the reward-related loss in F (paper 100)",
+                              default=100.0)
+    policy_prior_scale: float = doc("scale of the policy-prior-related loss in F (paper 10)",
+                                    default=10.0)
+    pretrain_episodes: int = doc("imitation_pretrained_rl only: episodes of F_IL before F_RL "
+                                 "takes over (paper silent)", default=100)
+    prior_on_agent_data: bool = doc("fit the policy prior -ln p(a_t|u_t,h_t) on agent data too, "
+                                    "as F_t is written (Sec. 3.3); off: expert data only",
+                                    default=True)
+    # -- weights of the terms of G (paper: all 1) --------------------------------------------
+    epistemic_weight: float = doc("weight of -KL(q_phi(u|h,o^)||q(u)) in G^RL", default=1.0)
+    g_reward_weight: float = doc("weight of -r^ in G^RL", default=1.0)
+    policy_kl_weight: float = doc("weight of KL(q_psi||p_theta) in G^IL and G^RL", default=1.0)
+    # -- networks, Sec. 3.3 and Appendix A ---------------------------------------------------
+    deter_size: int = doc("size of h_t, the GRU state (PlaNet 200)", default=200)
+    stoch_size: int = doc("size of u_t (PlaNet 30)", default=30)
+    hidden_size: int = doc("units of every dense layer (paper 200)", default=200)
+    cnn_depth: int = doc("channels of the first conv layer (World Models / PlaNet 32)",
+                         default=32)
+    embed_size: int = doc("encoder output size for state observations (pixels: 1024)",
+                          default=1024)
+    min_std: float = doc("minimum std of state prior and posterior (PlaNet 0.1)", default=0.1)
+    obs_std: float = doc("fixed std of the observation likelihood p(o_t|u_t,h_t)", default=1.0)
+    reward_std: float = doc("fixed std of the reward likelihood p(r_{t-1}|u_t,h_t)",
+                            default=1.0)
+    action_std: float = doc("fixed std of the policy prior and posterior", default=1.0)
+    # -- environment -------------------------------------------------------------------------
+    action_repeat: Optional[int] = doc("R; default from the paper (cheetah 4, walker and "
+                                       "quadruped 2)", default=None)
+    max_episode_steps: Optional[int] = doc("cut episodes to this many agent steps (tiny runs); "
+                                           "default: 1000 simulator steps", default=None)
+    fast_render: bool = doc("shadowsize=0, offsamples=0, one reused camera (~8x faster); "
+                            "--no-fast-render for MuJoCo's default quality", default=True)
+    # -- evaluation, logging, checkpoints ----------------------------------------------------
+    eval_every: int = doc("K, evaluate every K collected episodes", default=10)
+    eval_episodes: int = doc("E, test episodes without noise per evaluation (paper 10)",
+                             default=10)
+    video: bool = doc("save a GIF of one test episode at each evaluation", default=True)
+    checkpoint_every: int = doc("write checkpoint.pt every this many episodes", default=5)
+    tiny: bool = doc("tiny networks and budgets: runs in seconds on a CPU (tests, first looks)",
+                     default=False)
+
+    def resolved(self):
+        """Fill the defaults that depend on other fields, apply --tiny, check values."""
+        cfg = dataclasses.replace(self)
+        if cfg.tiny:
+            for k, v in TINY.items():
+                if getattr(cfg, k) == getattr(Config, k, None) or getattr(cfg, k) is None:
+                    setattr(cfg, k, v)
+        if cfg.batch_size is None:
+            cfg.batch_size = 25 if cfg.mode == "imitation_rl" else 50  # Appendix A
+        cfg.check()
+        return cfg
+
+    def check(self):
+        choices = {"obs": ("pixels", "state"), "mode": MODES, "expert": ("optimal", "suboptimal"),
+                   "device": ("auto", "cpu", "cuda")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)!r} is not one "
+                                 f"of {', '.join(allowed)}")
+        if not 0 <= self.burn_in < self.chunk_length - 2:
+            raise ValueError(f"--burn-in {self.burn_in} must be >= 0 and leave at least 3 rows of "
+                             f"the --chunk-length {self.chunk_length} for the losses")
+        for name in ("episodes", "collect_interval", "batch_size", "eval_every",
+                     "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
+
+
+# --tiny: overrides of fields still at their defaults.
+TINY = dict(episodes=2, seed_episodes=1, expert_episodes=2, collect_interval=2, chunk_length=8,
+            burn_in=2, deter_size=16, stoch_size=4, hidden_size=16, cnn_depth=4, embed_size=16,
+            max_episode_steps=20, eval_every=2, eval_episodes=1, checkpoint_every=1,
+            pretrain_episodes=1, batch_size=3)
+
+
+def add_arguments(parser, cls=Config):
+    """One flag per field: --chunk-length, --sparse/--no-sparse, ..."""
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        helptext = f"{f.metadata.get('help', '')} (default: {f.default})"
+        if f.type is bool:
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
+                                help=helptext)
+        else:
+            kind = {Optional[int]: int, Optional[str]: str}.get(f.type, f.type)
+            parser.add_argument(flag, type=kind, default=f.default, help=helptext)
+    return parser
+
+
+def from_args(args, cls=Config):
+    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})

@@ -1,0 +1,102 @@
+"""The FENet agent (Sec. 3): networks, the four training modes' losses, Adam per parameter group,
+online filtering of (h_t, u_t) while acting, save and load.
+
+Training modes (Sec. 4.4):
+    imitation_rl             F_IL on D_E  +  F_RL and L on D_A     (the proposed FENet)
+    imitation_only           F_IL on D_E
+    rl_only                  F_RL and L on D_A
+    imitation_pretrained_rl  F_IL for cfg.pretrain_episodes, then F_RL and L
+"""
+import numpy as np
+import torch
+
+import losses
+from rssm import Networks, get_feat
+
+
+def phase_of(mode, episode, pretrain_episodes):
+    """Which datasets a mode trains on at `episode`: a subset of {'expert', 'agent'}."""
+    if mode == "imitation_rl":
+        return {"expert", "agent"}
+    if mode == "imitation_only":
+        return {"expert"}
+    if mode == "rl_only":
+        return {"agent"}
+    return {"expert"} if episode < pretrain_episodes else {"agent"}
+
+
+class FENet:
+    def __init__(self, cfg, obs_shape, action_dim, device="cpu"):
+        self.cfg, self.device = cfg, torch.device(device)
+        self.nets = Networks(cfg, obs_shape, action_dim).to(self.device)
+        # Algorithm 1 lists one update per group: theta, phi, psi with F_IL + F_RL, omega with L.
+        self.optims = {name: torch.optim.Adam(params, lr=cfg.lr)
+                       for name, params in self.nets.param_groups().items()}
+        self._state = self._action = None
+
+    # -- learning ------------------------------------------------------------------------------
+    def losses(self, expert_batch, agent_batch, datasets):
+        """The mode's loss composition; returns (sum of losses, metrics)."""
+        total, metrics = 0.0, {}
+        if "expert" in datasets:  # Eq. (fil)
+            loss, m = losses.f_il(self.nets, expert_batch, self.cfg)
+            total = total + loss
+            metrics.update({f"expert/{k}": v for k, v in m.items()})
+        if "agent" in datasets:  # Eq. (frl) and Eq. (value_loss)
+            loss, lv, m = losses.f_rl(self.nets, agent_batch, self.cfg,
+                                      with_policy_prior=self.cfg.prior_on_agent_data)
+            total = total + loss + lv
+            metrics.update({f"agent/{k}": v for k, v in m.items()})
+        return total, metrics
+
+    def update(self, expert_batch, agent_batch, datasets):
+        """One update step c of Algorithm 1: gradient step per group, then the target update."""
+        total, metrics = self.losses(expert_batch, agent_batch, datasets)
+        for opt in self.optims.values():
+            opt.zero_grad(set_to_none=True)
+        total.backward()
+        for name, opt in self.optims.items():
+            params = [p for g in opt.param_groups for p in g["params"]]
+            norm = torch.nn.utils.clip_grad_norm_(params, self.cfg.grad_clip)
+            metrics[f"grad_norm/{name}"] = norm.detach()
+            opt.step()
+        self.nets.update_target(self.cfg.target_rate)  # omega_targ toward omega
+        return {k: float(v) for k, v in metrics.items()}
+
+    def batch_to_torch(self, batch, obs_key):
+        """numpy chunks {key: (B, L, ...)} -> tensors on the device; images stay uint8 until here."""
+        def t(x):
+            return torch.as_tensor(x, device=self.device)
+        return {"obs": t(batch[obs_key]), "action": t(batch["action"]).float(),
+                "reward": t(batch["reward"]).float()}
+
+    # -- acting: Algorithm 1, environment interaction ------------------------------------------
+    def reset(self):
+        self._state = self.nets.rssm.initial(1, self.device)
+        self._action = torch.zeros(1, self.nets.action_dim, device=self.device)
+
+    @torch.no_grad()
+    def act(self, obs, explore, rng=None):
+        """Infer u_t ~ q_phi(u_t|h_t, o_t), take a_t = mean of q_psi(a_t|u_t, h_t), add
+        Normal(0, cfg.expl_noise) if `explore`, clip to [-1, 1]. obs: one observation (numpy)."""
+        if self._state is None:
+            self.reset()
+        o = torch.as_tensor(obs, device=self.device)[None]
+        self._state, _ = self.nets.rssm.obs_step(self._state, self._action, self.nets.embed(o))
+        action = self.nets.posterior_action(get_feat(self._state))
+        if explore:
+            noise = (rng or np.random).normal(0.0, self.cfg.expl_noise, action.shape[-1])
+            action = action + torch.as_tensor(noise, dtype=action.dtype, device=self.device)
+        action = action.clamp(-1.0, 1.0)
+        self._action = action
+        return action[0].cpu().numpy()
+
+    # -- save / load -----------------------------------------------------------------------------
+    def state_dict(self):
+        return {"nets": self.nets.state_dict(),
+                "optims": {k: o.state_dict() for k, o in self.optims.items()}}
+
+    def load_state_dict(self, state):
+        self.nets.load_state_dict(state["nets"])
+        for k, o in self.optims.items():
+            o.load_state_dict(state["optims"][k])

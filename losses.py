@@ -1,0 +1,243 @@
+"""The objectives of FENet, Sec. 3.1-3.3: F_t, G^IL_{t+1}, G^RL_{t+1}, F_IL, F_RL and the value loss.
+
+Gradient routing (a decision; the paper's Algorithm 1 writes grad_theta of (F_IL + F_RL)):
+    F_t                    -> theta, phi   the world model explains o_t, r_{t-1} and a_t
+    G^IL, G^RL, gamma*V_targ -> psi only     gradients flow *through* the frozen world model
+                                             into the imagined actions, but never change it
+    L (value loss)         -> omega only
+"By minimizing G, the agent learns the policy posterior" (Sec. 3.1); letting G move theta would
+let the reward model inflate imagined rewards and the epistemic term inflate the state KL.
+G starts from the detached posterior state and runs under `frozen(...)`, so one backward of the
+summed losses fills each group with exactly its own gradient.
+
+Distributions: the policies and the observation/reward likelihoods are deterministic functions
+(Appendix A), read as Gaussian means with fixed std sigma (cfg.obs_std, reward_std, action_std):
+-ln p is a scaled squared error plus a constant, and KL(q_psi || p_theta) = ||mu_q - mu_p||^2/2sigma^2.
+"""
+import contextlib
+import math
+
+import torch
+
+from rssm import get_feat, flatten_state, preprocess_image
+
+LOG_2PI = math.log(2 * math.pi)
+
+
+# -- Gaussian helpers (tested against torch.distributions) ----------------------------------
+def gaussian_nll(x, mean, std, event_dims=1):
+    """-ln N(x; mean, std), summed over the last `event_dims` dims. std: tensor or float."""
+    std = torch.as_tensor(std, dtype=mean.dtype, device=mean.device)
+    nll = 0.5 * ((x - mean) / std) ** 2 + torch.log(std) + 0.5 * LOG_2PI
+    return nll.sum(dim=tuple(range(-event_dims, 0)))
+
+
+def gaussian_kl(mean_q, std_q, mean_p, std_p):
+    """KL(N(mean_q, std_q) || N(mean_p, std_p)) of diagonal Gaussians, summed over the last dim."""
+    kl = (torch.log(std_p / std_q) + (std_q ** 2 + (mean_q - mean_p) ** 2) / (2 * std_p ** 2)
+          - 0.5)
+    return kl.sum(-1)
+
+
+def policy_kl(mean_q, mean_p, std):
+    """KL(q_psi(a|u,h) || p_theta(a|u,h)) for two Gaussians of the same fixed std."""
+    return ((mean_q - mean_p) ** 2).sum(-1) / (2 * std ** 2)
+
+
+def gaussian_entropy(std, dims):
+    """H[N(., std I_dims)]: a constant when std is fixed, as for p(o_{t+1}|u_{t+1}, h_{t+1})."""
+    return dims * (0.5 * math.log(2 * math.pi * math.e) + math.log(std))
+
+
+def floor(value, minimum):
+    """max(value, minimum), per element: free nats (3) on KL(q(u_t)||p(u_t)), and the policy-KL
+    floor (0.6). The floor sits on each (batch, time) element, *after* summing over the latent or
+    action dimensions and *before* the mean over batch and time, as official PlaNet and
+    Kaixhin/PlaNet do (Dreamer floors after the mean instead). So an element below the floor gets
+    zero gradient while the others keep theirs; flooring after the mean would switch off the
+    gradient of the whole batch at once."""
+    return torch.clamp(value, min=minimum)
+
+
+def weighted_sum(terms, scales):
+    """sum_k scales[k] * terms[k]; every term must have a scale (Appendix A loss scales)."""
+    unknown = set(terms) - set(scales)
+    assert not unknown, f"loss terms without a scale: {unknown}"
+    return sum(scales[k] * v for k, v in terms.items())
+
+
+@contextlib.contextmanager
+def frozen(*modules):
+    """Parameters of `modules` get no gradient inside; gradients still flow through them."""
+    params = [p for m in modules for p in m.parameters()]
+    flags = [p.requires_grad for p in params]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p, f in zip(params, flags):
+            p.requires_grad_(f)
+
+
+def f_scales(cfg):
+    """Appendix A: reward-related loss x100, policy-prior-related loss x10 (the terms of F)."""
+    return {"obs": 1.0, "kl": 1.0, "reward": cfg.reward_scale,
+            "policy_prior": cfg.policy_prior_scale}
+
+
+def g_weights(cfg):
+    """Weights of the terms of G (paper: all 1)."""
+    return {"entropy": 1.0, "epistemic": -cfg.epistemic_weight, "reward": -cfg.g_reward_weight,
+            "policy_kl": cfg.policy_kl_weight}
+
+
+# -- F_t --------------------------------------------------------------------------------------
+def free_energy(nets, batch, cfg, with_reward, with_policy_prior=True):
+    """Eq. (proposed_fe), Sec. 3.1, in its Sec. 3.3 form, at every step t after the burn-in:
+
+        F_t = E_q[-ln p(o_t|u_t,h_t) - ln p(a_t|u_t,h_t)] + KL(q(u_t|h_t,o_t) || p(u_t|h_t))
+              (+ E_q[-ln p(r_{t-1}|u_t,h_t)] on agent data)
+
+    batch: obs (B, L, *obs_shape), action (B, L, A) with action[:, t] = a_{t-1}, reward (B, L)
+    with reward[:, t] = r_{t-1} (replay.py). The first cfg.burn_in rows only recover h_t.
+    Returns (loss, metrics, posterior states (B, L - burn_in, ...)).
+    """
+    obs, act, rew = batch["obs"], batch["action"], batch["reward"]
+    B, L, A = act.shape  # batch, chunk length, action dims
+    K = cfg.burn_in
+    state = nets.rssm.initial(B, act.device)
+    if K:  # Appendix A burn-in: unroll with no gradient and no loss
+        with torch.no_grad():
+            burn, _ = nets.rssm.observe(nets.embed(obs[:, :K]), act[:, :K], state)
+            state = type(burn)(*(x[:, -1] for x in burn))
+    posts, priors = nets.rssm.observe(nets.embed(obs[:, K:]), act[:, K:], state)
+    feat = get_feat(posts)  # (B, T, stoch + deter), T = L - K
+    T = L - K
+
+    target = preprocess_image(obs[:, K:]) if nets.pixels else obs[:, K:]
+    obs_dims = len(nets.obs_shape)
+    terms = {"obs": gaussian_nll(target, nets.decoder(feat), cfg.obs_std, obs_dims)}
+    kl = gaussian_kl(posts.mean, posts.std, priors.mean, priors.std)  # (B, T)
+    terms["kl"] = floor(kl, cfg.free_nats)
+    if with_policy_prior:  # p(a_t|u_t,h_t) for t < T-1: a_t sits in row t+1
+        terms["policy_prior"] = gaussian_nll(act[:, K + 1:], nets.prior_action(feat[:, :-1]),
+                                             cfg.action_std)
+    if with_reward:  # p(r_{t-1}|u_t,h_t): r_{t-1} sits in row t
+        terms["reward"] = gaussian_nll(rew[:, K:, None], nets.reward_mean(feat)[..., None],
+                                       cfg.reward_std)
+    for k, v in terms.items():
+        assert v.shape == ((B, T - 1) if k == "policy_prior" else (B, T)), (k, v.shape)
+    means = {k: v.mean() for k, v in terms.items()}
+    loss = weighted_sum(means, f_scales(cfg))
+    metrics = {f"F/{k}": v.detach() for k, v in means.items()}
+    metrics["F/kl_unfloored"] = kl.mean().detach()
+    metrics["F"] = loss.detach()
+    return loss, metrics, posts
+
+
+# -- imagination under the policy posterior --------------------------------------------------
+def imagine_step(nets, state):
+    """a_t = mean of q_psi(a_t|u_t,h_t); h_{t+1} = f(h_t, u_t, a_t); u_{t+1} ~ p_theta(u|h_{t+1}).
+
+    This is q(u_{t+1}) = E_{q(u_t) q_psi(a_t|.)}[p_theta(u_{t+1}|h_{t+1})] (Sec. 3.3), one sample.
+    """
+    action = nets.posterior_action(get_feat(state))
+    return action, nets.rssm.img_step(state, action)
+
+
+def world_model(nets):
+    """theta and phi modules: frozen while G is computed."""
+    return (nets.rssm, nets.encoder, nets.decoder, nets.reward, nets.policy_prior)
+
+
+def _policy_kl_term(nets, feat, cfg):
+    """KL(q_psi(a_{t+1}|u_{t+1},h_{t+1}) || p_theta(a_{t+1}|.)), floored at cfg.policy_kl_floor."""
+    kl = policy_kl(nets.posterior_action(feat), nets.prior_action(feat), cfg.action_std)
+    return floor(kl, cfg.policy_kl_floor), kl
+
+
+def expected_free_energy_il(nets, start, cfg):
+    """Eq. (imitationG), Sec. 3.1, in its Sec. 3.3 form:
+
+        G^IL_{t+1} = E_{q(u_{t+1})}[ H[p(o_{t+1}|u_{t+1},h_{t+1})]
+                                     + KL(q_psi(a_{t+1}|u_{t+1},h_{t+1}) || p_theta(a_{t+1}|.)) ]
+
+    With a fixed-std observation likelihood the entropy is a constant: it is reported, and has
+    no gradient. start: posterior State (N, ...), detached. Returns (G (N,), metrics).
+    """
+    assert not start.deter.requires_grad, "G must start from the detached posterior state"
+    with frozen(*world_model(nets)):
+        _, s1 = imagine_step(nets, start)
+        f1 = get_feat(s1)
+        dims = math.prod(nets.obs_shape)
+        terms = {"entropy": torch.full_like(s1.deter[:, 0], gaussian_entropy(cfg.obs_std, dims))}
+        terms["policy_kl"], raw_kl = _policy_kl_term(nets, f1, cfg)
+        g = weighted_sum(terms, g_weights(cfg))
+    metrics = {f"G_IL/{k}": v.mean().detach() for k, v in terms.items()}
+    metrics["G_IL/policy_kl_unfloored"] = raw_kl.mean().detach()
+    return g, metrics
+
+
+def expected_free_energy_rl(nets, start, cfg):
+    """Eq. (rlG), Sec. 3.1, in its Sec. 3.3 form:
+
+        G^RL_{t+1} = E_{q(o_{t+1})}[-KL(q_phi(u_{t+1}|h_{t+1},o^_{t+1}) || q(u_{t+1})) - r^_t]
+                     + E_{q(u_{t+1})}[KL(q_psi(a_{t+1}|.) || p_theta(a_{t+1}|.))]
+
+    o^_{t+1}: the decoder's mean at (u_{t+1}, h_{t+1}) stands for a draw of q(o_{t+1}); it is
+    encoded again for the state posterior, so the epistemic term is real. r^_t is the reward
+    likelihood's mean at (u_{t+1}, h_{t+1}). Also returns gamma*V_targ(u_{t+2}) with u_{t+2} from
+    one more imagined step, and the imagined state at t+1 for the value loss. The paper writes
+    gamma*V_targ inside G^RL and again in F_RL and L; it is counted once, here, kept apart.
+    Returns (G (N,), gamma*V_targ(u_{t+2}) (N,), s_{t+1}, metrics).
+    """
+    assert not start.deter.requires_grad, "G must start from the detached posterior state"
+    with frozen(*world_model(nets)):
+        _, s1 = imagine_step(nets, start)
+        f1 = get_feat(s1)
+        o_hat = nets.decoder(f1)
+        q_post = nets.rssm.posterior(s1.deter, nets.encoder(o_hat))
+        terms = {"epistemic": gaussian_kl(q_post.mean, q_post.std, s1.mean, s1.std),
+                 "reward": nets.reward_mean(f1)}
+        terms["policy_kl"], raw_kl = _policy_kl_term(nets, f1, cfg)
+        g = weighted_sum(terms, g_weights(cfg))
+        _, s2 = imagine_step(nets, s1)
+        v_next = cfg.gamma * nets.value_of(s2.stoch, target=True)  # gamma V_omega_targ(u_{t+2})
+    metrics = {f"G_RL/{k}": v.mean().detach() for k, v in terms.items()}
+    metrics["G_RL/policy_kl_unfloored"] = raw_kl.mean().detach()
+    metrics["G_RL/gamma_V_targ"] = v_next.mean().detach()
+    return g, v_next, s1, metrics
+
+
+def value_loss(nets, g, v_next, s1):
+    """Eq. (value_loss), Sec. 3.3: L = (G^RL_{t+1} + gamma V_targ(u_{t+2}) - V_omega(u_{t+1}))^2,
+    the target held constant and u_{t+1} detached, so L updates omega only."""
+    target = (g + v_next).detach()
+    v = nets.value_of(s1.stoch.detach())
+    loss = ((target - v) ** 2).mean()
+    return loss, {"L": loss.detach(), "V": v.mean().detach()}
+
+
+# -- the objectives ---------------------------------------------------------------------------
+def f_il(nets, batch, cfg):
+    """Eq. (fil), Sec. 3.3: F_IL = F_t + G^IL_{t+1}, on expert data (no reward term)."""
+    f, metrics, posts = free_energy(nets, batch, cfg, with_reward=False)
+    g, m = expected_free_energy_il(nets, flatten_state(_detach(posts)), cfg)
+    loss = f + g.mean()
+    return loss, {**metrics, **m, "F_IL": loss.detach()}
+
+
+def f_rl(nets, batch, cfg, with_policy_prior=True):
+    """Eq. (frl) and (value_loss), Sec. 3.3, on agent data:
+    F_RL = F_t + G^RL_{t+1} + gamma V_targ(u_{t+2}); returns (F_RL, L, metrics)."""
+    f, metrics, posts = free_energy(nets, batch, cfg, with_reward=True,
+                                    with_policy_prior=with_policy_prior)
+    g, v_next, s1, m = expected_free_energy_rl(nets, flatten_state(_detach(posts)), cfg)
+    loss = f + (g + v_next).mean()
+    lv, mv = value_loss(nets, g, v_next, s1)
+    return loss, lv, {**metrics, **m, **mv, "F_RL": loss.detach()}
+
+
+def _detach(state):
+    return type(state)(*(x.detach() for x in state))

@@ -1,0 +1,251 @@
+"""The networks of FENet (Sec. 3.3 table, Appendix A): PlaNet's Recurrent State Space Model, the
+World Models encoder/decoder, and the dense heads.
+
+    State prior             p_theta(u_t | h_t)            RSSM.prior        stochastic
+    Observation likelihood  p_theta(o_t | u_t, h_t)       decoder           mean, fixed std
+    Reward likelihood       p_theta(r_{t-1} | u_t, h_t)   reward            mean, fixed std
+    State posterior         q_phi(u_t | h_t, o_t)         RSSM.posterior    stochastic
+    Policy prior            p_theta(a_t | u_t, h_t)       policy_prior      mean, fixed std
+    Policy posterior        q_psi(a_t | u_t, h_t)         policy_posterior  mean in [-1, 1]
+    Value                   V_omega(u_t)                  value             sees u_t only
+    Target value            V_omega_targ(u_t)             value_target      never trained
+
+Appendix A makes the policies and likelihoods deterministic functions; we read each as the mean
+of a Gaussian whose std is a config value (obs_std, reward_std, action_std), see losses.py.
+Tensors are batch-major everywhere: (B, T, ...).
+"""
+import copy
+from typing import NamedTuple
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+class State(NamedTuple):
+    """RSSM state s_t = (u_t, h_t): u_t ~ N(mean, std) is `stoch`, h_t is `deter`."""
+    mean: torch.Tensor   # (..., stoch)
+    std: torch.Tensor    # (..., stoch)
+    stoch: torch.Tensor  # (..., stoch)  u_t
+    deter: torch.Tensor  # (..., deter)  h_t
+
+
+def stack_states(states, dim=1):
+    return State(*(torch.stack(x, dim) for x in zip(*states)))
+
+
+def flatten_state(s):
+    """(B, T, ...) -> (B*T, ...)"""
+    return State(*(x.reshape(-1, x.shape[-1]) for x in s))
+
+
+def get_feat(s):
+    """[u_t, h_t], the input of every head that conditions on (u_t, h_t)."""
+    return torch.cat([s.stoch, s.deter], -1)
+
+
+def mlp(inp, out, hidden, layers=3):
+    """`layers` dense layers of `hidden` units with ReLU, then a linear output (Appendix A)."""
+    mods, size = [], inp
+    for _ in range(layers):
+        mods += [nn.Linear(size, hidden), nn.ReLU()]
+        size = hidden
+    return nn.Sequential(*mods, nn.Linear(size, out))
+
+
+def preprocess_image(image):
+    """uint8 (..., 64, 64, 3) -> float in [-0.5, 0.5], as PlaNet."""
+    return image.float() / 255.0 - 0.5
+
+
+class ConvEncoder(nn.Module):
+    """World Models / PlaNet encoder: 32-64-128-256 channels, kernel 4, stride 2 -> 1024."""
+
+    def __init__(self, depth=32):
+        super().__init__()
+        d = depth
+        self.net = nn.Sequential(nn.Conv2d(3, d, 4, 2), nn.ReLU(), nn.Conv2d(d, 2 * d, 4, 2),
+                                 nn.ReLU(), nn.Conv2d(2 * d, 4 * d, 4, 2), nn.ReLU(),
+                                 nn.Conv2d(4 * d, 8 * d, 4, 2), nn.ReLU(), nn.Flatten())
+        self.out_size = 8 * d * 2 * 2  # 1024 for depth 32 on 64x64 images
+
+    def forward(self, obs):  # (..., 64, 64, 3) float -> (..., 1024)
+        lead = obs.shape[:-3]
+        x = obs.reshape(-1, *obs.shape[-3:]).permute(0, 3, 1, 2)
+        return self.net(x).reshape(*lead, self.out_size)
+
+
+class ConvDecoder(nn.Module):
+    """World Models / PlaNet decoder: dense -> 1024 -> deconv 128-64-32-3, kernels 5,5,6,6."""
+
+    def __init__(self, feat_size, depth=32):
+        super().__init__()
+        d = depth
+        self.embed = 32 * d
+        self.fc = nn.Linear(feat_size, self.embed)
+        self.net = nn.Sequential(nn.ConvTranspose2d(self.embed, 4 * d, 5, 2), nn.ReLU(),
+                                 nn.ConvTranspose2d(4 * d, 2 * d, 5, 2), nn.ReLU(),
+                                 nn.ConvTranspose2d(2 * d, d, 6, 2), nn.ReLU(),
+                                 nn.ConvTranspose2d(d, 3, 6, 2))
+
+    def forward(self, feat):  # (..., feat) -> mean of p(o_t|u_t,h_t), (..., 64, 64, 3)
+        lead = feat.shape[:-1]
+        x = self.fc(feat.reshape(-1, feat.shape[-1]))[:, :, None, None]
+        return self.net(x).permute(0, 2, 3, 1).reshape(*lead, 64, 64, 3)
+
+
+class DenseEncoder(nn.Module):
+    """For obs='state': an MLP with the ConvEncoder's interface."""
+
+    def __init__(self, state_dim, embed_size, hidden):
+        super().__init__()
+        self.net, self.out_size = mlp(state_dim, embed_size, hidden), embed_size
+
+    def forward(self, obs):
+        return self.net(obs)
+
+
+class DenseDecoder(nn.Module):
+    """For obs='state': an MLP with the ConvDecoder's interface."""
+
+    def __init__(self, feat_size, state_dim, hidden):
+        super().__init__()
+        self.net = mlp(feat_size, state_dim, hidden)
+
+    def forward(self, feat):
+        return self.net(feat)
+
+
+class RSSM(nn.Module):
+    """PlaNet's Recurrent State Space Model (Sec. 3.3).
+
+    transition  h_t = f(h_{t-1}, u_{t-1}, a_{t-1})   dense + GRU cell       theta
+    prior       p_theta(u_t | h_t)                   dense -> mean, std     theta
+    posterior   q_phi(u_t | h_t, o_t)                dense -> mean, std     phi  (o_t as embed)
+    """
+
+    def __init__(self, action_dim, embed_size, stoch=30, deter=200, hidden=200, min_std=0.1):
+        super().__init__()
+        self.stoch_size, self.deter_size, self.min_std = stoch, deter, min_std
+        self.transition_in = nn.Sequential(nn.Linear(stoch + action_dim, hidden), nn.ReLU())
+        self.cell = nn.GRUCell(hidden, deter)
+        self.prior_net = nn.Sequential(nn.Linear(deter, hidden), nn.ReLU(),
+                                       nn.Linear(hidden, 2 * stoch))
+        self.posterior_net = nn.Sequential(nn.Linear(deter + embed_size, hidden), nn.ReLU(),
+                                           nn.Linear(hidden, 2 * stoch))
+
+    def initial(self, batch, device=None):
+        z = torch.zeros(batch, self.stoch_size, device=device)
+        return State(z, z + 1.0, z, torch.zeros(batch, self.deter_size, device=device))
+
+    def _gaussian(self, out, deter):
+        mean, std = out.chunk(2, -1)
+        std = F.softplus(std) + self.min_std  # softplus plus a minimum, as PlaNet
+        return State(mean, std, mean + std * torch.randn_like(std), deter)
+
+    def img_step(self, prev, prev_action):
+        """Prior step: h_t = f(h_{t-1}, u_{t-1}, a_{t-1}), u_t ~ p_theta(u_t|h_t)."""
+        x = self.transition_in(torch.cat([prev.stoch, prev_action], -1))
+        deter = self.cell(x, prev.deter)
+        return self._gaussian(self.prior_net(deter), deter)
+
+    def posterior(self, deter, embed):
+        """q_phi(u_t | h_t, o_t), o_t given by its encoder embedding."""
+        return self._gaussian(self.posterior_net(torch.cat([deter, embed], -1)), deter)
+
+    def obs_step(self, prev, prev_action, embed):
+        """Filter one step: returns (posterior, prior) at t."""
+        prior = self.img_step(prev, prev_action)
+        return self.posterior(prior.deter, embed), prior
+
+    def observe(self, embed, actions, state=None):
+        """Filter a chunk with the posterior.
+
+            row t       0        1        2     ...
+            embed     e(o_0)   e(o_1)   e(o_2)
+            actions   a_{-1}   a_0      a_1         (actions[:, t] = a_{t-1}, see replay.py)
+            state     s_{-1} ->  s_0  ->  s_1   -> ...   s_t from (s_{t-1}, a_{t-1}, o_t)
+
+        embed (B, T, E), actions (B, T, A) -> posts, priors: State of (B, T, ...).
+        """
+        B, T, _ = embed.shape
+        assert actions.shape[:2] == (B, T), (actions.shape, embed.shape)
+        state = self.initial(B, embed.device) if state is None else state
+        posts, priors = [], []
+        for t in range(T):
+            state, prior = self.obs_step(state, actions[:, t], embed[:, t])
+            posts.append(state)
+            priors.append(prior)
+        return stack_states(posts), stack_states(priors)
+
+
+class Networks(nn.Module):
+    """All of FENet's functions, with the paper's parameter groups theta, phi, psi, omega."""
+
+    def __init__(self, cfg, obs_shape, action_dim):
+        super().__init__()
+        self.pixels = len(obs_shape) == 3
+        if self.pixels:
+            assert tuple(obs_shape) == (64, 64, 3), obs_shape
+            self.encoder = ConvEncoder(cfg.cnn_depth)
+        else:
+            self.encoder = DenseEncoder(obs_shape[0], cfg.embed_size, cfg.hidden_size)
+        feat = cfg.stoch_size + cfg.deter_size
+        self.rssm = RSSM(action_dim, self.encoder.out_size, cfg.stoch_size, cfg.deter_size,
+                         cfg.hidden_size, cfg.min_std)
+        self.decoder = (ConvDecoder(feat, cfg.cnn_depth) if self.pixels
+                        else DenseDecoder(feat, obs_shape[0], cfg.hidden_size))
+        h = cfg.hidden_size
+        self.reward = mlp(feat, 1, h)                      # p_theta(r_{t-1} | u_t, h_t)
+        self.policy_prior = mlp(feat, action_dim, h)       # p_theta(a_t | u_t, h_t)
+        self.policy_posterior = mlp(feat, action_dim, h)   # q_psi(a_t | u_t, h_t)
+        self.value = mlp(cfg.stoch_size, 1, h)             # V_omega(u_t)
+        self.value_target = copy.deepcopy(self.value)      # V_omega_targ(u_t)
+        self.value_target.requires_grad_(False)
+        self.obs_shape, self.action_dim = tuple(obs_shape), action_dim
+
+    # -- the heads, named after what they compute ------------------------------------------
+    def embed(self, obs):
+        return self.encoder(preprocess_image(obs) if obs.dtype == torch.uint8 else obs)
+
+    def prior_action(self, feat):
+        """Mean of p_theta(a_t | u_t, h_t); unbounded, it regresses expert actions."""
+        return self.policy_prior(feat)
+
+    def posterior_action(self, feat):
+        """Mean of q_psi(a_t | u_t, h_t), bounded to [-1, 1] by tanh."""
+        return torch.tanh(self.policy_posterior(feat))
+
+    def reward_mean(self, feat):
+        return self.reward(feat).squeeze(-1)
+
+    def value_of(self, stoch, target=False):
+        return (self.value_target if target else self.value)(stoch).squeeze(-1)
+
+    # -- parameter groups (Sec. 3.3) -------------------------------------------------------
+    def param_groups(self):
+        """theta: state prior, transition, likelihoods, policy prior; phi: state posterior and
+        encoder; psi: policy posterior; omega: value. The target value is in none."""
+        r = self.rssm
+        groups = {
+            "theta": [*r.transition_in.parameters(), *r.cell.parameters(),
+                      *r.prior_net.parameters(), *self.decoder.parameters(),
+                      *self.reward.parameters(), *self.policy_prior.parameters()],
+            "phi": [*r.posterior_net.parameters(), *self.encoder.parameters()],
+            "psi": list(self.policy_posterior.parameters()),
+            "omega": list(self.value.parameters()),
+        }
+        ids = [id(p) for g in groups.values() for p in g]
+        trainable = [p for n, p in self.named_parameters() if not n.startswith("value_target")]
+        assert len(ids) == len(set(ids)) == len(trainable), "parameter groups must partition"
+        return groups
+
+    @torch.no_grad()
+    def update_target(self, rate):
+        """omega_targ <- (1 - rho) omega_targ + rho omega  (Algorithm 1, rho = target_rate).
+
+        The paper prints rho*omega_targ + (1 - rho)*omega with rho = 0.01, which would copy
+        omega almost whole every step; a 'smoothing rate' of 0.01 means the target moves 1%.
+        """
+        for t, s in zip(self.value_target.parameters(), self.value.parameters()):
+            t.lerp_(s, rate)

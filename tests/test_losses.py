@@ -1,0 +1,233 @@
+import math
+
+import pytest
+import torch
+from torch import nn
+from torch.distributions import Normal, kl_divergence
+
+import losses
+from fenet import FENet
+from helpers import random_batch, tiny_cfg
+from rssm import Networks, State
+
+
+# -- Gaussian algebra against torch.distributions ------------------------------------------
+def test_gaussian_kl_matches_torch_distributions():
+    g = torch.Generator().manual_seed(0)
+    mq, mp = torch.randn(4, 7, generator=g), torch.randn(4, 7, generator=g)
+    sq, sp = torch.rand(4, 7, generator=g) + 0.1, torch.rand(4, 7, generator=g) + 0.1
+    expected = kl_divergence(Normal(mq, sq), Normal(mp, sp)).sum(-1)
+    torch.testing.assert_close(losses.gaussian_kl(mq, sq, mp, sp), expected)
+
+
+def test_gaussian_nll_and_entropy_match_torch_distributions():
+    x, m = torch.randn(3, 2, 4), torch.randn(3, 2, 4)
+    torch.testing.assert_close(losses.gaussian_nll(x, m, 0.7, event_dims=2),
+                               -Normal(m, 0.7).log_prob(x).sum((-1, -2)))
+    assert losses.gaussian_entropy(0.7, 12) == pytest.approx(
+        float(Normal(0.0, 0.7).entropy()) * 12)
+
+
+def test_policy_kl_is_kl_of_fixed_std_gaussians():
+    mq, mp = torch.randn(5, 3), torch.randn(5, 3)
+    expected = kl_divergence(Normal(mq, 0.5), Normal(mp, 0.5)).sum(-1)
+    torch.testing.assert_close(losses.policy_kl(mq, mp, 0.5), expected)
+    torch.testing.assert_close(losses.policy_kl(mq, mp, 1.0),
+                               ((mq - mp) ** 2).sum(-1) / 2)  # ||mu_q - mu_p||^2 / 2 sigma^2
+
+
+def test_floor_gradient_zero_below_and_one_above():
+    kl = torch.tensor([1.0, 2.9, 3.5, 10.0], requires_grad=True)
+    out = losses.floor(kl, 3.0)
+    out.sum().backward()
+    assert out.tolist() == [3.0, 3.0, 3.5, 10.0]
+    assert kl.grad.tolist() == [0.0, 0.0, 1.0, 1.0]  # per element, not after the mean
+
+
+def test_weighted_sum_requires_a_scale_per_term():
+    assert losses.weighted_sum({"a": 2.0, "b": 3.0}, {"a": 10.0, "b": 1.0}) == 23.0
+    with pytest.raises(AssertionError, match="without a scale"):
+        losses.weighted_sum({"c": 1.0}, {"a": 1.0})
+
+
+# -- the terms of F ----------------------------------------------------------------------
+def grads(nets, loss):
+    nets.zero_grad(set_to_none=True)
+    loss.backward()
+    out = {}
+    for name, params in nets.param_groups().items():
+        out[name] = sum(float(p.grad.abs().sum()) for p in params if p.grad is not None)
+    return out
+
+
+@pytest.mark.parametrize("obs_shape", [(5,), (64, 64, 3)])
+def test_free_energy_terms_shapes_and_metrics(obs_shape):
+    cfg = tiny_cfg()
+    nets = Networks(cfg, obs_shape, 2)
+    loss, m, posts = losses.free_energy(nets, random_batch(obs_shape), cfg, with_reward=True)
+    assert loss.shape == () and posts.deter.shape == (3, 8 - cfg.burn_in, cfg.deter_size)
+    expected = (m["F/obs"] + m["F/kl"] + cfg.reward_scale * m["F/reward"]
+                + cfg.policy_prior_scale * m["F/policy_prior"])
+    torch.testing.assert_close(loss.detach(), expected)
+    assert m["F/kl"] >= cfg.free_nats  # floored
+
+
+@pytest.mark.parametrize("scale,head", [("reward_scale", "reward"),
+                                        ("policy_prior_scale", "policy_prior")])
+def test_doubling_a_loss_scale_doubles_its_gradient(scale, head):
+    """Each head gets gradient from its own term of F only, so its gradient scales linearly."""
+    out = []
+    for factor in (1, 2):
+        cfg = tiny_cfg(**{scale: getattr(tiny_cfg(), scale) * factor})
+        torch.manual_seed(0)
+        nets = Networks(cfg, (5,), 2)
+        loss, _, _ = losses.free_energy(nets, random_batch((5,)), cfg, with_reward=True)
+        loss.backward()
+        out.append(torch.cat([p.grad.flatten() for p in getattr(nets, head).parameters()]))
+    torch.testing.assert_close(out[1], 2 * out[0])
+
+
+def test_burn_in_rows_carry_no_loss():
+    cfg = tiny_cfg()
+    nets = Networks(cfg, (5,), 2)
+    b = random_batch((5,))
+    torch.manual_seed(1)
+    _, m1, _ = losses.free_energy(nets, b, cfg, with_reward=True)
+    b["reward"][:, :cfg.burn_in] += 100.0  # r in burn-in rows: no loss
+    torch.manual_seed(1)
+    _, m2, _ = losses.free_energy(nets, b, cfg, with_reward=True)
+    assert m1["F/reward"] == m2["F/reward"]
+    b["reward"][:, cfg.burn_in] += 1.0  # the first row after burn-in carries r_{t-1}
+    torch.manual_seed(1)
+    _, m3, _ = losses.free_energy(nets, b, cfg, with_reward=True)
+    assert m3["F/reward"] != m1["F/reward"]
+
+
+# -- gradient routing --------------------------------------------------------------------
+@pytest.mark.parametrize("obs_shape", [(5,), (64, 64, 3)])
+def test_each_loss_updates_exactly_its_parameter_groups(obs_shape):
+    cfg = tiny_cfg(policy_kl_floor=0.0)  # so G's policy KL carries gradient
+    torch.manual_seed(0)
+    nets = Networks(cfg, obs_shape, 2)
+    batch = random_batch(obs_shape)
+
+    f, _, posts = losses.free_energy(nets, batch, cfg, with_reward=True)
+    start = losses.flatten_state(losses._detach(posts))
+    g = grads(nets, f)
+    assert g["theta"] > 0 and g["phi"] > 0 and g["psi"] == 0 and g["omega"] == 0
+
+    gil, _ = losses.expected_free_energy_il(nets, start, cfg)
+    g = grads(nets, gil.mean())
+    assert g["psi"] > 0 and g["theta"] == g["phi"] == g["omega"] == 0
+
+    grl, v_next, s1, _ = losses.expected_free_energy_rl(nets, start, cfg)
+    g = grads(nets, (grl + v_next).mean())
+    assert g["psi"] > 0 and g["theta"] == g["phi"] == g["omega"] == 0
+
+    grl, v_next, s1, _ = losses.expected_free_energy_rl(nets, start, cfg)
+    lv, _ = losses.value_loss(nets, grl, v_next, s1)
+    g = grads(nets, lv)
+    assert g["omega"] > 0 and g["theta"] == g["phi"] == g["psi"] == 0
+    # frozen() restored every flag
+    assert all(p.requires_grad for ps in nets.param_groups().values() for p in ps)
+    assert not any(p.requires_grad for p in nets.value_target.parameters())
+
+
+def test_update_never_trains_the_target_network():
+    cfg = tiny_cfg(target_rate=0.0)
+    agent = FENet(cfg, (5,), 2)
+    before = [p.clone() for p in agent.nets.value_target.parameters()]
+    agent.update(random_batch((5,)), random_batch((5,), seed=1), {"expert", "agent"})
+    assert all(torch.equal(a, b) for a, b in zip(before, agent.nets.value_target.parameters()))
+    assert all(p.grad is None for p in agent.nets.value_target.parameters())
+
+
+# -- G on a mock model with hand-computed values (as planet's test_overshooting) ----------
+class Fn(nn.Module):
+    def __init__(self, fn):
+        super().__init__()
+        self.fn = fn
+
+    def forward(self, x):
+        return self.fn(x)
+
+
+class MockRSSM(nn.Module):
+    """h' = h + a, p(u'|h') = N(h', 1) with u' = its mean; q(u|h, e) = N(e, 0.5)."""
+
+    def img_step(self, prev, action):
+        deter = prev.deter + action
+        return State(deter, torch.ones_like(deter), deter, deter)
+
+    def posterior(self, deter, embed):
+        return State(embed, torch.full_like(embed, 0.5), embed, deter)
+
+
+class MockNets(nn.Module):
+    obs_shape = (2,)
+
+    def __init__(self):
+        super().__init__()
+        self.rssm = MockRSSM()
+        self.decoder = Fn(lambda f: f)            # o^ = [u, h]
+        self.encoder = Fn(lambda o: o[..., :1])   # e(o) = u
+        self.reward = Fn(lambda f: f.sum(-1))
+        self.policy_prior = Fn(lambda f: torch.zeros_like(f[..., :1]))
+
+    def posterior_action(self, feat):
+        return 0.5 * feat[..., 1:]                 # mu_q = h / 2
+
+    def prior_action(self, feat):
+        return self.policy_prior(feat)             # mu_p = 0
+
+    def reward_mean(self, feat):
+        return self.reward(feat)                   # r^ = u + h
+
+    def value_of(self, stoch, target=False):
+        return 2 * stoch.squeeze(-1)               # V(u) = 2u
+
+
+def mock_start():
+    one = torch.ones(1, 1)
+    return State(one, one, one, 2 * one)  # u_t = 1, h_t = 2
+
+
+def test_expected_free_energy_rl_by_hand():
+    cfg = tiny_cfg(gamma=0.99, policy_kl_floor=0.6)
+    g, v_next, s1, m = losses.expected_free_energy_rl(MockNets(), mock_start(), cfg)
+    # a_t = h/2 = 1 -> h_{t+1} = 3, u_{t+1} = 3; o^ = [3, 3]; q_phi = N(3, .5) vs q(u) = N(3, 1)
+    epistemic = math.log(1 / 0.5) + 0.25 / 2 - 0.5
+    reward = 3 + 3
+    policy_kl = 1.5 ** 2 / 2  # mu_q = 1.5, mu_p = 0, sigma = 1: 1.125 > 0.6
+    assert float(g) == pytest.approx(-epistemic - reward + policy_kl)
+    # a_{t+1} = 1.5 -> h_{t+2} = u_{t+2} = 4.5; gamma V_targ = 0.99 * 9
+    assert float(v_next) == pytest.approx(0.99 * 9.0)
+    assert float(m["G_RL/epistemic"]) == pytest.approx(epistemic)
+    lv, _ = losses.value_loss(MockNets(), g, v_next, s1)  # V(u_{t+1}) = 6
+    assert float(lv) == pytest.approx((-epistemic - reward + policy_kl + 0.99 * 9 - 6) ** 2)
+
+
+def test_expected_free_energy_il_by_hand_and_policy_floor():
+    cfg = tiny_cfg(policy_kl_floor=0.6)
+    g, m = losses.expected_free_energy_il(MockNets(), mock_start(), cfg)
+    entropy = 2 * 0.5 * math.log(2 * math.pi * math.e)  # H[N(., I_2)], a constant
+    assert float(g) == pytest.approx(entropy + 1.125)
+    cfg = tiny_cfg(policy_kl_floor=2.0)  # the floor takes over below 2
+    g, _ = losses.expected_free_energy_il(MockNets(), mock_start(), cfg)
+    assert float(g) == pytest.approx(entropy + 2.0)
+
+
+def test_g_term_weights_apply():
+    cfg = tiny_cfg(epistemic_weight=0.0, g_reward_weight=2.0, policy_kl_weight=0.0)
+    g, _, _, _ = losses.expected_free_energy_rl(MockNets(), mock_start(), cfg)
+    assert float(g) == pytest.approx(-12.0)
+
+
+def test_deterministic_with_fixed_seed():
+    out = []
+    for _ in range(2):
+        torch.manual_seed(3)
+        agent = FENet(tiny_cfg(), (5,), 2)
+        out.append(agent.update(random_batch((5,)), random_batch((5,), seed=1),
+                                {"expert", "agent"}))
+    assert out[0] == out[1]

@@ -1,0 +1,78 @@
+import pytest
+import torch
+
+from config import Config
+from helpers import random_batch, tiny_cfg
+from rssm import ConvDecoder, ConvEncoder, Networks, get_feat
+
+
+def test_conv_encoder_decoder_paper_sizes():
+    enc, dec = ConvEncoder(32), ConvDecoder(230, 32)
+    x = torch.zeros(2, 5, 64, 64, 3)
+    assert enc(x).shape == (2, 5, 1024)  # 32-64-128-256, k4 s2 -> 1024
+    assert dec(torch.zeros(2, 5, 230)).shape == (2, 5, 64, 64, 3)  # 128-64-32-3, k 5,5,6,6
+    channels = [m.out_channels for m in enc.net if isinstance(m, torch.nn.Conv2d)]
+    kernels = [m.kernel_size[0] for m in dec.net if isinstance(m, torch.nn.ConvTranspose2d)]
+    assert channels == [32, 64, 128, 256] and kernels == [5, 5, 6, 6]
+
+
+@pytest.mark.parametrize("obs_shape", [(5,), (64, 64, 3)])
+def test_every_network_shape(obs_shape):
+    cfg = tiny_cfg()
+    nets = Networks(cfg, obs_shape, action_dim=2)
+    b = random_batch(obs_shape)
+    embed = nets.embed(b["obs"])
+    assert embed.shape == (3, 8, nets.encoder.out_size)
+    posts, priors = nets.rssm.observe(embed, b["action"])
+    S, D = cfg.stoch_size, cfg.deter_size
+    for s in (posts, priors):
+        assert s.mean.shape == s.std.shape == s.stoch.shape == (3, 8, S)
+        assert s.deter.shape == (3, 8, D) and bool((s.std >= cfg.min_std).all())
+    feat = get_feat(posts)
+    assert nets.decoder(feat).shape == (3, 8, *obs_shape)
+    assert nets.reward_mean(feat).shape == (3, 8)
+    assert nets.prior_action(feat).shape == nets.posterior_action(feat).shape == (3, 8, 2)
+    assert nets.posterior_action(feat * 100).abs().max() <= 1  # bounded to [-1, 1]
+    assert nets.value_of(posts.stoch).shape == nets.value_of(posts.stoch, True).shape == (3, 8)
+
+
+def test_paper_dense_layers():
+    nets = Networks(Config(obs="state").resolved(), (5,), 2)  # paper sizes
+    linears = [m for m in nets.policy_posterior if isinstance(m, torch.nn.Linear)]
+    assert [m.out_features for m in linears] == [200, 200, 200, 2]  # three dense layers of 200
+    assert nets.value[0].in_features == 30  # V sees u_t only
+
+
+def test_parameter_groups_partition_and_are_named():
+    nets = Networks(tiny_cfg(), (5,), 2)
+    groups = nets.param_groups()
+    assert set(groups) == {"theta", "phi", "psi", "omega"}
+    ids = {name: {id(p) for p in ps} for name, ps in groups.items()}
+    assert {id(p) for p in nets.rssm.posterior_net.parameters()} <= ids["phi"]
+    assert {id(p) for p in nets.encoder.parameters()} <= ids["phi"]
+    assert {id(p) for p in nets.rssm.prior_net.parameters()} <= ids["theta"]
+    assert {id(p) for p in nets.policy_prior.parameters()} <= ids["theta"]
+    assert {id(p) for p in nets.policy_posterior.parameters()} == ids["psi"]
+    assert not {id(p) for p in nets.value_target.parameters()} & set().union(*ids.values())
+
+
+def test_observe_is_causal_in_time():
+    nets = Networks(tiny_cfg(), (5,), 2)
+    b = random_batch((5,))
+    torch.manual_seed(0)
+    a, _ = nets.rssm.observe(nets.embed(b["obs"]), b["action"])
+    b["action"][:, 3] += 1.0  # a_2, consumed by h_3
+    torch.manual_seed(0)
+    c, _ = nets.rssm.observe(nets.embed(b["obs"]), b["action"])
+    assert torch.equal(a.deter[:, :3], c.deter[:, :3])
+    assert not torch.allclose(a.deter[:, 3], c.deter[:, 3])
+
+
+def test_target_update_rate():
+    nets = Networks(tiny_cfg(), (5,), 2)
+    for p in nets.value.parameters():
+        torch.nn.init.constant_(p, 1.0)
+    for p in nets.value_target.parameters():
+        torch.nn.init.constant_(p, 0.0)
+    nets.update_target(0.01)
+    assert all(torch.allclose(p, torch.full_like(p, 0.01)) for p in nets.value_target.parameters())
