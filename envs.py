@@ -67,8 +67,9 @@ class DMCEnv:
 
     `reset()` and `step(a)` return one row of an episode (see replay.py for the time indexing):
     {"image", "state", "reward", "discount", "is_first", "is_last", "is_terminal"}.
-    `reward` is what the agent learns from (sparse if asked); `dense_reward` is always the
-    environment's own reward, so recorded data keeps both.
+    `reward` is what the agent learns from (sparse if asked); `dense_reward` and `sparse_reward`
+    are always both there, so recorded data keeps both (the sparse sum cannot be derived from the
+    dense sum over the action repeat afterwards).
     """
 
     def __init__(self, task, obs="pixels", sparse=False, seed=0, action_repeat=None, size=64,
@@ -99,6 +100,13 @@ class DMCEnv:
             self._env.physics.model.vis.quality.offsamples = 0
         self._t = 0
 
+    def rng_state(self):
+        """The task's random state (initial states), saved in checkpoints for exact resume."""
+        return self._env.task.random.get_state()
+
+    def set_rng_state(self, state):
+        self._env.task.random.set_state(state)
+
     # -- observations --------------------------------------------------------------------------
     def render(self):
         """uint8 (size, size, 3) from one reused camera."""
@@ -111,10 +119,11 @@ class DMCEnv:
                                    f"error: {e})") from e
         return self._camera.render().copy()
 
-    def _row(self, ts, reward, dense, first):
+    def _row(self, ts, reward, dense, sparse, first):
         row = {"state": np.concatenate([np.asarray(v, np.float32).ravel()
                                         for v in ts.observation.values()]),
                "reward": np.float32(reward), "dense_reward": np.float32(dense),
+               "sparse_reward": np.float32(sparse),
                "discount": np.float32(1.0 if ts.discount is None else ts.discount),
                "is_first": first, "is_last": False, "is_terminal": False}
         if self.render_images:
@@ -123,7 +132,7 @@ class DMCEnv:
 
     def reset(self):
         self._t = 0
-        return self._row(self._env.reset(), 0.0, 0.0, True)
+        return self._row(self._env.reset(), 0.0, 0.0, 0.0, True)
 
     def step(self, action):
         """Apply `action` (shape (A,), values clipped to [-1, 1]) for R simulator steps."""
@@ -141,9 +150,8 @@ class DMCEnv:
             if ts.last():
                 break
         self._t += 1
-        dense = float(np.sum(sim_rewards))
-        reward = sparse_reward(sim_rewards) if self.sparse else dense
-        row = self._row(ts, reward, dense, False)
+        dense, sparse = float(np.sum(sim_rewards)), sparse_reward(sim_rewards)
+        row = self._row(ts, sparse if self.sparse else dense, dense, sparse, False)
         terminal = ts.last() and ts.discount == 0.0  # a real termination, not the time limit
         row["is_terminal"] = bool(terminal)
         row["is_last"] = bool(ts.last() or self._t >= self.max_steps)

@@ -76,7 +76,7 @@ def _normalise(ep):
     for k in ("reward", "discount"):
         if k in ep and ep[k].ndim == 2 and ep[k].shape[1] == 1:
             ep[k] = ep[k][:, 0]
-    for k in ("action", "reward", "discount", "state", "dense_reward"):
+    for k in ("action", "reward", "discount", "state", "dense_reward", "sparse_reward"):
         if k in ep and np.issubdtype(ep[k].dtype, np.floating):
             ep[k] = ep[k].astype(np.float32, copy=False)
     for k in ("is_first", "is_last", "is_terminal"):
@@ -96,7 +96,7 @@ def validate(ep, path="<episode>", need_obs=True):
     if n < 2:
         raise EpisodeError(f"{path}: {n} rows; an episode needs at least 2 (o_0 and o_1)")
     expect = {"action": 2, "reward": 1, "discount": 1, "is_first": 1, "is_last": 1,
-              "is_terminal": 1, "image": 4, "state": 2, "dense_reward": 1}
+              "is_terminal": 1, "image": 4, "state": 2, "dense_reward": 1, "sparse_reward": 1}
     for k, ndim in expect.items():
         if k not in ep:
             continue
@@ -135,13 +135,13 @@ class EpisodeDataset:
     """
 
     def __init__(self, directory=None, keys=("image", "action", "reward"), cache_bytes=2 << 30,
-                 min_length=2):
+                 limit=None):
         self.keys, self.cache_bytes = tuple(keys), cache_bytes
         self._paths, self._lengths, self._memory = [], [], []  # _memory[i]: dict or None
         self._cache, self._cached_bytes = collections.OrderedDict(), 0
         self.directory = Path(directory) if directory is not None else None
         if self.directory is not None:
-            files = sorted(self.directory.glob("*.npz"))
+            files = sorted(self.directory.glob("*.npz"))[:limit]
             for p in files:
                 ep = load_episode(p, keys=("reward",))
                 self._append(p, len(ep["reward"]), None)

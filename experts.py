@@ -1,0 +1,420 @@
+"""Expert demonstrations (paper Sec. 4.3, Appendix B): train state-based SAC experts, ship their
+actors, record demonstrations in the episode format of replay.py.
+
+The paper trained PlaNet (cheetah, walker) and SAC (quadruped) experts; no trained expert can be
+downloaded here, so every expert is Soft Actor-Critic (Haarnoja et al. 2018) from proprioceptive
+states: twin Q, tanh-Gaussian actor, automatic temperature, acting at FENet's action repeat.
+
+    python experts.py train    --task cheetah_run          # resumable; exports when done
+    python experts.py export   --task cheetah_run          # pick optimal/suboptimal, measure
+    python experts.py evaluate --task cheetah_run --expert optimal --episodes 10
+    python experts.py record   --task cheetah_run --expert optimal --episodes 100 --out DIR
+"""
+import argparse
+import copy
+import csv
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+import envs
+import replay
+
+ROOT = Path(__file__).resolve().parent
+POLICY_DIR = ROOT / "experts"          # shipped actors: {task}_{optimal,suboptimal}.pt + json
+DATA_DIR = Path(os.environ.get("FENET_DATA", ROOT / "data"))
+SUBOPTIMAL_FRACTION = 0.4  # suboptimal expert: the snapshot nearest 40% of the optimal return
+
+
+class MissingPolicyError(FileNotFoundError):
+    """No usable shipped policy; the message says which command produces it."""
+
+
+@dataclass
+class SACConfig:
+    """SAC hyperparameters (SAC paper, Table 1, and CleanRL's sac_continuous_action)."""
+    steps: int = 500_000        # agent steps (at the task's action repeat)
+    start_steps: int = 5_000    # uniform random actions before learning
+    batch: int = 256
+    hidden: int = 256
+    lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005          # Polyak rate of the target critics
+    buffer: int = 1_000_000
+    eval_every: int = 10_000
+    eval_episodes: int = 5
+    checkpoint_every: int = 20_000
+    seed: int = 0
+
+
+def mlp(inp, out, hidden):
+    return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                         nn.Linear(hidden, out))
+
+
+class Actor(nn.Module):
+    """tanh-Gaussian policy pi(a|s): a = tanh(mu + sigma * eps)."""
+
+    def __init__(self, state_dim, action_dim, hidden=256):
+        super().__init__()
+        self.net = mlp(state_dim, 2 * action_dim, hidden)
+        self.dims = (state_dim, action_dim, hidden)
+
+    def forward(self, s, deterministic=False):
+        mu, log_std = self.net(s).chunk(2, -1)
+        log_std = log_std.clamp(-5.0, 2.0)
+        if deterministic:
+            return torch.tanh(mu), None
+        x = mu + log_std.exp() * torch.randn_like(mu)
+        a = torch.tanh(x)
+        logp = (-0.5 * ((x - mu) / log_std.exp()) ** 2 - log_std - 0.5 * np.log(2 * np.pi)).sum(-1)
+        logp = logp - (2 * (np.log(2) - x - F.softplus(-2 * x))).sum(-1)  # tanh correction
+        return a, logp
+
+    @torch.no_grad()
+    def act(self, state, deterministic=True):
+        a, _ = self(torch.as_tensor(state, dtype=torch.float32)[None], deterministic)
+        return a[0].numpy()
+
+
+class SAC:
+    def __init__(self, state_dim, action_dim, cfg):
+        self.cfg = cfg
+        self.actor = Actor(state_dim, action_dim, cfg.hidden)
+        self.q1, self.q2 = (mlp(state_dim + action_dim, 1, cfg.hidden) for _ in range(2))
+        self.q1_targ, self.q2_targ = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
+        self.log_alpha = torch.zeros((), requires_grad=True)
+        self.target_entropy = -float(action_dim)
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
+        self.opt_q = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=cfg.lr)
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
+
+    def update(self, s, a, r, s2, d):
+        """One SAC step: soft Bellman backup for both critics, actor, temperature, targets."""
+        alpha = self.log_alpha.exp().detach()
+        with torch.no_grad():
+            a2, logp2 = self.actor(s2)
+            sa2 = torch.cat([s2, a2], -1)
+            q_targ = torch.min(self.q1_targ(sa2), self.q2_targ(sa2)).squeeze(-1)
+            y = r + self.cfg.gamma * (1 - d) * (q_targ - alpha * logp2)
+        sa = torch.cat([s, a], -1)
+        q_loss = F.mse_loss(self.q1(sa).squeeze(-1), y) + F.mse_loss(self.q2(sa).squeeze(-1), y)
+        self.opt_q.zero_grad()
+        q_loss.backward()
+        self.opt_q.step()
+
+        pa, logp = self.actor(s)
+        spa = torch.cat([s, pa], -1)
+        q_pi = torch.min(self.q1(spa), self.q2(spa)).squeeze(-1)
+        actor_loss = (alpha * logp - q_pi).mean()
+        self.opt_actor.zero_grad()
+        actor_loss.backward()
+        self.opt_actor.step()
+
+        alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+        self.opt_alpha.zero_grad()
+        alpha_loss.backward()
+        self.opt_alpha.step()
+
+        with torch.no_grad():
+            for net, targ in ((self.q1, self.q1_targ), (self.q2, self.q2_targ)):
+                for p, pt in zip(net.parameters(), targ.parameters()):
+                    pt.lerp_(p, self.cfg.tau)
+        return {"q_loss": float(q_loss.detach()), "actor_loss": float(actor_loss.detach()),
+                "alpha": float(alpha), "entropy": float(-logp.detach().mean())}
+
+    def state_dict(self):
+        return {k: getattr(self, k).state_dict() for k in
+                ("actor", "q1", "q2", "q1_targ", "q2_targ", "opt_actor", "opt_q", "opt_alpha")
+                } | {"log_alpha": self.log_alpha.detach().clone()}
+
+    def load_state_dict(self, sd):
+        for k, v in sd.items():
+            if k == "log_alpha":
+                self.log_alpha.data.copy_(v)
+            else:
+                getattr(self, k).load_state_dict(v)
+
+
+class Buffer:
+    """Transitions (s, a, r, s', done) in preallocated numpy arrays."""
+
+    def __init__(self, state_dim, action_dim, size):
+        self.s = np.zeros((size, state_dim), np.float32)
+        self.a = np.zeros((size, action_dim), np.float32)
+        self.r = np.zeros(size, np.float32)
+        self.s2 = np.zeros((size, state_dim), np.float32)
+        self.d = np.zeros(size, np.float32)
+        self.n, self.i, self.size = 0, 0, size
+
+    def add(self, s, a, r, s2, d):
+        for arr, v in ((self.s, s), (self.a, a), (self.r, r), (self.s2, s2), (self.d, d)):
+            arr[self.i] = v
+        self.i = (self.i + 1) % self.size
+        self.n = min(self.n + 1, self.size)
+
+    def sample(self, batch, rng):
+        idx = rng.integers(0, self.n, batch)
+        return [torch.as_tensor(x[idx]) for x in (self.s, self.a, self.r, self.s2, self.d)]
+
+    def state_dict(self):
+        return {k: getattr(self, k)[:self.n] if k in "s a r s2 d".split() else getattr(self, k)
+                for k in ("s", "a", "r", "s2", "d", "n", "i")}
+
+    def load_state_dict(self, sd):
+        for k in ("s", "a", "r", "s2", "d"):
+            getattr(self, k)[:sd["n"]] = sd[k]
+        self.n, self.i = int(sd["n"]), int(sd["i"])
+
+
+def evaluate_policy(actor, task, episodes, seed=10_000, deterministic=True):
+    """Returns of `episodes` test episodes (dense reward, FENet's action repeat)."""
+    env = envs.make(task, obs="state", render=False, seed=seed)
+    returns = []
+    for _ in range(episodes):
+        row, ret = env.reset(), 0.0
+        while not row["is_last"]:
+            row = env.step(actor.act(row["state"], deterministic))
+            ret += float(row["dense_reward"])
+        returns.append(ret)
+    return returns
+
+
+def _atomic_torch_save(obj, path):
+    tmp = Path(str(path) + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def train(task, run_dir, cfg, progress=True):
+    """Train SAC on `task`; resumes from run_dir/checkpoint.pt. Keeps an actor snapshot with its
+    measured test return at every evaluation (run_dir/snapshots, curve.csv)."""
+    from tqdm import tqdm
+    run_dir = Path(run_dir)
+    (run_dir / "snapshots").mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    env = envs.make(task, obs="state", render=False, seed=cfg.seed)
+    sac = SAC(env.state_dim, env.action_dim, cfg)
+    buf = Buffer(env.state_dim, env.action_dim, min(cfg.buffer, cfg.steps))
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    step, curve = 0, []
+    ckpt = run_dir / "checkpoint.pt"
+    if ckpt.exists():
+        sd = torch.load(ckpt, weights_only=False)
+        sac.load_state_dict(sd["sac"])
+        buf.load_state_dict(sd["buffer"])
+        step, curve = sd["step"], sd["curve"]
+        rng.bit_generator.state = sd["rng"]
+        torch.set_rng_state(sd["torch_rng"])
+        env.set_rng_state(sd["env_rng"])
+    (run_dir / "config.json").write_text(json.dumps(asdict(cfg) | {"task": task}, indent=2))
+    bar = tqdm(total=cfg.steps, initial=step, desc=f"SAC {task}", disable=not progress,
+               dynamic_ncols=True, mininterval=1 if sys.stderr.isatty() else 60)
+    row, ret, info = env.reset(), 0.0, {}
+
+    def save():
+        _atomic_torch_save({"sac": sac.state_dict(), "buffer": buf.state_dict(), "step": step,
+                            "curve": curve, "rng": rng.bit_generator.state,
+                            "torch_rng": torch.get_rng_state(), "env_rng": env.rng_state()}, ckpt)
+
+    try:
+        while step < cfg.steps:
+            s = row["state"]
+            if step < cfg.start_steps:
+                a = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
+            else:
+                with torch.no_grad():
+                    a = sac.actor(torch.as_tensor(s)[None])[0][0].numpy()
+            row = env.step(a)
+            ret += float(row["reward"])
+            buf.add(s, a, row["reward"], row["state"], float(row["is_terminal"]))
+            if row["is_last"]:
+                row, ret = env.reset(), 0.0
+            if step >= cfg.start_steps:
+                info = sac.update(*buf.sample(cfg.batch, rng))
+            step += 1
+            bar.update(1)
+            if step % cfg.eval_every == 0:
+                returns = evaluate_policy(sac.actor, task, cfg.eval_episodes)
+                curve.append({"step": step, "sim_steps": step * env.action_repeat,
+                              "return_mean": float(np.mean(returns)),
+                              "return_std": float(np.std(returns)), **info})
+                torch.save({"actor": sac.actor.state_dict(), "dims": sac.actor.dims,
+                            "step": step, "return_mean": curve[-1]["return_mean"]},
+                           run_dir / "snapshots" / f"step_{step:08d}.pt")
+                with open(run_dir / "curve.csv", "w", newline="") as f:
+                    w = csv.DictWriter(f, fieldnames=list(curve[-1]))
+                    w.writeheader()
+                    w.writerows(curve)
+                bar.set_postfix(test_return=f"{curve[-1]['return_mean']:.0f}")
+            if step % cfg.checkpoint_every == 0:
+                save()
+    except KeyboardInterrupt:
+        print("\ninterrupted: saving checkpoint", file=sys.stderr)
+        save()
+        raise
+    save()
+    bar.close()
+    return curve
+
+
+def export(task, run_dir, episodes=10, out_dir=POLICY_DIR):
+    """Ship the best snapshot as 'optimal' and the one nearest SUBOPTIMAL_FRACTION of its return
+    as 'suboptimal', each with its return measured again over `episodes` test episodes."""
+    run_dir, out_dir = Path(run_dir), Path(out_dir)
+    snaps = sorted((run_dir / "snapshots").glob("step_*.pt"))
+    if not snaps:
+        raise MissingPolicyError(f"no snapshots in {run_dir / 'snapshots'}; run "
+                                 f"`python experts.py train --task {task}` first")
+    meta = [torch.load(p, weights_only=False) for p in snaps]
+    best = max(range(len(meta)), key=lambda i: meta[i]["return_mean"])
+    goal = SUBOPTIMAL_FRACTION * meta[best]["return_mean"]
+    sub = min(range(best + 1), key=lambda i: abs(meta[i]["return_mean"] - goal))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = {}
+    for name, i in (("optimal", best), ("suboptimal", sub)):
+        actor = Actor(*meta[i]["dims"])
+        actor.load_state_dict(meta[i]["actor"])
+        returns = evaluate_policy(actor, task, episodes)
+        summary[name] = {"train_step": meta[i]["step"], "episodes": episodes,
+                         "return_mean": float(np.mean(returns)),
+                         "return_std": float(np.std(returns)), "returns": returns}
+        _atomic_torch_save({"actor": meta[i]["actor"], "dims": meta[i]["dims"], "task": task,
+                            "expert": name, **summary[name]}, out_dir / f"{task}_{name}.pt")
+    summary["date"] = time.strftime("%Y-%m-%d")
+    summary["command"] = f"python experts.py export --task {task} --run-dir {run_dir}"
+    (out_dir / f"{task}.json").write_text(json.dumps(summary, indent=2))
+    if (run_dir / "curve.csv").exists():
+        (out_dir / f"{task}_curve.csv").write_text((run_dir / "curve.csv").read_text())
+    return summary
+
+
+def load_policy(task, expert, policy_dir=POLICY_DIR):
+    """The shipped actor for (task, expert); a clear error if it is missing or corrupt."""
+    path = Path(policy_dir) / f"{task}_{expert}.pt"
+    train_cmd = (f"`python experts.py train --task {task}` (SAC from states, resumable; it "
+                 f"exports {path.name} when done)")
+    if expert not in ("optimal", "suboptimal"):
+        raise ValueError(f"expert must be 'optimal' or 'suboptimal', got {expert!r}")
+    if not path.exists():
+        raise MissingPolicyError(f"no {expert} expert policy for {task} at {path}. Produce it "
+                                 f"with {train_cmd}, or pass --expert-dir DIR with recorded "
+                                 "episodes.")
+    try:
+        sd = torch.load(path, weights_only=False, map_location="cpu")
+        actor = Actor(*sd["dims"])
+        actor.load_state_dict(sd["actor"])
+    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same advice
+        raise MissingPolicyError(f"expert policy {path} is corrupt ({type(e).__name__}: {e}); "
+                                 f"restore it with `git checkout -- {path.relative_to(ROOT)}` "
+                                 f"if it is shipped, or re-create it with {train_cmd}") from e
+    return actor.eval()
+
+
+def record(task, expert, episodes, out_dir, noise=0.0, seed=1, size=64, progress=True,
+           policy_dir=POLICY_DIR, max_steps=None):
+    """Render and save `episodes` demonstrations (image, state, action, dense and sparse reward).
+
+    The expert acts from states without exploration noise unless `noise` > 0 (Gaussian, clipped).
+    Files already in out_dir count, so an interrupted recording continues where it stopped.
+    """
+    from tqdm import tqdm
+    actor = load_policy(task, expert, policy_dir)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    done = len(list(out_dir.glob("*.npz")))
+    env = envs.make(task, obs="pixels", seed=seed + done, size=size, max_steps=max_steps)
+    rng = np.random.default_rng(seed + done)
+    for i in tqdm(range(done, episodes), desc=f"recording {expert} {task}", initial=done,
+                  total=episodes, disable=not progress, dynamic_ncols=True):
+        rows, actions = [env.reset()], []
+        while not rows[-1]["is_last"]:
+            a = actor.act(rows[-1]["state"])
+            if noise > 0:
+                a = np.clip(a + rng.normal(0, noise, a.shape), -1, 1).astype(np.float32)
+            actions.append(a)
+            rows.append(env.step(a))
+        ep = replay.episode_from_rows(rows, actions)  # keeps dense_reward and sparse_reward
+        replay.save_episode(out_dir / f"{i:06d}.npz", ep)
+    return out_dir
+
+
+def default_data_dir(task, expert):
+    return DATA_DIR / "experts" / f"{task}_{expert}"
+
+
+def ensure_demonstrations(task, expert, episodes, out_dir=None, progress=True):
+    """Expert data for train.py: record what is missing (cached), or say how to get a policy."""
+    out_dir = Path(out_dir or default_data_dir(task, expert))
+    have = len(list(out_dir.glob("*.npz"))) if out_dir.exists() else 0
+    if have < episodes:
+        load_policy(task, expert)  # raises MissingPolicyError with the command to run
+        print(f"recording {episodes - have} {expert} expert episodes for {task} into {out_dir} "
+              "(cached for later runs)", file=sys.stderr)
+        record(task, expert, episodes, out_dir, progress=progress)
+    return out_dir
+
+
+def main(argv=None):
+    envs.use_headless_gl()
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("train", help="train a SAC expert from states (resumable)")
+    t.add_argument("--task", required=True)
+    t.add_argument("--run-dir", default=None, help="default runs/experts/TASK")
+    for k, v in asdict(SACConfig()).items():
+        t.add_argument("--" + k.replace("_", "-"), type=type(v), default=v)
+    t.add_argument("--no-export", action="store_true", help="do not export when done")
+    x = sub.add_parser("export", help="ship optimal and suboptimal actors from a training run")
+    x.add_argument("--task", required=True)
+    x.add_argument("--run-dir", default=None)
+    x.add_argument("--episodes", type=int, default=10)
+    for name, h in (("evaluate", "mean and std of an expert's return"),
+                    ("record", "record demonstrations")):
+        c = sub.add_parser(name, help=h)
+        c.add_argument("--task", required=True)
+        c.add_argument("--expert", choices=("optimal", "suboptimal"), default="optimal")
+        c.add_argument("--episodes", type=int, default=10)
+        c.add_argument("--seed", type=int, default=1)
+        if name == "record":
+            c.add_argument("--out", default=None, help="default data/experts/TASK_EXPERT")
+            c.add_argument("--noise", type=float, default=0.0,
+                           help="std of Gaussian action noise (default: none)")
+    args = p.parse_args(argv)
+    try:
+        envs.split_task(args.task)
+        run_dir = Path(getattr(args, "run_dir", None) or ROOT / "runs" / "experts" / args.task)
+        if args.command == "train":
+            cfg = SACConfig(**{k: getattr(args, k) for k in asdict(SACConfig())})
+            train(args.task, run_dir, cfg)
+            if not args.no_export:
+                print(json.dumps(export(args.task, run_dir), indent=2))
+        elif args.command == "export":
+            print(json.dumps(export(args.task, run_dir, args.episodes), indent=2))
+        elif args.command == "evaluate":
+            returns = evaluate_policy(load_policy(args.task, args.expert), args.task,
+                                      args.episodes, seed=args.seed)
+            print(f"{args.task} {args.expert}: return {np.mean(returns):.1f} +- "
+                  f"{np.std(returns):.1f} over {args.episodes} episodes")
+        elif args.command == "record":
+            out = record(args.task, args.expert, args.episodes,
+                         args.out or default_data_dir(args.task, args.expert), args.noise,
+                         args.seed)
+            print(f"wrote {args.episodes} episodes to {out}")
+    except (ValueError, MissingPolicyError, replay.EpisodeError) as e:
+        sys.exit(f"error: {e}")
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()
