@@ -87,7 +87,9 @@ class DMCEnv:
         self.render_images = render or obs == "pixels"
         self._env = suite.load(domain, name, task_kwargs={"random": seed})
         spec = self._env.action_spec()
-        assert np.all(spec.minimum == -1) and np.all(spec.maximum == 1), spec
+        # The agent acts in [-1, 1]; a domain with other bounds (quadruped: [-1, 1.1], [-.8, .8])
+        # gets the affine map of [-1, 1] onto its bounds.
+        self._low, self._high = spec.minimum.astype(np.float64), spec.maximum.astype(np.float64)
         self.action_dim = spec.shape[0]
         self.state_dim = sum(int(np.prod(v.shape)) for v in self._env.observation_spec().values())
         # 1000 simulator steps per episode; `max_steps` (agent steps) shortens it for tiny runs.
@@ -143,6 +145,7 @@ class DMCEnv:
         if not np.all(np.isfinite(action)):
             raise ValueError(f"{self.task}: action is not finite: {action}")
         action = np.clip(action, -1.0, 1.0)  # documented: out-of-range actions are clipped
+        action = self._low + (action + 1.0) * 0.5 * (self._high - self._low)
         sim_rewards = []
         for _ in range(self.action_repeat):
             ts = self._env.step(action)

@@ -7,11 +7,26 @@ Training modes (Sec. 4.4):
     rl_only                  F_RL and L on D_A
     imitation_pretrained_rl  F_IL for cfg.pretrain_episodes, then F_RL and L
 """
+import math
+
 import numpy as np
 import torch
 
 import losses
 from rssm import Networks, get_feat
+
+
+class NonFiniteLoss(FloatingPointError):
+    """A loss term became NaN or inf; the message names the term(s)."""
+
+
+def check_finite(metrics):
+    """Raise NonFiniteLoss naming every non-finite term of `metrics` (name -> scalar tensor)."""
+    values = torch.stack([torch.as_tensor(v, dtype=torch.float32).cpu()
+                          for v in metrics.values()])
+    if not bool(torch.isfinite(values).all()):
+        bad = [k for k, v in zip(metrics, values.tolist()) if not math.isfinite(v)]
+        raise NonFiniteLoss(f"non-finite loss term(s): {', '.join(bad)}")
 
 
 def phase_of(mode, episode, pretrain_episodes):
@@ -52,6 +67,7 @@ class FENet:
     def update(self, expert_batch, agent_batch, datasets):
         """One update step c of Algorithm 1: gradient step per group, then the target update."""
         total, metrics = self.losses(expert_batch, agent_batch, datasets)
+        check_finite(metrics)  # before any parameter moves, so a checkpoint stays good
         for opt in self.optims.values():
             opt.zero_grad(set_to_none=True)
         total.backward()

@@ -160,12 +160,16 @@ class EpisodeDataset:
         self._memory.append(episode)
 
     def add(self, episode, path=None):
-        """Add an episode; with `path` it is also written there (atomically) and kept in memory."""
+        """Add an episode. With `path` it is written there atomically and only cached in memory
+        (so D_A, like D_E, is bounded by `cache_bytes`); without, it is kept in memory."""
         validate(episode)
-        if path is not None:
-            save_episode(path, episode)
-        self._append(path, len(episode["action"]), {k: episode[k] for k in self.keys
-                                                      if k in episode})
+        kept = {k: episode[k] for k in self.keys if k in episode}
+        if path is None:
+            self._append(None, len(episode["action"]), kept)
+            return
+        save_episode(path, episode)
+        self._append(Path(path), len(episode["action"]), None)
+        self._remember(len(self) - 1, kept)
 
     def episode(self, i):
         if self._memory[i] is not None:
@@ -174,7 +178,9 @@ class EpisodeDataset:
             self._cache.move_to_end(i)
             return self._cache[i]
         ep = load_episode(self._paths[i], keys=self.keys)
-        ep = {k: ep[k] for k in self.keys}
+        return self._remember(i, {k: ep[k] for k in self.keys})
+
+    def _remember(self, i, ep):
         self._cache[i] = ep
         self._cached_bytes += sum(v.nbytes for v in ep.values())
         while self._cached_bytes > self.cache_bytes and len(self._cache) > 1:

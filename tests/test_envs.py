@@ -88,3 +88,13 @@ def test_max_steps_shortens_episode():
     env = envs.make("cheetah_run", obs="state", render=False, max_steps=3)
     env.reset()
     assert [env.step(np.zeros(6))["is_last"] for _ in range(3)] == [False, False, True]
+
+
+def test_actions_in_unit_box_map_onto_domain_bounds():
+    env = envs.make("quadruped_walk", obs="state", render=False)
+    env.reset()
+    seen = []
+    env._env.step = lambda a: (seen.append(a), env._env.__class__.step(env._env, a))[1]
+    env.step(np.ones(env.action_dim))
+    spec = env._env.action_spec()
+    np.testing.assert_allclose(seen[0], spec.maximum)

@@ -1,0 +1,93 @@
+"""Learning curves like the paper's figures: test return against environment steps.
+
+    python plot.py runs/* --out curves.png
+
+One panel per task; one line per agent (FENet mode or baseline), the mean over its runs, with a
+band of one standard deviation: across runs when there are several, else across the test
+episodes of each evaluation (the paper: "means and standard deviations over 10 trajectories").
+"""
+import argparse
+import collections
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def load_run(run_dir):
+    """(config dict, env_steps (n,), return mean (n,), return std (n,)) of one run directory."""
+    run_dir = Path(run_dir)
+    cfg = json.loads((run_dir / "config.json").read_text())
+    steps, means, stds = [], [], []
+    with open(run_dir / "metrics.jsonl") as f:
+        for line in f:
+            row = json.loads(line)
+            if "test/return_mean" in row:
+                steps.append(row["env_steps"])
+                means.append(row["test/return_mean"])
+                stds.append(row["test/return_std"])
+    return cfg, np.array(steps), np.array(means), np.array(stds)
+
+
+def label_of(cfg):
+    name = cfg.get("agent") or f"FENet {cfg['mode'].replace('_', ' ')}"
+    extras = [x for x in ("sparse" if cfg.get("sparse") else "",
+                          "suboptimal expert" if cfg.get("expert") == "suboptimal" else "") if x]
+    return name + (f" ({', '.join(extras)})" if extras else "")
+
+
+def group_runs(run_dirs):
+    """{task: {label: [(steps, mean, std), ...]}}, skipping directories without evaluations."""
+    groups = collections.defaultdict(lambda: collections.defaultdict(list))
+    for d in run_dirs:
+        if not (Path(d) / "config.json").exists() or not (Path(d) / "metrics.jsonl").exists():
+            print(f"skipping {d}: not a run directory", file=sys.stderr)
+            continue
+        cfg, steps, mean, std = load_run(d)
+        if len(steps):
+            groups[cfg["task"]][label_of(cfg)].append((steps, mean, std))
+    return groups
+
+
+def aggregate(runs):
+    """Mean line and std band of several runs, aligned on the evaluations all of them reached."""
+    n = min(len(r[0]) for r in runs)
+    steps = runs[0][0][:n]
+    means = np.stack([r[1][:n] for r in runs])
+    band = means.std(0) if len(runs) > 1 else runs[0][2][:n]
+    return steps, means.mean(0), band
+
+
+def plot(run_dirs, out):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    groups = group_runs(run_dirs)
+    if not groups:
+        raise SystemExit("error: no evaluations found in the given run directories")
+    fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 3.8), squeeze=False)
+    for ax, (task, labels) in zip(axes[0], sorted(groups.items())):
+        for label, runs in sorted(labels.items()):
+            steps, mean, band = aggregate(runs)
+            line, = ax.plot(steps, mean, label=f"{label} (n={len(runs)})")
+            ax.fill_between(steps, mean - band, mean + band, color=line.get_color(), alpha=0.2)
+        ax.set(title=task, xlabel="environment steps", ylabel="test return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", help="run directories made by train.py or baselines.py")
+    p.add_argument("--out", default="curves.png")
+    args = p.parse_args(argv)
+    print(plot(args.runs, args.out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,163 @@
+"""Command-line smoke runs of train.py and plot.py with --tiny settings."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+import losses
+import plot
+import train
+from config import MODES
+from data import record_random
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def expert_dir(tmp_path_factory):
+    return record_random("cheetah_run", tmp_path_factory.mktemp("experts"), episodes=2)
+
+
+def run(args, tmp_path):
+    return train.main(["--tiny", "--no-video", "--logdir", str(tmp_path)] + args)
+
+
+def metrics(run_dir):
+    return [json.loads(x) for x in (Path(run_dir) / "metrics.jsonl").read_text().splitlines()]
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_tiny_run_each_mode_on_states(mode, expert_dir, tmp_path):
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--mode", mode,
+                   "--expert-dir", str(expert_dir)], tmp_path)
+    rows = metrics(run_dir)
+    trained = [r for r in rows if "train/return" in r]
+    assert len(trained) == 2 and trained[-1]["update"] == 4
+    keys = set().union(*trained)
+    uses = {"imitation_rl": {"expert", "agent"}, "imitation_only": {"expert"},
+            "rl_only": {"agent"}, "imitation_pretrained_rl": {"expert", "agent"}}[mode]
+    assert ("expert/F_IL" in keys) == ("expert" in uses)
+    assert ("agent/F_RL" in keys and "agent/L" in keys) == ("agent" in uses)
+    assert any("test/return_mean" in r for r in rows)
+    assert len(list((Path(run_dir) / "episodes").glob("*.npz"))) == 1 + 2  # S + episodes
+    assert (Path(run_dir) / "checkpoint.pt").exists() and any((Path(run_dir) / "tb").iterdir())
+    cfg = json.loads((Path(run_dir) / "config.json").read_text())
+    assert cfg["mode"] == mode and cfg["free_nats"] == 3.0 and cfg["tiny"]
+
+
+def test_imitation_pretrained_switches_from_il_to_rl(expert_dir, tmp_path):
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--mode",
+                   "imitation_pretrained_rl", "--expert-dir", str(expert_dir)], tmp_path)
+    trained = [r for r in metrics(run_dir) if "train/return" in r]
+    assert "expert/F_IL" in trained[0] and "agent/F_RL" not in trained[0]
+    assert "agent/F_RL" in trained[1] and "expert/F_IL" not in trained[1]
+
+
+def test_tiny_run_on_pixels_with_video(expert_dir, tmp_path):
+    run_dir = train.main(["--tiny", "--logdir", str(tmp_path), "--task", "cheetah_run",
+                          "--expert-dir", str(expert_dir)])
+    assert list((Path(run_dir) / "videos").glob("*.gif"))
+    assert "expert/F/obs" in metrics(run_dir)[-2]
+
+
+def test_resume_continues_counters_and_keeps_episodes(expert_dir, tmp_path):
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+                  tmp_path)
+    before = sorted(p.name for p in (Path(run_dir) / "episodes").iterdir())
+    first = (Path(run_dir) / "episodes" / before[0]).read_bytes()
+    train.main(["--resume", str(run_dir), "--episodes", "3"])
+    state = torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)
+    assert state["counters"]["episode"] == 3 and state["counters"]["update"] == 6
+    after = sorted(p.name for p in (Path(run_dir) / "episodes").iterdir())
+    assert after[:len(before)] == before and len(after) == len(before) + 1
+    assert (Path(run_dir) / "episodes" / before[0]).read_bytes() == first
+    trained = [r["episode"] for r in metrics(run_dir) if "train/return" in r]
+    assert trained == [1, 2, 3]
+
+
+def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monkeypatch):
+    calls = {"n": 0}
+    real = train.FENet.update
+
+    def update(self, *a):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(self, *a)
+
+    monkeypatch.setattr(train.FENet, "update", update)
+    with pytest.raises(SystemExit) as e:
+        run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+            tmp_path)
+    assert e.value.code == 130
+    run_dir = next(Path(tmp_path).iterdir())
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert state["counters"]["update"] == 2 and state["counters"]["episode"] == 1
+    monkeypatch.setattr(train.FENet, "update", real)
+    train.main(["--resume", str(run_dir)])
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert state["counters"]["update"] == 4 and state["counters"]["episode"] == 2
+
+
+def test_nan_loss_stops_naming_the_term(expert_dir, tmp_path, monkeypatch):
+    real = losses.expected_free_energy_rl
+
+    def poisoned(*a, **k):
+        g, v, s1, m = real(*a, **k)
+        return g * float("nan"), v, s1, m | {"G_RL/reward": torch.tensor(float("nan"))}
+
+    monkeypatch.setattr(losses, "expected_free_energy_rl", poisoned)
+    with pytest.raises(SystemExit) as e:
+        run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+            tmp_path)
+    assert "non-finite" in str(e.value.code) and "agent/G_RL/reward" in str(e.value.code)
+    assert (next(Path(tmp_path).iterdir()) / "checkpoint.pt").exists()
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--mode", "dagger"], "--mode 'dagger' is not one of"),
+    (["--task", "walker_fly"], "unknown task 'walker_fly'"),
+    (["--burn-in", "50"], "--burn-in 50"),
+    (["--chunk-length", "x"], "invalid int value"),
+])
+def test_bad_flags_give_clear_errors(args, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        run(args, tmp_path)
+    assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_missing_expert_dir_names_the_fix(tmp_path):
+    with pytest.raises(SystemExit) as e:
+        run(["--obs", "state", "--expert-dir", str(tmp_path / "nope")], tmp_path)
+    assert "no such directory" in str(e.value.code)
+    assert "python experts.py record" in str(e.value.code)
+
+
+def test_missing_expert_policy_names_the_command(tmp_path, monkeypatch):
+    import experts
+    monkeypatch.setattr(experts, "POLICY_DIR", tmp_path / "none")
+    monkeypatch.setattr(experts, "DATA_DIR", tmp_path / "data")
+    monkeypatch.setattr(experts.load_policy, "__defaults__", (tmp_path / "none",))
+    with pytest.raises(SystemExit) as e:
+        run(["--task", "quadruped_walk", "--obs", "state"], tmp_path)
+    assert "python experts.py train --task quadruped_walk" in str(e.value.code)
+
+
+def test_plot_draws_png_from_runs(expert_dir, tmp_path):
+    runs = [run(["--task", "cheetah_run", "--obs", "state", "--seed", str(s), "--expert-dir",
+                 str(expert_dir)], tmp_path) for s in (0, 1)]
+    out = plot.plot(runs, tmp_path / "curves.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    groups = plot.group_runs(runs)
+    assert len(groups["cheetah_run"]["FENet imitation rl"]) == 2
+
+
+def test_cli_entry_point_runs_as_a_script(expert_dir, tmp_path):
+    out = subprocess.run([sys.executable, "train.py", "--tiny", "--obs", "state", "--no-video",
+                          "--task", "cheetah_run", "--expert-dir", str(expert_dir), "--logdir",
+                          str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "episode 2" in out.stdout and "test return" in out.stdout  # bar on stderr

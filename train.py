@@ -1,0 +1,352 @@
+"""Train FENet: Algorithm 1 of the paper, block by block.
+
+    python train.py --task walker_walk --sparse            # the paper's setting, from pixels
+    python train.py --task walker_walk --obs state --tiny  # seconds on a CPU
+    python train.py --resume runs/RUN_DIR                  # continue an interrupted run
+    python plot.py runs/*                                  # learning curves
+
+A run directory holds config.json, metrics.jsonl (every loss term by name, one line per episode
+and per evaluation), tb/ (TensorBoard), episodes/ (D_A as .npz), videos/ and checkpoint.pt.
+"""
+import argparse
+import collections
+import dataclasses
+import json
+import os
+import random
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import config as config_lib
+import envs
+import replay
+from fenet import FENet, NonFiniteLoss, phase_of
+
+ROOT = Path(__file__).resolve().parent
+
+
+class Every:
+    """True every `every` counts (drqv2's Every): `Every(10)(20)` is True."""
+
+    def __init__(self, every):
+        self.every = every
+
+    def __call__(self, count):
+        return count > 0 and count % self.every == 0
+
+
+class Logger:
+    """Append-only metrics.jsonl plus TensorBoard, one dict of scalars at a time."""
+
+    def __init__(self, run_dir):
+        self.path = Path(run_dir) / "metrics.jsonl"
+        self._tb = None
+        self._tb_dir = Path(run_dir) / "tb"
+
+    def write(self, step, scalars):
+        with open(self.path, "a") as f:
+            f.write(json.dumps({"env_steps": step, **scalars}) + "\n")
+        if self._tb is None:
+            from torch.utils.tensorboard import SummaryWriter
+            self._tb = SummaryWriter(self._tb_dir)
+        for k, v in scalars.items():
+            if isinstance(v, (int, float)):
+                self._tb.add_scalar(k, v, step)
+
+    def close(self):
+        if self._tb is not None:
+            self._tb.close()
+
+
+def resolve_device(name):
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA device is visible to torch (torch "
+                         f"{torch.__version__}); use --device cpu or install a CUDA build")
+    return name
+
+
+def seed_everything(seed):
+    """random, numpy, torch; the environments get dm_control's task_kwargs={'random': seed}."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    return np.random.default_rng(seed)
+
+
+def obs_key(cfg):
+    return "image" if cfg.obs == "pixels" else "state"
+
+
+def make_env(cfg, seed, render=None):
+    return envs.make(cfg.task, obs=cfg.obs, sparse=cfg.sparse, seed=seed,
+                     action_repeat=cfg.action_repeat, fast_render=cfg.fast_render,
+                     max_steps=cfg.max_episode_steps,
+                     render=cfg.obs == "pixels" if render is None else render)
+
+
+def expert_dataset(cfg, key):
+    """D_E: N expert episodes, from --expert-dir or recorded on first use and cached."""
+    if cfg.expert_dir:
+        path = Path(cfg.expert_dir)
+        if not path.is_dir() or not any(path.glob("*.npz")):
+            raise FileNotFoundError(
+                f"--expert-dir {path}: {'no such directory' if not path.is_dir() else 'no .npz'}"
+                f" episodes there. Record some with `python experts.py record --task {cfg.task} "
+                f"--expert {cfg.expert} --episodes {cfg.expert_episodes} --out {path}`")
+    else:
+        import experts
+        path = experts.ensure_demonstrations(cfg.task, cfg.expert, cfg.expert_episodes)
+    data = replay.EpisodeDataset(path, keys=(key, "action", "reward"), limit=cfg.expert_episodes)
+    data.episode(0)  # fail now, naming the file, if the observation kind is missing
+    if len(data) < cfg.expert_episodes:
+        print(f"warning: {path} holds {len(data)} expert episodes, fewer than N="
+              f"{cfg.expert_episodes}; using them all", file=sys.stderr)
+    return data
+
+
+def run_episode(env, agent, explore, rng, frames=None):
+    """One episode with `agent` (reset(), act(obs, explore, rng)), or uniform random actions if
+    it is None. Returns (episode dict in replay.py's format, return)."""
+    rows, actions = [env.reset()], []
+    if agent is not None:
+        agent.reset()
+    key = "image" if env.obs_kind == "pixels" else "state"
+    while not rows[-1]["is_last"]:
+        if frames is not None:
+            frames.append(rows[-1]["image"])
+        if agent is None:
+            a = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
+        else:
+            a = agent.act(rows[-1][key], explore, rng)
+        actions.append(a)
+        rows.append(env.step(a))
+    episode = replay.episode_from_rows(rows, actions)
+    return episode, float(episode["reward"].sum())
+
+
+def evaluate(cfg, agent, env, rng, video_path=None):
+    """E test episodes without exploration noise; mean and std of the return (paper: 10)."""
+    returns, frames = [], []
+    for i in range(cfg.eval_episodes):
+        want_video = i == 0 and video_path is not None and env.render_images
+        _, ret = run_episode(env, agent, False, rng, frames if want_video else None)
+        returns.append(ret)
+    if frames:
+        import imageio.v3 as iio
+        video_path.parent.mkdir(parents=True, exist_ok=True)
+        iio.imwrite(video_path, np.stack(frames), duration=40, loop=0)
+    return float(np.mean(returns)), float(np.std(returns))
+
+
+def save_checkpoint(path, agent, counters, rngs, cfg):
+    """One file: networks, target network, optimisers, counters, RNG states, config; atomic."""
+    state = {"agent": agent.state_dict(), "counters": dict(counters), "config":
+             dataclasses.asdict(cfg), "rng": {
+                 "python": random.getstate(), "numpy_global": np.random.get_state(),
+                 "numpy": rngs["numpy"].bit_generator.state, "torch": torch.get_rng_state(),
+                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+                 "env": rngs["env"].rng_state(), "test_env": rngs["test_env"].rng_state()}}
+    tmp = Path(str(path) + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path, agent, rngs):
+    state = torch.load(path, map_location=agent.device, weights_only=False)
+    agent.load_state_dict(state["agent"])
+    r = state["rng"]
+    random.setstate(r["python"])
+    np.random.set_state(r["numpy_global"])
+    rngs["numpy"].bit_generator.state = r["numpy"]
+    torch.set_rng_state(r["torch"])
+    if r["cuda"] is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(r["cuda"])
+    rngs["env"].set_rng_state(r["env"])
+    rngs["test_env"].set_rng_state(r["test_env"])
+    return state["counters"]
+
+
+def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
+    """Algorithm 1. `agent_cls` and `datasets_of(episode) -> {'expert', 'agent'}` let the
+    baselines reuse this loop; FENet's datasets follow its training mode."""
+    from tqdm import tqdm
+    datasets_of = datasets_of or (lambda ep: phase_of(cfg.mode, ep, cfg.pretrain_episodes))
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt = run_dir / "checkpoint.pt"
+    device = resolve_device(cfg.device)  # main() has checked it
+    rng = seed_everything(cfg.seed)
+    env, test_env = make_env(cfg, cfg.seed), make_env(cfg, cfg.seed + 10_000,
+                                                      render=cfg.obs == "pixels" or cfg.video)
+    key = obs_key(cfg)
+    obs_shape = (env.size, env.size, 3) if key == "image" else (env.state_dim,)
+    agent = agent_cls(cfg, obs_shape, env.action_dim, device)
+    rngs = {"numpy": rng, "env": env, "test_env": test_env}
+    counters = {"episode": 0, "seed_episodes": 0, "update": 0, "c": 0, "env_steps": 0}
+    if ckpt.exists():  # --resume
+        counters = load_checkpoint(ckpt, agent, rngs)
+        print(f"resumed {run_dir} at episode {counters['episode']}, update {counters['update']}",
+              file=sys.stderr)
+    else:
+        (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
+    stored = counters["seed_episodes"] + counters["episode"]
+    episode_dir = run_dir / "episodes"
+
+    # Initialize expert dataset D_E with N expert trajectories
+    uses_expert = any("expert" in datasets_of(e) for e in (0, cfg.episodes - 1))
+    data_e = expert_dataset(cfg, key) if uses_expert else None
+    # Initialize agent dataset D_A with S random episodes (kept across a resume)
+    data_a = replay.EpisodeDataset(episode_dir if stored else None,
+                                   keys=(key, "action", "reward"), limit=stored)
+    logger = Logger(run_dir)
+    B, L = cfg.batch_size, cfg.chunk_length
+
+    def save():
+        save_checkpoint(ckpt, agent, counters, rngs, cfg)
+
+    def add_episode(episode, ret, kind):
+        data_a.add(episode, episode_dir / f"{len(data_a):06d}.npz")
+        steps = (len(episode["action"]) - 1) * env.action_repeat
+        counters["env_steps"] += steps
+        return steps
+
+    try:
+        while counters["seed_episodes"] < cfg.seed_episodes:
+            episode, ret = run_episode(env, None, True, rng)
+            add_episode(episode, ret, "seed")
+            counters["seed_episodes"] += 1
+            logger.write(counters["env_steps"], {"seed/return": ret})
+        save()
+        total = cfg.episodes * cfg.collect_interval
+        bar = tqdm(total=total, initial=counters["update"], unit="update", disable=not progress,
+                   dynamic_ncols=True, desc="FENet" if agent_cls is FENet else agent_cls.__name__)
+        while counters["episode"] < cfg.episodes:  # while not converged
+            datasets = datasets_of(counters["episode"])
+            sums, t0 = collections.defaultdict(float), time.time()
+            n_updates = cfg.collect_interval - counters["c"]
+            while counters["c"] < cfg.collect_interval:  # for update step c = 1..C
+                # Draw expert data ~ D_E (IL) and agent data ~ D_A (RL), B chunks of L each
+                eb = (agent.batch_to_torch(data_e.sample(B, L, rng), key)
+                      if "expert" in datasets else None)
+                ab = (agent.batch_to_torch(data_a.sample(B, L, rng), key)
+                      if "agent" in datasets else None)
+                # Compute F_IL, F_RL, L; update theta, phi, psi, omega; omega_targ toward omega
+                metrics = agent.update(eb, ab, datasets)
+                for k, v in metrics.items():
+                    sums[k] += v
+                counters["c"] += 1
+                counters["update"] += 1
+                bar.update(1)
+                if counters["update"] == 1:
+                    warn_if_slow(cfg, device, time.time() - t0)
+            # Environment interaction: q_phi filters u_t, q_psi acts, plus exploration noise
+            episode, ret = run_episode(env, agent, True, rng)
+            add_episode(episode, ret, "agent")  # D_A <- D_A u {(o_t, a_t, r_t, o_t+1)}
+            counters["episode"] += 1
+            counters["c"] = 0
+            line = {k: v / max(n_updates, 1) for k, v in sums.items()}
+            line.update({"train/return": ret, "episode": counters["episode"],
+                         "update": counters["update"],
+                         "updates_per_s": n_updates / max(time.time() - t0, 1e-9)})
+            logger.write(counters["env_steps"], line)
+            bar.set_postfix(episode=counters["episode"], ret=f"{ret:.1f}")
+            bar.write(summary_line(counters, ret, line))
+            if Every(cfg.eval_every)(counters["episode"]) or counters["episode"] == cfg.episodes:
+                video = (run_dir / "videos" / f"episode_{counters['episode']:05d}.gif"
+                         if cfg.video else None)
+                mean, std = evaluate(cfg, agent, test_env, rng, video)
+                logger.write(counters["env_steps"], {"test/return_mean": mean,
+                                                     "test/return_std": std,
+                                                     "episode": counters["episode"]})
+                bar.write(f"  test return {mean:.1f} +- {std:.1f} over {cfg.eval_episodes}")
+            if Every(cfg.checkpoint_every)(counters["episode"]):
+                save()
+        save()
+        bar.close()
+    except KeyboardInterrupt:
+        save()
+        print(f"\ninterrupted: checkpoint saved; continue with `python train.py --resume "
+              f"{run_dir}`", file=sys.stderr)
+        raise
+    except NonFiniteLoss as e:
+        save()  # the parameters are those before the bad step
+        raise NonFiniteLoss(f"{e} at update {counters['update']}; the checkpoint in {run_dir} "
+                            "holds the parameters before this step") from e
+    finally:
+        logger.close()
+    return counters
+
+
+def summary_line(counters, ret, line):
+    keys = [k for k in ("expert/F_IL", "agent/F_RL", "agent/L", "loss") if k in line]
+    losses = " ".join(f"{k.split('/')[-1]}={line[k]:.4g}" for k in keys)
+    return f"episode {counters['episode']} steps {counters['env_steps']} return {ret:.1f} {losses}"
+
+
+def warn_if_slow(cfg, device, seconds):
+    """On a CPU the full pixel run is slow: say so with the measured seconds per update."""
+    if device == "cpu" and cfg.obs == "pixels" and not cfg.tiny:
+        hours = seconds * cfg.collect_interval * cfg.episodes / 3600
+        print(f"note: one pixel update took {seconds:.1f} s on this CPU, so "
+              f"{cfg.episodes} episodes x C={cfg.collect_interval} updates need about "
+              f"{hours:.0f} h. Use a GPU (--device cuda), or --obs state for CPU experiments, "
+              "or --tiny for a first look.", file=sys.stderr)
+
+
+def run_name(cfg, prefix=None):
+    parts = [prefix or cfg.mode, cfg.task, cfg.obs] + (["sparse"] if cfg.sparse else [])
+    parts += [cfg.expert, f"s{cfg.seed}", time.strftime("%Y%m%d-%H%M%S")]
+    return "_".join(parts)
+
+
+def parse(argv, cls=config_lib.Config, description=__doc__):
+    p = argparse.ArgumentParser(description=description,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    config_lib.add_arguments(p, cls)
+    p.add_argument("--resume", metavar="RUN_DIR", default=None,
+                   help="continue the run in RUN_DIR with its saved config (--episodes and "
+                        "--device may be changed)")
+    args = p.parse_args(argv)
+    if args.resume:
+        run_dir = Path(args.resume)
+        if not (run_dir / "config.json").exists():
+            p.error(f"--resume {run_dir}: no config.json there; give a run directory that "
+                    "train.py created")
+        saved = json.loads((run_dir / "config.json").read_text())
+        for name in ("episodes", "device"):
+            if getattr(args, name) != p.get_default(name):
+                saved[name] = getattr(args, name)
+        known = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in saved.items() if k in known}), run_dir, p
+    return config_lib.from_args(args, cls), None, p
+
+
+def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None, prefix=None,
+         description=__doc__):
+    envs.use_headless_gl()
+    cfg, run_dir, parser = parse(argv, cls, description)
+    try:
+        cfg = cfg.resolved()
+        envs.split_task(cfg.task)
+        resolve_device(cfg.device)
+    except ValueError as e:
+        parser.error(str(e))
+    run_dir = run_dir or Path(cfg.logdir) / run_name(cfg, prefix)
+    print(f"run directory: {run_dir}", file=sys.stderr)
+    try:
+        train(cfg, run_dir, agent_cls, datasets_of and datasets_of(cfg))
+    except KeyboardInterrupt:
+        sys.exit(130)
+    except (NonFiniteLoss, FileNotFoundError, replay.EpisodeError) as e:
+        sys.exit(f"error: {e}")
+    return run_dir
+
+
+if __name__ == "__main__":
+    main()
