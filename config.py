@@ -104,13 +104,17 @@ class Config:
         """Fill the defaults that depend on other fields, apply --tiny, check values."""
         cfg = dataclasses.replace(self)
         if cfg.tiny:
-            for k, v in TINY.items():
-                if getattr(cfg, k) == getattr(Config, k, None) or getattr(cfg, k) is None:
+            for k, v in self.tiny_overrides().items():
+                if getattr(cfg, k) == getattr(type(cfg), k, None) or getattr(cfg, k) is None:
                     setattr(cfg, k, v)
         if cfg.batch_size is None:
             cfg.batch_size = 25 if cfg.mode == "imitation_rl" else 50  # Appendix A
         cfg.check()
         return cfg
+
+    @staticmethod
+    def tiny_overrides():
+        return TINY
 
     def check(self):
         choices = {"obs": ("pixels", "state"), "mode": MODES, "expert": ("optimal", "suboptimal"),

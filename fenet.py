@@ -40,13 +40,66 @@ def phase_of(mode, episode, pretrain_episodes):
     return {"expert"} if episode < pretrain_episodes else {"agent"}
 
 
-class FENet:
-    def __init__(self, cfg, obs_shape, action_dim, device="cpu"):
+class Agent:
+    """What train.py needs of an agent: batches to tensors, one optimiser step per parameter
+    group, reset/act, save/load. FENet and every baseline (baselines.py) build on this."""
+
+    def __init__(self, cfg, nets, groups, device):
         self.cfg, self.device = cfg, torch.device(device)
-        self.nets = Networks(cfg, obs_shape, action_dim).to(self.device)
+        self.nets = nets.to(self.device)
+        self.optims = {name: torch.optim.Adam(params, lr=cfg.lr) for name, params in groups.items()}
+
+    def losses(self, expert_batch, agent_batch, datasets):
+        raise NotImplementedError
+
+    def update(self, expert_batch, agent_batch, datasets):
+        """One update step c of Algorithm 1: losses, a clipped gradient step per group."""
+        total, metrics = self.losses(expert_batch, agent_batch, datasets)
+        check_finite(metrics)  # before any parameter moves, so a checkpoint stays good
+        for opt in self.optims.values():
+            opt.zero_grad(set_to_none=True)
+        total.backward()
+        for name, opt in self.optims.items():
+            params = [p for g in opt.param_groups for p in g["params"]]
+            norm = torch.nn.utils.clip_grad_norm_(params, self.cfg.grad_clip)
+            metrics[f"grad_norm/{name}"] = norm.detach()
+            opt.step()
+        self.after_update()
+        return {k: float(v) for k, v in metrics.items()}
+
+    def after_update(self):
+        pass
+
+    def batch_to_torch(self, batch, obs_key):
+        """numpy chunks {key: (B, L, ...)} -> tensors on the device; images stay uint8 until here."""
+        def t(x):
+            return torch.as_tensor(x, device=self.device)
+        return {"obs": t(batch[obs_key]), "action": t(batch["action"]).float(),
+                "reward": t(batch["reward"]).float()}
+
+    def state_dict(self):
+        return {"nets": self.nets.state_dict(),
+                "optims": {k: o.state_dict() for k, o in self.optims.items()}}
+
+    def load_state_dict(self, state):
+        self.nets.load_state_dict(state["nets"])
+        for k, o in self.optims.items():
+            o.load_state_dict(state["optims"][k])
+
+
+def explore(action, noise_std, rng):
+    """Add Normal(0, noise_std) exploration noise (Appendix A: 0.3) and clip to [-1, 1]."""
+    if noise_std > 0:
+        noise = (rng or np.random).normal(0.0, noise_std, action.shape[-1])
+        action = action + torch.as_tensor(noise, dtype=action.dtype, device=action.device)
+    return action.clamp(-1.0, 1.0)
+
+
+class FENet(Agent):
+    def __init__(self, cfg, obs_shape, action_dim, device="cpu"):
+        nets = Networks(cfg, obs_shape, action_dim)
         # Algorithm 1 lists one update per group: theta, phi, psi with F_IL + F_RL, omega with L.
-        self.optims = {name: torch.optim.Adam(params, lr=cfg.lr)
-                       for name, params in self.nets.param_groups().items()}
+        super().__init__(cfg, nets, nets.param_groups(), device)
         self._state = self._action = None
 
     # -- learning ------------------------------------------------------------------------------
@@ -64,27 +117,8 @@ class FENet:
             metrics.update({f"agent/{k}": v for k, v in m.items()})
         return total, metrics
 
-    def update(self, expert_batch, agent_batch, datasets):
-        """One update step c of Algorithm 1: gradient step per group, then the target update."""
-        total, metrics = self.losses(expert_batch, agent_batch, datasets)
-        check_finite(metrics)  # before any parameter moves, so a checkpoint stays good
-        for opt in self.optims.values():
-            opt.zero_grad(set_to_none=True)
-        total.backward()
-        for name, opt in self.optims.items():
-            params = [p for g in opt.param_groups for p in g["params"]]
-            norm = torch.nn.utils.clip_grad_norm_(params, self.cfg.grad_clip)
-            metrics[f"grad_norm/{name}"] = norm.detach()
-            opt.step()
+    def after_update(self):
         self.nets.update_target(self.cfg.target_rate)  # omega_targ toward omega
-        return {k: float(v) for k, v in metrics.items()}
-
-    def batch_to_torch(self, batch, obs_key):
-        """numpy chunks {key: (B, L, ...)} -> tensors on the device; images stay uint8 until here."""
-        def t(x):
-            return torch.as_tensor(x, device=self.device)
-        return {"obs": t(batch[obs_key]), "action": t(batch["action"]).float(),
-                "reward": t(batch["reward"]).float()}
 
     # -- acting: Algorithm 1, environment interaction ------------------------------------------
     def reset(self):
@@ -92,27 +126,13 @@ class FENet:
         self._action = torch.zeros(1, self.nets.action_dim, device=self.device)
 
     @torch.no_grad()
-    def act(self, obs, explore, rng=None):
+    def act(self, obs, explore_, rng=None):
         """Infer u_t ~ q_phi(u_t|h_t, o_t), take a_t = mean of q_psi(a_t|u_t, h_t), add
-        Normal(0, cfg.expl_noise) if `explore`, clip to [-1, 1]. obs: one observation (numpy)."""
+        Normal(0, cfg.expl_noise) if `explore_`, clip to [-1, 1]. obs: one observation (numpy)."""
         if self._state is None:
             self.reset()
         o = torch.as_tensor(obs, device=self.device)[None]
         self._state, _ = self.nets.rssm.obs_step(self._state, self._action, self.nets.embed(o))
         action = self.nets.posterior_action(get_feat(self._state))
-        if explore:
-            noise = (rng or np.random).normal(0.0, self.cfg.expl_noise, action.shape[-1])
-            action = action + torch.as_tensor(noise, dtype=action.dtype, device=self.device)
-        action = action.clamp(-1.0, 1.0)
-        self._action = action
-        return action[0].cpu().numpy()
-
-    # -- save / load -----------------------------------------------------------------------------
-    def state_dict(self):
-        return {"nets": self.nets.state_dict(),
-                "optims": {k: o.state_dict() for k, o in self.optims.items()}}
-
-    def load_state_dict(self, state):
-        self.nets.load_state_dict(state["nets"])
-        for k, o in self.optims.items():
-            o.load_state_dict(state["optims"][k])
+        self._action = explore(action, self.cfg.expl_noise if explore_ else 0.0, rng)
+        return self._action[0].cpu().numpy()

@@ -135,8 +135,9 @@ class EpisodeDataset:
     """
 
     def __init__(self, directory=None, keys=("image", "action", "reward"), cache_bytes=2 << 30,
-                 limit=None):
+                 limit=None, aliases=None):
         self.keys, self.cache_bytes = tuple(keys), cache_bytes
+        self.sources = {k: (aliases or {}).get(k, k) for k in self.keys}  # key -> key in file
         self._paths, self._lengths, self._memory = [], [], []  # _memory[i]: dict or None
         self._cache, self._cached_bytes = collections.OrderedDict(), 0
         self.directory = Path(directory) if directory is not None else None
@@ -177,8 +178,8 @@ class EpisodeDataset:
         if i in self._cache:
             self._cache.move_to_end(i)
             return self._cache[i]
-        ep = load_episode(self._paths[i], keys=self.keys)
-        return self._remember(i, {k: ep[k] for k in self.keys})
+        ep = load_episode(self._paths[i], keys=tuple(self.sources.values()))
+        return self._remember(i, {k: ep[src] for k, src in self.sources.items()})
 
     def _remember(self, i, ep):
         self._cache[i] = ep

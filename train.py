@@ -102,7 +102,15 @@ def expert_dataset(cfg, key):
     else:
         import experts
         path = experts.ensure_demonstrations(cfg.task, cfg.expert, cfg.expert_episodes)
-    data = replay.EpisodeDataset(path, keys=(key, "action", "reward"), limit=cfg.expert_episodes)
+    first = replay.load_episode(sorted(path.glob("*.npz"))[0])
+    aliases = {}
+    if cfg.sparse and "sparse_reward" in first:
+        aliases = {"reward": "sparse_reward"}  # recorded by experts.py alongside dense rewards
+    elif cfg.sparse:
+        print(f"warning: {path} has no sparse_reward key; its rewards stay dense (F_IL does not "
+              "use them; planet_demos does)", file=sys.stderr)
+    data = replay.EpisodeDataset(path, keys=(key, "action", "reward"), limit=cfg.expert_episodes,
+                                 aliases=aliases)
     data.episode(0)  # fail now, naming the file, if the observation kind is missing
     if len(data) < cfg.expert_episodes:
         print(f"warning: {path} holds {len(data)} expert episodes, fewer than N="
@@ -225,7 +233,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
         save()
         total = cfg.episodes * cfg.collect_interval
         bar = tqdm(total=total, initial=counters["update"], unit="update", disable=not progress,
-                   dynamic_ncols=True, desc="FENet" if agent_cls is FENet else agent_cls.__name__)
+                   dynamic_ncols=True, desc=getattr(cfg, "agent", "FENet"))
         while counters["episode"] < cfg.episodes:  # while not converged
             datasets = datasets_of(counters["episode"])
             sums, t0 = collections.defaultdict(float), time.time()
@@ -299,8 +307,8 @@ def warn_if_slow(cfg, device, seconds):
               "or --tiny for a first look.", file=sys.stderr)
 
 
-def run_name(cfg, prefix=None):
-    parts = [prefix or cfg.mode, cfg.task, cfg.obs] + (["sparse"] if cfg.sparse else [])
+def run_name(cfg):
+    parts = [getattr(cfg, "agent", None) or cfg.mode, cfg.task, cfg.obs] + (["sparse"] if cfg.sparse else [])
     parts += [cfg.expert, f"s{cfg.seed}", time.strftime("%Y%m%d-%H%M%S")]
     return "_".join(parts)
 
@@ -327,8 +335,9 @@ def parse(argv, cls=config_lib.Config, description=__doc__):
     return config_lib.from_args(args, cls), None, p
 
 
-def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None, prefix=None,
+def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
          description=__doc__):
+    """The command line of train.py; baselines.py passes its config, agent and datasets."""
     envs.use_headless_gl()
     cfg, run_dir, parser = parse(argv, cls, description)
     try:
@@ -337,7 +346,7 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None, pr
         resolve_device(cfg.device)
     except ValueError as e:
         parser.error(str(e))
-    run_dir = run_dir or Path(cfg.logdir) / run_name(cfg, prefix)
+    run_dir = run_dir or Path(cfg.logdir) / run_name(cfg)
     print(f"run directory: {run_dir}", file=sys.stderr)
     try:
         train(cfg, run_dir, agent_cls, datasets_of and datasets_of(cfg))

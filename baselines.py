@@ -1,0 +1,219 @@
+"""The paper's baselines (Sec. 4.1-4.3), each a short difference from FENet:
+
+    planet          the same RSSM; F_t without the policy prior (observation, reward, KL with free
+                    nats) on agent data; acts by CEM planning over the latent dynamics
+    planet_demos    PlaNet plus a second replay pre-populated with the expert trajectories whose
+                    loss is minimised in addition to PlaNet's own (Sec. 4.1)
+    bc_rnn          behavioural cloning, recurrent policy pi_R(a_t | o_t) (Sec. 4.3)
+    bc_rnn_decoder  behavioural cloning, recurrent decoder policy pi_R(a_t, o_{t+1} | o_t)
+
+    python baselines.py --agent planet --task walker_walk --sparse
+    python baselines.py --agent bc_rnn --task cheetah_run --expert suboptimal --obs state --tiny
+
+They reuse rssm.py, losses.py, envs.py, replay.py and train.py's loop, run directory, logging,
+evaluation, checkpoints and plots, so their curves overlay FENet's in plot.py.
+"""
+import dataclasses
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+import losses
+import train
+from config import TINY, Config, doc
+from fenet import Agent, explore
+from rssm import (ConvDecoder, ConvEncoder, DenseDecoder, DenseEncoder, Networks, State,
+                  get_feat, mlp, preprocess_image)
+
+AGENTS = ("planet", "planet_demos", "bc_rnn", "bc_rnn_decoder")
+
+
+@dataclass
+class BaselineConfig(Config):
+    agent: str = doc("baseline: " + ", ".join(AGENTS), default="planet")
+    seed_episodes: int = doc("seed episodes (PlaNet's 5; pass 40 for the paper's S)", default=5)
+    reward_scale: float = doc("scale of the reward loss (PlaNet's own: 1)", default=1.0)
+    planning_horizon: int = doc("CEM horizon H (PlaNet 12)", default=12)
+    optimisation_iters: int = doc("CEM iterations I (PlaNet 10)", default=10)
+    candidates: int = doc("CEM candidates J (PlaNet 1000)", default=1000)
+    top_candidates: int = doc("CEM elites K (PlaNet 100)", default=100)
+
+    @staticmethod
+    def tiny_overrides():
+        return {**TINY, "planning_horizon": 3, "optimisation_iters": 2, "candidates": 16,
+                "top_candidates": 4}
+
+    def resolved(self):
+        if self.batch_size is None:
+            self = dataclasses.replace(self, batch_size=50)  # Appendix A: B=50 for baselines
+        if self.agent not in AGENTS:
+            raise ValueError(f"--agent {self.agent!r} is not one of {', '.join(AGENTS)}")
+        return super().resolved()
+
+
+def datasets_of(cfg):
+    """Which replays each baseline learns from (train.py draws B chunks from each)."""
+    uses = {"planet": {"agent"}, "planet_demos": {"agent", "expert"}, "bc_rnn": {"expert"},
+            "bc_rnn_decoder": {"expert"}}[cfg.agent]
+    return lambda episode: uses
+
+
+# -- the planner ------------------------------------------------------------------------------
+def cem(objective, horizon, action_dim, iters, candidates, top, device=None, generator=None):
+    """Cross-entropy method over action sequences in [-1, 1], batched over candidates.
+
+    objective: (J, H, A) actions -> (J,) returns. Starts from N(0, I), refits a diagonal Gaussian
+    to the top K sequences each iteration, and returns the final mean (H, A).
+    """
+    mean = torch.zeros(horizon, action_dim, device=device)
+    std = torch.ones(horizon, action_dim, device=device)
+    for _ in range(iters):
+        noise = torch.randn(candidates, horizon, action_dim, device=device, generator=generator)
+        actions = (mean + std * noise).clamp(-1.0, 1.0)             # (J, H, A)
+        returns = objective(actions)                                 # (J,)
+        elite = actions[returns.topk(top).indices]                   # (K, H, A)
+        mean, std = elite.mean(0), elite.std(0, unbiased=False)
+    return mean
+
+
+def imagined_return(nets, state, actions):
+    """Sum of the reward likelihood's means along the prior rollout p_theta(u|h) of `actions`."""
+    J, H, _ = actions.shape
+    s = State(*(x.expand(J, -1) for x in state))
+    total = torch.zeros(J, device=actions.device)
+    for t in range(H):
+        s = nets.rssm.img_step(s, actions[:, t])
+        total = total + nets.reward_mean(get_feat(s))
+    return total
+
+
+class PlaNetAgent(Agent):
+    """PlaNet (Hafner et al. 2019): FENet's RSSM and F_t without the policy prior; CEM acting.
+    The policy and value heads of rssm.Networks exist but are never used or trained."""
+
+    def __init__(self, cfg, obs_shape, action_dim, device="cpu"):
+        nets = Networks(cfg, obs_shape, action_dim)
+        groups = nets.param_groups()
+        model = [p for p in groups["theta"] if all(p is not q for q in
+                                                  nets.policy_prior.parameters())]
+        super().__init__(cfg, nets, {"model": model + groups["phi"]}, device)
+        self._state = self._action = None
+
+    def losses(self, expert_batch, agent_batch, datasets):
+        """PlaNet's loss on each replay it draws from: -ln p(o) - ln p(r) + max(KL, free nats)."""
+        total, metrics = 0.0, {}
+        for name, batch in (("agent", agent_batch), ("expert", expert_batch)):
+            if name in datasets:
+                loss, m, _ = losses.free_energy(self.nets, batch, self.cfg, with_reward=True,
+                                                with_policy_prior=False)
+                total = total + loss
+                metrics.update({f"{name}/{k}": v for k, v in m.items()})
+        metrics["loss"] = total.detach()
+        return total, metrics
+
+    def reset(self):
+        self._state = self.nets.rssm.initial(1, self.device)
+        self._action = torch.zeros(1, self.nets.action_dim, device=self.device)
+
+    @torch.no_grad()
+    def act(self, obs, explore_, rng=None):
+        """Filter q(u_t|h_t, o_t), plan with CEM, take the first action, add noise if exploring."""
+        o = torch.as_tensor(obs, device=self.device)[None]
+        self._state, _ = self.nets.rssm.obs_step(self._state, self._action, self.nets.embed(o))
+        c = self.cfg
+        plan = cem(lambda a: imagined_return(self.nets, self._state, a), c.planning_horizon,
+                   self.nets.action_dim, c.optimisation_iters, c.candidates, c.top_candidates,
+                   self.device)
+        self._action = explore(plan[:1], c.expl_noise if explore_ else 0.0, rng)
+        return self._action[0].cpu().numpy()
+
+
+class RecurrentBC(nn.Module):
+    """pi_R(a_t | o_t): PlaNet's encoder (an MLP for states), one GRU cell, three dense layers.
+    With `decoder`: pi_R(a_t, o_{t+1} | o_t), four dense layers and PlaNet's deconvolutional
+    decoder (an MLP for states) predicting o_{t+1} from the GRU state as well."""
+
+    def __init__(self, cfg, obs_shape, action_dim, decoder=False):
+        super().__init__()
+        pixels = len(obs_shape) == 3
+        self.encoder = (ConvEncoder(cfg.cnn_depth) if pixels else
+                        DenseEncoder(obs_shape[0], cfg.embed_size, cfg.hidden_size))
+        self.cell = nn.GRUCell(self.encoder.out_size, cfg.deter_size)
+        self.policy = mlp(cfg.deter_size, action_dim, cfg.hidden_size, layers=4 if decoder else 3)
+        self.decoder = None
+        if decoder:
+            self.decoder = (ConvDecoder(cfg.deter_size, cfg.cnn_depth) if pixels else
+                            DenseDecoder(cfg.deter_size, obs_shape[0], cfg.hidden_size))
+        self.pixels, self.obs_shape, self.action_dim = pixels, tuple(obs_shape), action_dim
+
+    def embed(self, obs):
+        return self.encoder(preprocess_image(obs) if obs.dtype == torch.uint8 else obs)
+
+    def step(self, hidden, obs):
+        """h_t = GRU(h_{t-1}, e(o_t)) -> (h_t, mean of a_t in [-1, 1])."""
+        hidden = self.cell(self.embed(obs), hidden)
+        return hidden, torch.tanh(self.policy(hidden))
+
+
+class BCAgent(Agent):
+    """Behavioural cloning on D_E: -ln pi(a_t|o_<=t) (+ -ln p(o_{t+1}|o_<=t) with the decoder).
+    Same fixed-std Gaussians and loss scales as F_t; the first burn_in rows only warm the GRU."""
+
+    def __init__(self, cfg, obs_shape, action_dim, device="cpu"):
+        net = RecurrentBC(cfg, obs_shape, action_dim, decoder=cfg.agent == "bc_rnn_decoder")
+        super().__init__(cfg, net, {"policy": list(net.parameters())}, device)
+        self._hidden = None
+
+    def losses(self, expert_batch, agent_batch, datasets):
+        obs, act = expert_batch["obs"], expert_batch["action"]
+        B, L, A = act.shape
+        K, net = self.cfg.burn_in, self.nets
+        hidden = torch.zeros(B, self.cfg.deter_size, device=self.device)
+        hiddens, means = [], []
+        for t in range(L - 1):  # o_t in row t; its action a_t is in row t+1
+            with torch.set_grad_enabled(t >= K):
+                hidden, mean = net.step(hidden, obs[:, t])
+            hiddens.append(hidden)
+            means.append(mean)
+        hiddens, means = torch.stack(hiddens[K:], 1), torch.stack(means[K:], 1)  # (B, L-1-K, .)
+        terms = {"policy_prior": losses.gaussian_nll(act[:, K + 1:], means, self.cfg.action_std)}
+        if net.decoder is not None:  # o_{t+1} from h_t
+            target = obs[:, K + 1:]
+            target = preprocess_image(target) if net.pixels else target
+            terms["obs"] = losses.gaussian_nll(target, net.decoder(hiddens), self.cfg.obs_std,
+                                               len(net.obs_shape))
+        mean_terms = {k: v.mean() for k, v in terms.items()}
+        total = losses.weighted_sum(mean_terms, losses.f_scales(self.cfg))
+        metrics = {f"expert/BC/{k}": v.detach() for k, v in mean_terms.items()}
+        metrics["loss"] = total.detach()
+        return total, metrics
+
+    def reset(self):
+        self._hidden = torch.zeros(1, self.cfg.deter_size, device=self.device)
+
+    @torch.no_grad()
+    def act(self, obs, explore_, rng=None):
+        self._hidden, mean = self.nets.step(self._hidden, torch.as_tensor(obs, device=self.device)
+                                            [None])
+        return explore(mean, self.cfg.expl_noise if explore_ else 0.0, rng)[0].cpu().numpy()
+
+
+def agent_class(cfg):
+    return PlaNetAgent if cfg.agent in ("planet", "planet_demos") else BCAgent
+
+
+class BaselineAgent:
+    """Dispatch on cfg.agent, with the constructor signature train.train expects."""
+
+    def __new__(cls, cfg, obs_shape, action_dim, device="cpu"):
+        return agent_class(cfg)(cfg, obs_shape, action_dim, device)
+
+
+def main(argv=None):
+    return train.main(argv, cls=BaselineConfig, agent_cls=BaselineAgent, datasets_of=datasets_of,
+                      description=__doc__)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,98 @@
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+import baselines
+from baselines import AGENTS, BaselineConfig, BCAgent, cem, imagined_return
+from data import record_random
+from rssm import State
+from helpers import random_batch
+
+
+@pytest.fixture(scope="module")
+def expert_dir(tmp_path_factory):
+    return record_random("cheetah_run", tmp_path_factory.mktemp("experts"), episodes=2)
+
+
+@pytest.mark.parametrize("agent", AGENTS)
+def test_each_baseline_runs_tiny_on_states(agent, expert_dir, tmp_path):
+    run_dir = baselines.main(["--agent", agent, "--task", "cheetah_run", "--obs", "state",
+                              "--tiny", "--no-video", "--expert-dir", str(expert_dir),
+                              "--logdir", str(tmp_path)])
+    rows = [json.loads(x) for x in (Path(run_dir) / "metrics.jsonl").read_text().splitlines()]
+    trained = [r for r in rows if "train/return" in r]
+    assert len(trained) == 2 and all("loss" in r for r in trained)
+    assert any("test/return_mean" in r for r in rows)
+    cfg = json.loads((Path(run_dir) / "config.json").read_text())
+    assert cfg["agent"] == agent and Path(run_dir).name.startswith(agent)
+    keys = set().union(*trained)
+    assert ("expert/F/obs" in keys) == (agent == "planet_demos")
+    assert ("agent/F/obs" in keys) == agent.startswith("planet")
+    assert ("expert/BC/obs" in keys) == (agent == "bc_rnn_decoder")
+
+
+def test_planet_defaults():
+    cfg = BaselineConfig().resolved()
+    assert (cfg.planning_horizon, cfg.optimisation_iters, cfg.candidates,
+            cfg.top_candidates) == (12, 10, 1000, 100)
+    assert cfg.seed_episodes == 5 and cfg.batch_size == 50 and cfg.free_nats == 3
+    with pytest.raises(ValueError, match="--agent 'x'"):
+        BaselineConfig(agent="x").resolved()
+
+
+def test_cem_finds_optimum_of_quadratic():
+    target = torch.tensor([[0.5, -0.3, 0.8], [-0.7, 0.1, 0.0]])  # (H, A)
+
+    def objective(actions):  # (J, H, A) -> (J,)
+        return -((actions - target) ** 2).sum((1, 2))
+    g = torch.Generator().manual_seed(0)
+    plan = cem(objective, 2, 3, iters=10, candidates=1000, top=100, generator=g)
+    assert (plan - target).abs().max() < 0.05
+
+
+class IdentityModel:
+    """h_t = u_t = a_{t-1} (an identity transition), r = -||u - target||^2."""
+
+    def __init__(self, target):
+        self.target, self.rssm = target, self
+
+    def img_step(self, prev, action):
+        return State(action, torch.ones_like(action), action, action)
+
+    def reward_mean(self, feat):
+        return -((feat[..., :self.target.shape[-1]] - self.target) ** 2).sum(-1)
+
+
+def test_cem_through_the_model_rollout():
+    target = torch.tensor([0.4, -0.6])
+    model, z = IdentityModel(target), torch.zeros(1, 2)
+    start = State(z, z + 1, z, z)
+    g = torch.Generator().manual_seed(1)
+    plan = cem(lambda a: imagined_return(model, start, a), 4, 2, iters=10, candidates=1000,
+               top=100, generator=g)
+    assert (plan - target).abs().max() < 0.05  # every step of the plan reaches the target
+
+
+@pytest.mark.parametrize("agent", ["bc_rnn", "bc_rnn_decoder"])
+def test_bc_memorises_a_tiny_dataset(agent):
+    torch.manual_seed(0)
+    cfg = BaselineConfig(agent=agent, obs="state", tiny=True, hidden_size=64, deter_size=64,
+                         embed_size=32, lr=1e-2).resolved()
+    bc = BCAgent(cfg, (5,), 2)
+    batch = random_batch((5,), B=2, L=8)
+    for _ in range(150):
+        metrics = bc.update(batch, None, {"expert"})
+    K = cfg.burn_in
+    with torch.no_grad():
+        h = torch.zeros(2, cfg.deter_size)
+        means = []
+        for t in range(7):
+            h, m = bc.nets.step(h, batch["obs"][:, t])
+            means.append(m)
+        err = ((torch.stack(means, 1)[:, K:] - batch["action"][:, K + 1:]) ** 2).mean()
+    assert err < 1e-2, err
+    if agent == "bc_rnn_decoder":
+        const = 5 * 0.5 * torch.log(torch.tensor(2 * torch.pi))  # -ln p at zero error
+        assert metrics["expert/BC/obs"] - float(const) < 0.05
