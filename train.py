@@ -206,10 +206,10 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
     stored = counters["seed_episodes"] + counters["episode"]
     episode_dir = run_dir / "episodes"
 
-    # Initialize expert dataset D_E with N expert trajectories
+    # Algorithm 1: "Initialize expert dataset D_E with N expert trajectories"
     uses_expert = any("expert" in datasets_of(e) for e in (0, cfg.episodes - 1))
     data_e = expert_dataset(cfg, key) if uses_expert else None
-    # Initialize agent dataset D_A with S random episodes (kept across a resume)
+    # Algorithm 1: "Initialize agent dataset D_A with S random episodes" (kept on resume)
     data_a = replay.EpisodeDataset(episode_dir if stored else None,
                                    keys=(key, "action", "reward"), limit=stored)
     logger = Logger(run_dir)
@@ -218,7 +218,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
     def save():
         save_checkpoint(ckpt, agent, counters, rngs, cfg)
 
-    def add_episode(episode, ret, kind):
+    def add_episode(episode):
         data_a.add(episode, episode_dir / f"{len(data_a):06d}.npz")
         steps = (len(episode["action"]) - 1) * env.action_repeat
         counters["env_steps"] += steps
@@ -227,24 +227,25 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
     try:
         while counters["seed_episodes"] < cfg.seed_episodes:
             episode, ret = run_episode(env, None, True, rng)
-            add_episode(episode, ret, "seed")
+            add_episode(episode)
             counters["seed_episodes"] += 1
             logger.write(counters["env_steps"], {"seed/return": ret})
         save()
         total = cfg.episodes * cfg.collect_interval
         bar = tqdm(total=total, initial=counters["update"], unit="update", disable=not progress,
                    dynamic_ncols=True, desc=getattr(cfg, "agent", "FENet"))
-        while counters["episode"] < cfg.episodes:  # while not converged
+        while counters["episode"] < cfg.episodes:  # Algorithm 1: "while not converged"
             datasets = datasets_of(counters["episode"])
             sums, t0 = collections.defaultdict(float), time.time()
             n_updates = cfg.collect_interval - counters["c"]
-            while counters["c"] < cfg.collect_interval:  # for update step c = 1..C
-                # Draw expert data ~ D_E (IL) and agent data ~ D_A (RL), B chunks of L each
+            while counters["c"] < cfg.collect_interval:  # "for update step c = 1..C"
+                # "Draw expert data ~ D_E" (IL) and "Draw agent data ~ D_A" (RL): B chunks of L
                 eb = (agent.batch_to_torch(data_e.sample(B, L, rng), key)
                       if "expert" in datasets else None)
                 ab = (agent.batch_to_torch(data_a.sample(B, L, rng), key)
                       if "agent" in datasets else None)
-                # Compute F_IL, F_RL, L; update theta, phi, psi, omega; omega_targ toward omega
+                # "Compute F_IL (fil), F_RL (frl), L (value_loss)"; "Update parameters"
+                # theta, phi, psi, omega by Adam, then omega_targ toward omega (fenet.Agent.update)
                 metrics = agent.update(eb, ab, datasets)
                 for k, v in metrics.items():
                     sums[k] += v
@@ -253,9 +254,10 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
                 bar.update(1)
                 if counters["update"] == 1:
                     warn_if_slow(cfg, device, time.time() - t0)
-            # Environment interaction: q_phi filters u_t, q_psi acts, plus exploration noise
+            # Algorithm 1, "Environment interaction": u_t <- q_phi(u_t|h_t, o_t), a_t <- q_psi,
+            # "Add exploration noise to actions", r_t, o_{t+1} <- env.step(a_t), t = 1..T
             episode, ret = run_episode(env, agent, True, rng)
-            add_episode(episode, ret, "agent")  # D_A <- D_A u {(o_t, a_t, r_t, o_t+1)}
+            add_episode(episode)  # "D_A <- D_A u {(o_t, a_t, r_t, o_t+1)}"
             counters["episode"] += 1
             counters["c"] = 0
             line = {k: v / max(n_updates, 1) for k, v in sums.items()}

@@ -1,0 +1,28 @@
+"""NOTES.md maps the paper to the code as `file.py:N text`; each reference must still hold."""
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+REF = re.compile(r"`([\w/]+\.py):(\d+) ([^`]+)`")
+
+
+def test_every_notes_reference_points_at_its_line():
+    notes = (ROOT / "NOTES.md").read_text()
+    refs = REF.findall(notes)
+    assert len(refs) > 30
+    wrong = []
+    for path, line, text in refs:
+        lines = (ROOT / path).read_text().splitlines()
+        n = int(line)
+        if n > len(lines) or text not in lines[n - 1]:
+            found = [i + 1 for i, x in enumerate(lines) if text in x]
+            wrong.append(f"{path}:{line} {text!r} (found at {found})")
+    assert not wrong, "stale NOTES.md references:\n" + "\n".join(wrong)
+
+
+def test_every_paper_label_is_mapped():
+    notes = (ROOT / "NOTES.md").read_text()
+    for label in ("proposed_fe", "imitationG", "rlG", "fil", "frl", "value_loss", "expectedIL",
+                  "expectedRL", "expectedFE", "expectedFE2", "expectedIL2", "fe", "posterior",
+                  "obs_expectation"):
+        assert f"`{label}`" in notes, label
