@@ -120,7 +120,8 @@ def main(argv=None):
         cfg = dataclasses.replace(base, obs=obs)
         for B, L in sizes:
             full, wm = bench_updates(cfg, shape, B, L, device, args.repeats)
-            ratio = (f"  (Kaixhin/PlaNet {KAIXHIN['wm_update_s']} s: x{KAIXHIN['wm_update_s'] / wm:.2f})"
+            ref = KAIXHIN["wm_update_s"]
+            ratio = (f"  (Kaixhin/PlaNet {ref} s: x{ref / wm:.2f} faster)"
                      if obs == "pixels" and (B, L) == (25, 50) else "")
             print(f"update {obs:6s} B={B}+{B} L={L}: FENet {full:.3f} s, world model (F_t, "
                   f"{2 * B} chunks) {wm:.3f} s{ratio}")

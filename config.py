@@ -105,7 +105,8 @@ class Config:
         cfg = dataclasses.replace(self)
         if cfg.tiny:
             for k, v in self.tiny_overrides().items():
-                if getattr(cfg, k) == getattr(type(cfg), k, None) or getattr(cfg, k) is None:
+                default = getattr(type(cfg), k, None)
+                if getattr(cfg, k) == default or getattr(cfg, k) is None:
                     setattr(cfg, k, v)
         if cfg.batch_size is None:
             cfg.batch_size = 25 if cfg.mode == "imitation_rl" else 50  # Appendix A

@@ -27,9 +27,9 @@ CAMERA = {"quadruped": 2}  # Dreamer's quadruped camera; camera 0 otherwise.
 SIM_STEPS = 1000  # simulator steps per episode (paper Sec. 4)
 SPARSE_THRESHOLD = 0.5  # Sec. 4.2
 
-HEADLESS_HELP = ("MuJoCo could not render offscreen. Headless rendering uses EGL: set MUJOCO_GL=egl "
-                 "before starting Python and, on a bare Debian/Ubuntu, install it with "
-                 "`apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0`.")
+HEADLESS_HELP = ("MuJoCo could not render offscreen. Headless rendering uses EGL: set "
+                 "MUJOCO_GL=egl before starting Python and, on a bare Debian/Ubuntu, install it "
+                 "with `apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0`.")
 
 
 def use_headless_gl():

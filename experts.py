@@ -315,8 +315,8 @@ def load_policy(task, expert, policy_dir=POLICY_DIR):
         actor.load_state_dict(sd["actor"])
     except Exception as e:  # noqa: BLE001 - any unreadable file gets the same advice
         raise MissingPolicyError(f"expert policy {path} is corrupt ({type(e).__name__}: {e}); "
-                                 f"restore it with `git checkout -- {path.relative_to(ROOT)}` "
-                                 f"if it is shipped, or re-create it with {train_cmd}") from e
+                                 f"restore it with `git checkout -- {path}` if it is shipped, "
+                                 f"or re-create it with {train_cmd}") from e
     return actor.eval()
 
 

@@ -71,7 +71,7 @@ class Agent:
         pass
 
     def batch_to_torch(self, batch, obs_key):
-        """numpy chunks {key: (B, L, ...)} -> tensors on the device; images stay uint8 until here."""
+        """numpy chunks {key: (B, L, ...)} -> tensors on the device (images stay uint8)."""
         def t(x):
             return torch.as_tensor(x, device=self.device)
         return {"obs": t(batch[obs_key]), "action": t(batch["action"]).float(),

@@ -1,4 +1,4 @@
-"""The objectives of FENet, Sec. 3.1-3.3: F_t, G^IL_{t+1}, G^RL_{t+1}, F_IL, F_RL and the value loss.
+"""The objectives of FENet, Sec. 3.1-3.3: F_t, G^IL_{t+1}, G^RL_{t+1}, F_IL, F_RL, value loss L.
 
 Gradient routing (a decision; the paper's Algorithm 1 writes grad_theta of (F_IL + F_RL)):
     F_t                    -> theta, phi   the world model explains o_t, r_{t-1} and a_t
@@ -12,7 +12,8 @@ summed losses fills each group with exactly its own gradient.
 
 Distributions: the policies and the observation/reward likelihoods are deterministic functions
 (Appendix A), read as Gaussian means with fixed std sigma (cfg.obs_std, reward_std, action_std):
--ln p is a scaled squared error plus a constant, and KL(q_psi || p_theta) = ||mu_q - mu_p||^2/2sigma^2.
+-ln p is a scaled squared error plus a constant, and
+KL(q_psi || p_theta) = ||mu_q - mu_p||^2 / (2 sigma^2).
 """
 import contextlib
 import math

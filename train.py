@@ -310,7 +310,8 @@ def warn_if_slow(cfg, device, seconds):
 
 
 def run_name(cfg):
-    parts = [getattr(cfg, "agent", None) or cfg.mode, cfg.task, cfg.obs] + (["sparse"] if cfg.sparse else [])
+    parts = [getattr(cfg, "agent", None) or cfg.mode, cfg.task, cfg.obs]
+    parts += ["sparse"] if cfg.sparse else []
     parts += [cfg.expert, f"s{cfg.seed}", time.strftime("%Y%m%d-%H%M%S")]
     return "_".join(parts)
 

@@ -1,0 +1,114 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+from torch.distributions import Normal, TransformedDistribution
+from torch.distributions.transforms import TanhTransform
+
+import experts
+import replay
+
+TASKS = ("cheetah_run", "walker_walk", "quadruped_walk")
+
+
+def test_tanh_gaussian_log_prob_matches_torch_distributions():
+    torch.manual_seed(0)
+    actor = experts.Actor(4, 3, hidden=8)
+    s = torch.randn(5, 4)
+    torch.manual_seed(1)
+    a, logp = actor(s)
+    mu, log_std = actor.net(s).chunk(2, -1)
+    dist = TransformedDistribution(Normal(mu, log_std.clamp(-5, 2).exp()), [TanhTransform()])
+    torch.testing.assert_close(logp, dist.log_prob(a.clamp(-0.999999, 0.999999)).sum(-1),
+                               atol=1e-3, rtol=1e-3)
+    assert a.abs().max() < 1
+
+
+def test_sac_update_changes_actor_and_critics():
+    cfg = experts.SACConfig(batch=16, hidden=16)
+    sac = experts.SAC(4, 2, cfg)
+    buf = experts.Buffer(4, 2, 100)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        buf.add(rng.normal(size=4), rng.uniform(-1, 1, 2), rng.normal(), rng.normal(size=4), 0.0)
+    before = [p.clone() for p in (*sac.actor.parameters(), *sac.q1.parameters())]
+    targ_before = [p.clone() for p in sac.q1_targ.parameters()]
+    info = sac.update(*buf.sample(16, rng))
+    assert all(np.isfinite(v) for v in info.values())
+    after = [*sac.actor.parameters(), *sac.q1.parameters()]
+    assert all(not torch.equal(a, b) for a, b in zip(before, after))
+    for t0, t1, q in zip(targ_before, sac.q1_targ.parameters(), sac.q1.parameters()):
+        torch.testing.assert_close(t1, t0 + cfg.tau * (q - t0))  # Polyak step
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """SAC on a tiny budget, exported to a temporary policy directory."""
+    root = tmp_path_factory.mktemp("sac")
+    cfg = experts.SACConfig(steps=120, start_steps=60, batch=16, hidden=16, eval_every=60,
+                            eval_episodes=1, checkpoint_every=60)
+    curve = experts.train("cheetah_run", root / "run", cfg, progress=False)
+    summary = experts.export("cheetah_run", root / "run", episodes=1, out_dir=root / "policies")
+    return root, curve, summary
+
+
+def test_train_keeps_snapshots_curve_and_resumes(trained):
+    root, curve, _ = trained
+    assert [c["step"] for c in curve] == [60, 120]
+    assert len(list((root / "run" / "snapshots").glob("*.pt"))) == 2
+    cfg = experts.SACConfig(steps=180, start_steps=60, batch=16, hidden=16, eval_every=60,
+                            eval_episodes=1, checkpoint_every=60)
+    curve = experts.train("cheetah_run", root / "run", cfg, progress=False)  # resumes at 120
+    assert [c["step"] for c in curve] == [60, 120, 180]
+
+
+def test_export_writes_policies_with_measured_returns(trained):
+    root, _, summary = trained
+    meta = json.loads((root / "policies" / "cheetah_run.json").read_text())
+    for name in ("optimal", "suboptimal"):
+        assert (root / "policies" / f"cheetah_run_{name}.pt").exists()
+        assert meta[name]["episodes"] == 1 and len(meta[name]["returns"]) == 1
+    assert (root / "policies" / "cheetah_run_curve.csv").exists()
+
+
+def test_record_writes_episodes_that_load_as_expert_data(trained, tmp_path):
+    root, _, _ = trained
+    out = experts.record("cheetah_run", "optimal", 2, tmp_path, policy_dir=root / "policies",
+                         progress=False, max_steps=12)
+    for keys in (("image", "action", "reward"), ("state", "action", "reward")):
+        data = replay.EpisodeDataset(out, keys=keys)
+        batch = data.sample(3, 8, np.random.default_rng(0))
+        assert batch[keys[0]].shape[:2] == (3, 8) and len(data) == 2
+    ep = replay.load_episode(out / "000000.npz")
+    assert ep["image"].shape == (13, 64, 64, 3) and ep["state"].shape == (13, 17)
+    assert {"dense_reward", "sparse_reward"} <= set(ep)
+    assert np.abs(ep["action"]).max() <= 1
+
+
+def test_missing_and_corrupt_policy_errors(tmp_path):
+    with pytest.raises(experts.MissingPolicyError, match="python experts.py train --task "
+                                                         "walker_walk"):
+        experts.load_policy("walker_walk", "optimal", tmp_path)
+    (tmp_path / "walker_walk_optimal.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(experts.MissingPolicyError, match="corrupt"):
+        experts.load_policy("walker_walk", "optimal", tmp_path)
+
+
+SHIPPED = sorted(experts.POLICY_DIR.glob("*_optimal.pt")) + sorted(
+    experts.POLICY_DIR.glob("*_suboptimal.pt"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_shipped_policy_loads_and_acts_within_bounds(path):
+    task, expert = path.stem.rsplit("_", 1)
+    actor = experts.load_policy(task, expert)
+    import envs
+    env = envs.make(task, obs="state", render=False, max_steps=5)
+    row = env.reset()
+    for _ in range(5):
+        a = actor.act(row["state"])
+        assert a.shape == (env.action_dim,) and np.abs(a).max() <= 1
+        row = env.step(a)
+    meta = json.loads((experts.POLICY_DIR / f"{task}.json").read_text())
+    assert meta[expert]["episodes"] >= 10
