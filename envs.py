@@ -37,15 +37,25 @@ def use_headless_gl():
     os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+def _suite():
+    """dm_control.suite, imported on first use; a bad MUJOCO_GL gets the rendering advice."""
+    try:
+        from dm_control import suite
+    except (ImportError, RuntimeError) as e:
+        raise RuntimeError(f"{HEADLESS_HELP} (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}; "
+                           f"error: {e})") from e
+    return suite
+
+
 def all_tasks():
     """Every DeepMind Control Suite task as 'domain_task', e.g. 'walker_walk'."""
-    from dm_control import suite
+    suite = _suite()
     return sorted(f"{d}_{t}" for d, t in suite.ALL_TASKS)
 
 
 def split_task(task):
     """'ball_in_cup_catch' -> ('ball_in_cup', 'catch'); raises ValueError naming the valid tasks."""
-    from dm_control import suite
+    suite = _suite()
     for domain, name in suite.ALL_TASKS:
         if f"{domain}_{name}" == task:
             return domain, name
@@ -77,7 +87,7 @@ class DMCEnv:
         if obs not in ("pixels", "state"):
             raise ValueError(f"obs must be 'pixels' or 'state', got {obs!r}")
         domain, name = split_task(task)
-        from dm_control import suite
+        suite = _suite()
         self.task, self.obs_kind, self.sparse = task, obs, sparse
         self.action_repeat = action_repeat or default_action_repeat(task)
         if self.action_repeat < 1:

@@ -138,18 +138,25 @@ def run_episode(env, agent, explore, rng, frames=None):
     return episode, float(episode["reward"].sum())
 
 
+def dense_return(episode):
+    """The environment's own return, also for --sparse runs (comparable across settings)."""
+    return float(episode["dense_reward"].sum())
+
+
 def evaluate(cfg, agent, env, rng, video_path=None):
     """E test episodes without exploration noise; mean and std of the return (paper: 10)."""
-    returns, frames = [], []
+    returns, dense, frames = [], [], []
     for i in range(cfg.eval_episodes):
         want_video = i == 0 and video_path is not None and env.render_images
-        _, ret = run_episode(env, agent, False, rng, frames if want_video else None)
+        episode, ret = run_episode(env, agent, False, rng, frames if want_video else None)
         returns.append(ret)
+        dense.append(dense_return(episode))
     if frames:
         import imageio.v3 as iio
         video_path.parent.mkdir(parents=True, exist_ok=True)
         iio.imwrite(video_path, np.stack(frames), duration=40, loop=0)
-    return float(np.mean(returns)), float(np.std(returns))
+    return {"test/return_mean": float(np.mean(returns)), "test/return_std": float(np.std(returns)),
+            "test/dense_return_mean": float(np.mean(dense))}
 
 
 def save_checkpoint(path, agent, counters, rngs, cfg):
@@ -261,7 +268,8 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             counters["episode"] += 1
             counters["c"] = 0
             line = {k: v / max(n_updates, 1) for k, v in sums.items()}
-            line.update({"train/return": ret, "episode": counters["episode"],
+            line.update({"train/return": ret, "train/dense_return": dense_return(episode),
+                         "episode": counters["episode"],
                          "update": counters["update"],
                          "updates_per_s": n_updates / max(time.time() - t0, 1e-9)})
             logger.write(counters["env_steps"], line)
@@ -270,11 +278,10 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             if Every(cfg.eval_every)(counters["episode"]) or counters["episode"] == cfg.episodes:
                 video = (run_dir / "videos" / f"episode_{counters['episode']:05d}.gif"
                          if cfg.video else None)
-                mean, std = evaluate(cfg, agent, test_env, rng, video)
-                logger.write(counters["env_steps"], {"test/return_mean": mean,
-                                                     "test/return_std": std,
-                                                     "episode": counters["episode"]})
-                bar.write(f"  test return {mean:.1f} +- {std:.1f} over {cfg.eval_episodes}")
+                test = evaluate(cfg, agent, test_env, rng, video)
+                logger.write(counters["env_steps"], {**test, "episode": counters["episode"]})
+                bar.write(f"  test return {test['test/return_mean']:.1f} +- "
+                          f"{test['test/return_std']:.1f} over {cfg.eval_episodes} episodes")
             if Every(cfg.checkpoint_every)(counters["episode"]):
                 save()
         save()
@@ -288,6 +295,10 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
         save()  # the parameters are those before the bad step
         raise NonFiniteLoss(f"{e} at update {counters['update']}; the checkpoint in {run_dir} "
                             "holds the parameters before this step") from e
+    except Exception:
+        save()  # a crash keeps what was learned; --resume continues from here
+        print(f"crashed: checkpoint saved in {run_dir}", file=sys.stderr)
+        raise
     finally:
         logger.close()
     return counters

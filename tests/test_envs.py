@@ -1,3 +1,8 @@
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -98,3 +103,13 @@ def test_actions_in_unit_box_map_onto_domain_bounds():
     env.step(np.ones(env.action_dim))
     spec = env._env.action_spec()
     np.testing.assert_allclose(seen[0], spec.maximum)
+
+
+@pytest.mark.parametrize("backend", ["glfw", "nonsense"])
+def test_rendering_failure_says_what_to_install(backend):
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"} | {"MUJOCO_GL": backend}
+    code = "import envs; envs.make('cheetah_run').reset()"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[1], timeout=120)
+    assert out.returncode != 0
+    assert "MUJOCO_GL=egl" in out.stderr and "apt-get install libegl1" in out.stderr
