@@ -187,121 +187,134 @@ def load_checkpoint(path, agent, rngs):
     return state["counters"]
 
 
+class Run:
+    """The state of one run: config, agent, environments, D_E, D_A, counters, logs, checkpoint."""
+
+    def __init__(self, cfg, run_dir, agent_cls, datasets_of):
+        self.cfg, self.run_dir, self.datasets_of = cfg, Path(run_dir), datasets_of
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.ckpt, self.episode_dir = self.run_dir / "checkpoint.pt", self.run_dir / "episodes"
+        self.device = resolve_device(cfg.device)  # main() has checked it
+        self.rng = seed_everything(cfg.seed)
+        self.env = make_env(cfg, cfg.seed)
+        self.test_env = make_env(cfg, cfg.seed + 10_000, render=cfg.obs == "pixels" or cfg.video)
+        self.key = obs_key(cfg)
+        shape = (self.env.size, self.env.size, 3) if self.key == "image" else (self.env.state_dim,)
+        self.agent = agent_cls(cfg, shape, self.env.action_dim, self.device)
+        self.rngs = {"numpy": self.rng, "env": self.env, "test_env": self.test_env}
+        self.counters = {"episode": 0, "seed_episodes": 0, "update": 0, "c": 0, "env_steps": 0}
+        if self.ckpt.exists():  # --resume
+            self.counters = load_checkpoint(self.ckpt, self.agent, self.rngs)
+            print(f"resumed {self.run_dir} at episode {self.counters['episode']}, update "
+                  f"{self.counters['update']}", file=sys.stderr)
+        else:
+            (self.run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg),
+                                                                 indent=2))
+        self.logger = Logger(self.run_dir)
+
+    def save(self):
+        save_checkpoint(self.ckpt, self.agent, self.counters, self.rngs, self.cfg)
+
+    def log(self, scalars):
+        self.logger.write(self.counters["env_steps"], scalars)
+
+    def init_datasets(self):
+        """D_E from the expert data (if the mode uses it); D_A from this run's episodes."""
+        uses_expert = any("expert" in self.datasets_of(e) for e in (0, self.cfg.episodes - 1))
+        self.data_e = expert_dataset(self.cfg, self.key) if uses_expert else None
+        stored = self.counters["seed_episodes"] + self.counters["episode"]
+        self.data_a = replay.EpisodeDataset(self.episode_dir if stored else None,
+                                            keys=(self.key, "action", "reward"), limit=stored)
+
+    def add_episode(self, episode):
+        self.data_a.add(episode, self.episode_dir / f"{len(self.data_a):06d}.npz")
+        self.counters["env_steps"] += (len(episode["action"]) - 1) * self.env.action_repeat
+
+    def draw(self, data, datasets, name):
+        """B chunks of L rows from D_E or D_A, as tensors, if this phase trains on it."""
+        if name not in datasets:
+            return None
+        chunks = data.sample(self.cfg.batch_size, self.cfg.chunk_length, self.rng)
+        return self.agent.batch_to_torch(chunks, self.key)
+
+    def evaluate(self, bar):
+        episode = self.counters["episode"]
+        video = (self.run_dir / "videos" / f"episode_{episode:05d}.gif" if self.cfg.video
+                 else None)
+        test = evaluate(self.cfg, self.agent, self.test_env, self.rng, video)
+        self.log({**test, "episode": episode})
+        bar.write(f"  test return {test['test/return_mean']:.1f} +- "
+                  f"{test['test/return_std']:.1f} over {self.cfg.eval_episodes} episodes")
+
+
 def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
     """Algorithm 1. `agent_cls` and `datasets_of(episode) -> {'expert', 'agent'}` let the
     baselines reuse this loop; FENet's datasets follow its training mode."""
     from tqdm import tqdm
     datasets_of = datasets_of or (lambda ep: phase_of(cfg.mode, ep, cfg.pretrain_episodes))
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    ckpt = run_dir / "checkpoint.pt"
-    device = resolve_device(cfg.device)  # main() has checked it
-    rng = seed_everything(cfg.seed)
-    env, test_env = make_env(cfg, cfg.seed), make_env(cfg, cfg.seed + 10_000,
-                                                      render=cfg.obs == "pixels" or cfg.video)
-    key = obs_key(cfg)
-    obs_shape = (env.size, env.size, 3) if key == "image" else (env.state_dim,)
-    agent = agent_cls(cfg, obs_shape, env.action_dim, device)
-    rngs = {"numpy": rng, "env": env, "test_env": test_env}
-    counters = {"episode": 0, "seed_episodes": 0, "update": 0, "c": 0, "env_steps": 0}
-    if ckpt.exists():  # --resume
-        counters = load_checkpoint(ckpt, agent, rngs)
-        print(f"resumed {run_dir} at episode {counters['episode']}, update {counters['update']}",
-              file=sys.stderr)
-    else:
-        (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
-    stored = counters["seed_episodes"] + counters["episode"]
-    episode_dir = run_dir / "episodes"
-
-    # Algorithm 1: "Initialize expert dataset D_E with N expert trajectories"
-    uses_expert = any("expert" in datasets_of(e) for e in (0, cfg.episodes - 1))
-    data_e = expert_dataset(cfg, key) if uses_expert else None
-    # Algorithm 1: "Initialize agent dataset D_A with S random episodes" (kept on resume)
-    data_a = replay.EpisodeDataset(episode_dir if stored else None,
-                                   keys=(key, "action", "reward"), limit=stored)
-    logger = Logger(run_dir)
-    B, L = cfg.batch_size, cfg.chunk_length
-
-    def save():
-        save_checkpoint(ckpt, agent, counters, rngs, cfg)
-
-    def add_episode(episode):
-        data_a.add(episode, episode_dir / f"{len(data_a):06d}.npz")
-        steps = (len(episode["action"]) - 1) * env.action_repeat
-        counters["env_steps"] += steps
-        return steps
-
+    run = Run(cfg, run_dir, agent_cls, datasets_of)
+    n, agent = run.counters, run.agent
+    # Algorithm 1: "Initialize expert dataset D_E with N expert trajectories" and D_A
+    run.init_datasets()
+    bar = tqdm(total=cfg.episodes * cfg.collect_interval, initial=n["update"], unit="update",
+               disable=not progress, dynamic_ncols=True, desc=getattr(cfg, "agent", "FENet"))
     try:
-        while counters["seed_episodes"] < cfg.seed_episodes:
-            episode, ret = run_episode(env, None, True, rng)
-            add_episode(episode)
-            counters["seed_episodes"] += 1
-            logger.write(counters["env_steps"], {"seed/return": ret})
-        save()
-        total = cfg.episodes * cfg.collect_interval
-        bar = tqdm(total=total, initial=counters["update"], unit="update", disable=not progress,
-                   dynamic_ncols=True, desc=getattr(cfg, "agent", "FENet"))
-        while counters["episode"] < cfg.episodes:  # Algorithm 1: "while not converged"
-            datasets = datasets_of(counters["episode"])
-            sums, t0 = collections.defaultdict(float), time.time()
-            n_updates = cfg.collect_interval - counters["c"]
-            while counters["c"] < cfg.collect_interval:  # "for update step c = 1..C"
+        # Algorithm 1: "Initialize agent dataset D_A with S random episodes"
+        while n["seed_episodes"] < cfg.seed_episodes:
+            episode, ret = run_episode(run.env, None, True, run.rng)
+            run.add_episode(episode)
+            n["seed_episodes"] += 1
+            run.log({"seed/return": ret})
+        run.save()
+        while n["episode"] < cfg.episodes:  # Algorithm 1: "while not converged"
+            datasets = datasets_of(n["episode"])
+            sums, t0, n_updates = collections.defaultdict(float), time.time(), 0
+            while n["c"] < cfg.collect_interval:  # "for update step c = 1..C"
                 # "Draw expert data ~ D_E" (IL) and "Draw agent data ~ D_A" (RL): B chunks of L
-                eb = (agent.batch_to_torch(data_e.sample(B, L, rng), key)
-                      if "expert" in datasets else None)
-                ab = (agent.batch_to_torch(data_a.sample(B, L, rng), key)
-                      if "agent" in datasets else None)
+                expert = run.draw(run.data_e, datasets, "expert")
+                own = run.draw(run.data_a, datasets, "agent")
                 # "Compute F_IL (fil), F_RL (frl), L (value_loss)"; "Update parameters"
                 # theta, phi, psi, omega by Adam, then omega_targ toward omega (fenet.Agent.update)
-                metrics = agent.update(eb, ab, datasets)
-                for k, v in metrics.items():
+                for k, v in agent.update(expert, own, datasets).items():
                     sums[k] += v
-                counters["c"] += 1
-                counters["update"] += 1
+                n["c"], n["update"], n_updates = n["c"] + 1, n["update"] + 1, n_updates + 1
                 bar.update(1)
-                if counters["update"] == 1:
-                    warn_if_slow(cfg, device, time.time() - t0)
+                if n["update"] == 1:
+                    warn_if_slow(cfg, run.device, time.time() - t0)
             # Algorithm 1, "Environment interaction": u_t <- q_phi(u_t|h_t, o_t), a_t <- q_psi,
             # "Add exploration noise to actions", r_t, o_{t+1} <- env.step(a_t), t = 1..T
-            episode, ret = run_episode(env, agent, True, rng)
-            add_episode(episode)  # "D_A <- D_A u {(o_t, a_t, r_t, o_t+1)}"
-            counters["episode"] += 1
-            counters["c"] = 0
+            episode, ret = run_episode(run.env, agent, True, run.rng)
+            run.add_episode(episode)  # "D_A <- D_A u {(o_t, a_t, r_t, o_t+1)}"
+            n["episode"], n["c"] = n["episode"] + 1, 0
             line = {k: v / max(n_updates, 1) for k, v in sums.items()}
             line.update({"train/return": ret, "train/dense_return": dense_return(episode),
-                         "episode": counters["episode"],
-                         "update": counters["update"],
+                         "episode": n["episode"], "update": n["update"],
                          "updates_per_s": n_updates / max(time.time() - t0, 1e-9)})
-            logger.write(counters["env_steps"], line)
-            bar.set_postfix(episode=counters["episode"], ret=f"{ret:.1f}")
-            bar.write(summary_line(counters, ret, line))
-            if Every(cfg.eval_every)(counters["episode"]) or counters["episode"] == cfg.episodes:
-                video = (run_dir / "videos" / f"episode_{counters['episode']:05d}.gif"
-                         if cfg.video else None)
-                test = evaluate(cfg, agent, test_env, rng, video)
-                logger.write(counters["env_steps"], {**test, "episode": counters["episode"]})
-                bar.write(f"  test return {test['test/return_mean']:.1f} +- "
-                          f"{test['test/return_std']:.1f} over {cfg.eval_episodes} episodes")
-            if Every(cfg.checkpoint_every)(counters["episode"]):
-                save()
-        save()
-        bar.close()
+            run.log(line)
+            bar.set_postfix(episode=n["episode"], ret=f"{ret:.1f}")
+            bar.write(summary_line(n, ret, line))
+            if Every(cfg.eval_every)(n["episode"]) or n["episode"] == cfg.episodes:
+                run.evaluate(bar)
+            if Every(cfg.checkpoint_every)(n["episode"]):
+                run.save()
+        run.save()
     except KeyboardInterrupt:
-        save()
-        print(f"\ninterrupted: checkpoint saved; continue with `python train.py --resume "
-              f"{run_dir}`", file=sys.stderr)
+        run.save()
+        print(f"\ninterrupted: checkpoint saved; continue with `python "
+              f"{Path(sys.argv[0]).name} --resume {run.run_dir}`", file=sys.stderr)
         raise
     except NonFiniteLoss as e:
-        save()  # the parameters are those before the bad step
-        raise NonFiniteLoss(f"{e} at update {counters['update']}; the checkpoint in {run_dir} "
+        run.save()  # the parameters are those before the bad step
+        raise NonFiniteLoss(f"{e} at update {n['update']}; the checkpoint in {run.run_dir} "
                             "holds the parameters before this step") from e
     except Exception:
-        save()  # a crash keeps what was learned; --resume continues from here
-        print(f"crashed: checkpoint saved in {run_dir}", file=sys.stderr)
+        run.save()  # a crash keeps what was learned; --resume continues from here
+        print(f"crashed: checkpoint saved in {run.run_dir}", file=sys.stderr)
         raise
     finally:
-        logger.close()
-    return counters
+        bar.close()
+        run.logger.close()
+    return n
 
 
 def summary_line(counters, ret, line):
