@@ -46,7 +46,8 @@ def batch(obs_shape, B, L, A, device):
 
 
 def bench_updates(cfg, obs_shape, B, L, device, repeats):
-    """Seconds per FENet update (imitation_rl: B per dataset) and per world-model (F_t) update."""
+    """Seconds per FENet update (imitation_rl: B per dataset) and per world-model (F_t) update
+    on 2B chunks without burn-in, i.e. over all L rows, as a PlaNet update computes it."""
     import losses
     from fenet import FENet
     cfg = dataclasses.replace(cfg, chunk_length=L, batch_size=B)
@@ -57,8 +58,10 @@ def bench_updates(cfg, obs_shape, B, L, device, repeats):
     opt = torch.optim.Adam(params, lr=cfg.lr)
     b2 = batch(obs_shape, 2 * B, L, 6, device)  # a PlaNet-style update sees 2B = 50 chunks
 
+    no_burn_in = dataclasses.replace(cfg, burn_in=0)
+
     def world_model():
-        loss, _, _ = losses.free_energy(agent.nets, b2, cfg, with_reward=True)
+        loss, _, _ = losses.free_energy(agent.nets, b2, no_burn_in, with_reward=True)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
@@ -91,9 +94,10 @@ def bench_env(task, steps):
     return ours, steps / (time.perf_counter() - t), env.action_repeat
 
 
-def bench_cem(cfg, obs_shape, device, repeats):
+def bench_cem(tiny, obs_shape, device, repeats):
     """Seconds per CEM action of the PlaNet baseline (horizon 12, 10 iterations, 1000/100)."""
-    from baselines import PlaNetAgent
+    from baselines import BaselineConfig, PlaNetAgent
+    cfg = BaselineConfig(tiny=tiny).resolved()
     agent = PlaNetAgent(cfg, obs_shape, 6, device)
     agent.reset()
     obs = np.zeros(obs_shape, np.uint8 if len(obs_shape) == 3 else np.float32)
@@ -123,9 +127,9 @@ def main(argv=None):
             ref = KAIXHIN["wm_update_s"]
             ratio = (f"  (Kaixhin/PlaNet {ref} s: x{ref / wm:.2f} faster)"
                      if obs == "pixels" and (B, L) == (25, 50) else "")
-            print(f"update {obs:6s} B={B}+{B} L={L}: FENet {full:.3f} s, world model (F_t, "
-                  f"{2 * B} chunks) {wm:.3f} s{ratio}")
-    cem = bench_cem(dataclasses.replace(base, obs="pixels"), (64, 64, 3), device, args.repeats)
+            print(f"update {obs:6s} B={B}+{B} L={L}: FENet imitation RL {full:.3f} s; world "
+                  f"model alone (F_t on {2 * B} chunks, no burn-in) {wm:.3f} s{ratio}")
+    cem = bench_cem(args.tiny, (64, 64, 3), device, args.repeats)
     print(f"CEM action (pixels model): {1000 * cem:.0f} ms  (Kaixhin/PlaNet "
           f"{KAIXHIN['cem_action_s']} s: x{KAIXHIN['cem_action_s'] / cem:.2f})")
     ours, raw, R = bench_env(args.task, 20 if args.tiny else 300)
