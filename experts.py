@@ -53,6 +53,7 @@ class SACConfig:
     eval_episodes: int = 5
     checkpoint_every: int = 20_000
     seed: int = 0
+    device: str = "auto"        # 'auto' (cuda when available), 'cpu' or 'cuda'
 
 
 def mlp(inp, out, hidden):
@@ -81,17 +82,20 @@ class Actor(nn.Module):
 
     @torch.no_grad()
     def act(self, state, deterministic=True):
-        a, _ = self(torch.as_tensor(state, dtype=torch.float32)[None], deterministic)
-        return a[0].numpy()
+        device = next(self.parameters()).device
+        a, _ = self(torch.as_tensor(state, dtype=torch.float32, device=device)[None],
+                    deterministic)
+        return a[0].cpu().numpy()
 
 
 class SAC:
-    def __init__(self, state_dim, action_dim, cfg):
-        self.cfg = cfg
-        self.actor = Actor(state_dim, action_dim, cfg.hidden)
-        self.q1, self.q2 = (mlp(state_dim + action_dim, 1, cfg.hidden) for _ in range(2))
+    def __init__(self, state_dim, action_dim, cfg, device="cpu"):
+        self.cfg, self.device = cfg, torch.device(device)
+        self.actor = Actor(state_dim, action_dim, cfg.hidden).to(self.device)
+        self.q1, self.q2 = (mlp(state_dim + action_dim, 1, cfg.hidden).to(self.device)
+                            for _ in range(2))
         self.q1_targ, self.q2_targ = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
-        self.log_alpha = torch.zeros((), requires_grad=True)
+        self.log_alpha = torch.zeros((), requires_grad=True, device=self.device)
         self.target_entropy = -float(action_dim)
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
         self.opt_q = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=cfg.lr)
@@ -161,9 +165,10 @@ class Buffer:
         self.i = (self.i + 1) % self.size
         self.n = min(self.n + 1, self.size)
 
-    def sample(self, batch, rng):
+    def sample(self, batch, rng, device="cpu"):
         idx = rng.integers(0, self.n, batch)
-        return [torch.as_tensor(x[idx]) for x in (self.s, self.a, self.r, self.s2, self.d)]
+        return [torch.as_tensor(x[idx], device=device)
+                for x in (self.s, self.a, self.r, self.s2, self.d)]
 
     def state_dict(self):
         return {k: getattr(self, k)[:self.n] if k in "s a r s2 d".split() else getattr(self, k)
@@ -200,21 +205,23 @@ def train(task, run_dir, cfg, progress=True):
     from tqdm import tqdm
     run_dir = Path(run_dir)
     (run_dir / "snapshots").mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)
+    torch.set_num_threads(1)  # small networks: one thread is fastest, and leaves a core free
+    device = "cuda" if cfg.device == "auto" and torch.cuda.is_available() else cfg.device
+    device = "cpu" if device == "auto" else device
     env = envs.make(task, obs="state", render=False, seed=cfg.seed)
-    sac = SAC(env.state_dim, env.action_dim, cfg)
+    sac = SAC(env.state_dim, env.action_dim, cfg, device)
     buf = Buffer(env.state_dim, env.action_dim, min(cfg.buffer, cfg.steps))
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
     step, curve = 0, []
     ckpt = run_dir / "checkpoint.pt"
     if ckpt.exists():
-        sd = torch.load(ckpt, weights_only=False)
+        sd = torch.load(ckpt, weights_only=False, map_location=device)
         sac.load_state_dict(sd["sac"])
         buf.load_state_dict(sd["buffer"])
         step, curve = sd["step"], sd["curve"]
         rng.bit_generator.state = sd["rng"]
-        torch.set_rng_state(sd["torch_rng"])
+        torch.set_rng_state(sd["torch_rng"].cpu())
         env.set_rng_state(sd["env_rng"])
     (run_dir / "config.json").write_text(json.dumps(asdict(cfg) | {"task": task}, indent=2))
     bar = tqdm(total=cfg.steps, initial=step, desc=f"SAC {task}", disable=not progress,
@@ -232,15 +239,14 @@ def train(task, run_dir, cfg, progress=True):
             if step < cfg.start_steps:
                 a = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
             else:
-                with torch.no_grad():
-                    a = sac.actor(torch.as_tensor(s)[None])[0][0].numpy()
+                a = sac.actor.act(s, deterministic=False)
             row = env.step(a)
             ret += float(row["reward"])
             buf.add(s, a, row["reward"], row["state"], float(row["is_terminal"]))
             if row["is_last"]:
                 row, ret = env.reset(), 0.0
             if step >= cfg.start_steps:
-                info = sac.update(*buf.sample(cfg.batch, rng))
+                info = sac.update(*buf.sample(cfg.batch, rng, sac.device))
             step += 1
             bar.update(1)
             if step % cfg.eval_every == 0:
@@ -248,7 +254,8 @@ def train(task, run_dir, cfg, progress=True):
                 curve.append({"step": step, "sim_steps": step * env.action_repeat,
                               "return_mean": float(np.mean(returns)),
                               "return_std": float(np.std(returns)), **info})
-                torch.save({"actor": sac.actor.state_dict(), "dims": sac.actor.dims,
+                actor_cpu = {k: v.cpu() for k, v in sac.actor.state_dict().items()}
+                torch.save({"actor": actor_cpu, "dims": sac.actor.dims,
                             "step": step, "return_mean": curve[-1]["return_mean"]},
                            run_dir / "snapshots" / f"step_{step:08d}.pt")
                 with open(run_dir / "curve.csv", "w", newline="") as f:
