@@ -137,13 +137,13 @@ class RecurrentBC(nn.Module):
     def __init__(self, cfg, obs_shape, action_dim, decoder=False):
         super().__init__()
         pixels = len(obs_shape) == 3
-        self.encoder = (ConvEncoder(cfg.cnn_depth) if pixels else
+        self.encoder = (ConvEncoder(cfg.cnn_depth, cfg.amp) if pixels else
                         DenseEncoder(obs_shape[0], cfg.embed_size, cfg.hidden_size))
         self.cell = nn.GRUCell(self.encoder.out_size, cfg.deter_size)
         self.policy = mlp(cfg.deter_size, action_dim, cfg.hidden_size, layers=4 if decoder else 3)
         self.decoder = None
         if decoder:
-            self.decoder = (ConvDecoder(cfg.deter_size, cfg.cnn_depth) if pixels else
+            self.decoder = (ConvDecoder(cfg.deter_size, cfg.cnn_depth, cfg.amp) if pixels else
                             DenseDecoder(cfg.deter_size, obs_shape[0], cfg.hidden_size))
         self.pixels, self.obs_shape, self.action_dim = pixels, tuple(obs_shape), action_dim
 

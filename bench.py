@@ -120,14 +120,16 @@ def main(argv=None):
           f"{device}  {platform.processor() or platform.machine()}  "
           f"threads {torch.get_num_threads()}")
     sizes = [(3, 8)] if args.tiny else [(25, 50), (8, 20)]
-    for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
-        cfg = dataclasses.replace(base, obs=obs)
-        for B, L in sizes:
+    for obs, shape, amp in (("pixels", (64, 64, 3), False), ("pixels", (64, 64, 3), True),
+                            ("state", (17,), False)):
+        cfg = dataclasses.replace(base, obs=obs, amp=amp)
+        for B, L in sizes[:1] if amp else sizes:
             full, wm = bench_updates(cfg, shape, B, L, device, args.repeats)
             ref = KAIXHIN["wm_update_s"]
             ratio = (f"  (Kaixhin/PlaNet {ref} s: x{ref / wm:.2f} faster)"
-                     if obs == "pixels" and (B, L) == (25, 50) else "")
-            print(f"update {obs:6s} B={B}+{B} L={L}: FENet imitation RL {full:.3f} s; world "
+                     if obs == "pixels" and not args.tiny else "")
+            print(f"update {obs + (' --amp' if amp else ''):12s} B={B}+{B} L={L}: FENet "
+                  f"imitation RL {full:.3f} s; world "
                   f"model alone (F_t on {2 * B} chunks, no burn-in) {wm:.3f} s{ratio}")
     cem = bench_cem(args.tiny, (64, 64, 3), device, args.repeats)
     print(f"CEM action (pixels model): {1000 * cem:.0f} ms  (Kaixhin/PlaNet "

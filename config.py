@@ -79,6 +79,8 @@ class Config:
                          default=32)
     embed_size: int = doc("encoder output size for state observations (pixels: 1024)",
                           default=1024)
+    amp: bool = doc("bfloat16 autocast in the convolutional encoder and decoder (~1.5x faster "
+                    "on this CPU's AMX, see NOTES.md); off: float32 as the paper", default=False)
     min_std: float = doc("minimum std of state prior and posterior (PlaNet 0.1)", default=0.1)
     obs_std: float = doc("fixed std of the observation likelihood p(o_t|u_t,h_t)", default=1.0)
     reward_std: float = doc("fixed std of the reward likelihood p(r_{t-1}|u_t,h_t)",

@@ -58,12 +58,17 @@ def preprocess_image(image):
     return image.float() / 255.0 - 0.5
 
 
+def autocast(x, enabled):
+    """bfloat16 autocast for the convolutions (cfg.amp); the losses stay in float32."""
+    return torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=enabled)
+
+
 class ConvEncoder(nn.Module):
     """World Models / PlaNet encoder: 32-64-128-256 channels, kernel 4, stride 2 -> 1024."""
 
-    def __init__(self, depth=32):
+    def __init__(self, depth=32, amp=False):
         super().__init__()
-        d = depth
+        d, self.amp = depth, amp
         self.net = nn.Sequential(nn.Conv2d(3, d, 4, 2), nn.ReLU(), nn.Conv2d(d, 2 * d, 4, 2),
                                  nn.ReLU(), nn.Conv2d(2 * d, 4 * d, 4, 2), nn.ReLU(),
                                  nn.Conv2d(4 * d, 8 * d, 4, 2), nn.ReLU(), nn.Flatten())
@@ -72,15 +77,17 @@ class ConvEncoder(nn.Module):
     def forward(self, obs):  # (..., 64, 64, 3) float -> (..., 1024)
         lead = obs.shape[:-3]
         x = obs.reshape(-1, *obs.shape[-3:]).permute(0, 3, 1, 2)
-        return self.net(x).reshape(*lead, self.out_size)
+        with autocast(x, self.amp):
+            out = self.net(x)
+        return out.float().reshape(*lead, self.out_size)
 
 
 class ConvDecoder(nn.Module):
     """World Models / PlaNet decoder: dense -> 1024 -> deconv 128-64-32-3, kernels 5,5,6,6."""
 
-    def __init__(self, feat_size, depth=32):
+    def __init__(self, feat_size, depth=32, amp=False):
         super().__init__()
-        d = depth
+        d, self.amp = depth, amp
         self.embed = 32 * d
         self.fc = nn.Linear(feat_size, self.embed)
         self.net = nn.Sequential(nn.ConvTranspose2d(self.embed, 4 * d, 5, 2), nn.ReLU(),
@@ -90,8 +97,10 @@ class ConvDecoder(nn.Module):
 
     def forward(self, feat):  # (..., feat) -> mean of p(o_t|u_t,h_t), (..., 64, 64, 3)
         lead = feat.shape[:-1]
-        x = self.fc(feat.reshape(-1, feat.shape[-1]))[:, :, None, None]
-        return self.net(x).permute(0, 2, 3, 1).reshape(*lead, 64, 64, 3)
+        with autocast(feat, self.amp):
+            x = self.fc(feat.reshape(-1, feat.shape[-1]))[:, :, None, None]
+            out = self.net(x)
+        return out.float().permute(0, 2, 3, 1).reshape(*lead, 64, 64, 3)
 
 
 class DenseEncoder(nn.Module):
@@ -187,13 +196,13 @@ class Networks(nn.Module):
         self.pixels = len(obs_shape) == 3
         if self.pixels:
             assert tuple(obs_shape) == (64, 64, 3), obs_shape
-            self.encoder = ConvEncoder(cfg.cnn_depth)
+            self.encoder = ConvEncoder(cfg.cnn_depth, cfg.amp)
         else:
             self.encoder = DenseEncoder(obs_shape[0], cfg.embed_size, cfg.hidden_size)
         feat = cfg.stoch_size + cfg.deter_size
         self.rssm = RSSM(action_dim, self.encoder.out_size, cfg.stoch_size, cfg.deter_size,
                          cfg.hidden_size, cfg.min_std)
-        self.decoder = (ConvDecoder(feat, cfg.cnn_depth) if self.pixels
+        self.decoder = (ConvDecoder(feat, cfg.cnn_depth, cfg.amp) if self.pixels
                         else DenseDecoder(feat, obs_shape[0], cfg.hidden_size))
         h = cfg.hidden_size
         self.reward = mlp(feat, 1, h)                      # p_theta(r_{t-1} | u_t, h_t)

@@ -76,3 +76,16 @@ def test_target_update_rate():
         torch.nn.init.constant_(p, 0.0)
     nets.update_target(0.01)
     assert all(torch.allclose(p, torch.full_like(p, 0.01)) for p in nets.value_target.parameters())
+
+
+def test_bfloat16_autocast_keeps_float32_outputs_close():
+    torch.manual_seed(0)
+    enc, dec = ConvEncoder(4), ConvDecoder(10, 4)
+    x, f = torch.rand(2, 64, 64, 3) - 0.5, torch.randn(2, 10)
+    ref_e, ref_d = enc(x), dec(f)
+    enc.amp = dec.amp = True
+    e, d = enc(x), dec(f)
+    assert e.dtype == d.dtype == torch.float32
+    torch.testing.assert_close(e, ref_e, atol=0.05, rtol=0.05)
+    torch.testing.assert_close(d, ref_d, atol=0.05, rtol=0.05)
+    assert not torch.equal(e, ref_e)  # bfloat16 really ran
