@@ -305,9 +305,9 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR):
     return summary
 
 
-def load_policy(task, expert, policy_dir=POLICY_DIR):
+def load_policy(task, expert, policy_dir=None):
     """The shipped actor for (task, expert); a clear error if it is missing or corrupt."""
-    path = Path(policy_dir) / f"{task}_{expert}.pt"
+    path = Path(policy_dir or POLICY_DIR) / f"{task}_{expert}.pt"
     train_cmd = (f"`python experts.py train --task {task}` (SAC from states, resumable; it "
                  f"exports {path.name} when done)")
     if expert not in ("optimal", "suboptimal"):
@@ -328,7 +328,7 @@ def load_policy(task, expert, policy_dir=POLICY_DIR):
 
 
 def record(task, expert, episodes, out_dir, noise=0.0, seed=1, size=64, progress=True,
-           policy_dir=POLICY_DIR, max_steps=None):
+           policy_dir=None, max_steps=None):
     """Render and save `episodes` demonstrations (image, state, action, dense and sparse reward).
 
     The expert acts from states without exploration noise unless `noise` > 0 (Gaussian, clipped).
@@ -359,7 +359,7 @@ def default_data_dir(task, expert):
     return DATA_DIR / "experts" / f"{task}_{expert}"
 
 
-def ensure_demonstrations(task, expert, episodes, out_dir=None, progress=True):
+def ensure_demonstrations(task, expert, episodes, out_dir=None, progress=True, max_steps=None):
     """Expert data for train.py: record what is missing (cached), or say how to get a policy."""
     out_dir = Path(out_dir or default_data_dir(task, expert))
     have = len(list(out_dir.glob("*.npz"))) if out_dir.exists() else 0
@@ -367,7 +367,7 @@ def ensure_demonstrations(task, expert, episodes, out_dir=None, progress=True):
         load_policy(task, expert)  # raises MissingPolicyError with the command to run
         print(f"recording {episodes - have} {expert} expert episodes for {task} into {out_dir} "
               "(cached for later runs)", file=sys.stderr)
-        record(task, expert, episodes, out_dir, progress=progress)
+        record(task, expert, episodes, out_dir, progress=progress, max_steps=max_steps)
     return out_dir
 
 

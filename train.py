@@ -101,7 +101,8 @@ def expert_dataset(cfg, key):
                 f"--expert {cfg.expert} --episodes {cfg.expert_episodes} --out {path}`")
     else:
         import experts
-        path = experts.ensure_demonstrations(cfg.task, cfg.expert, cfg.expert_episodes)
+        path = experts.ensure_demonstrations(cfg.task, cfg.expert, cfg.expert_episodes,
+                                             max_steps=cfg.max_episode_steps)
     first = replay.load_episode(sorted(path.glob("*.npz"))[0])
     aliases = {}
     if cfg.sparse and "sparse_reward" in first:

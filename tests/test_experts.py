@@ -86,6 +86,24 @@ def test_record_writes_episodes_that_load_as_expert_data(trained, tmp_path):
     assert np.abs(ep["action"]).max() <= 1
 
 
+def test_train_py_records_expert_data_on_first_use_and_caches_it(trained, tmp_path,
+                                                                  monkeypatch):
+    import train
+    root, _, _ = trained
+    monkeypatch.setattr(experts, "POLICY_DIR", root / "policies")
+    monkeypatch.setattr(experts, "DATA_DIR", tmp_path / "data")
+    args = ["--tiny", "--no-video", "--obs", "state", "--task", "cheetah_run", "--logdir",
+            str(tmp_path / "runs")]
+    train.main(args)
+    cache = tmp_path / "data" / "experts" / "cheetah_run_optimal"
+    files = sorted(cache.glob("*.npz"))
+    assert len(files) == 2  # --tiny: N = 2 expert episodes of 20 steps
+    assert replay.load_episode(files[0])["image"].shape == (21, 64, 64, 3)
+    stamp = files[0].stat().st_mtime_ns
+    train.main(args)  # the second run reuses the cache
+    assert files[0].stat().st_mtime_ns == stamp
+
+
 def test_missing_and_corrupt_policy_errors(tmp_path):
     with pytest.raises(experts.MissingPolicyError, match="python experts.py train --task "
                                                          "walker_walk"):

@@ -140,7 +140,6 @@ def test_missing_expert_policy_names_the_command(tmp_path, monkeypatch):
     import experts
     monkeypatch.setattr(experts, "POLICY_DIR", tmp_path / "none")
     monkeypatch.setattr(experts, "DATA_DIR", tmp_path / "data")
-    monkeypatch.setattr(experts.load_policy, "__defaults__", (tmp_path / "none",))
     with pytest.raises(SystemExit) as e:
         run(["--task", "quadruped_walk", "--obs", "state"], tmp_path)
     assert "python experts.py train --task quadruped_walk" in str(e.value.code)
