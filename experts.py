@@ -199,9 +199,16 @@ def _atomic_torch_save(obj, path):
     os.replace(tmp, path)
 
 
-def train(task, run_dir, cfg, progress=True):
-    """Train SAC on `task`; resumes from run_dir/checkpoint.pt. Keeps an actor snapshot with its
-    measured test return at every evaluation (run_dir/snapshots, curve.csv)."""
+def progress_path(task, policy_dir=None):
+    """A small committable checkpoint (no replay buffer) so training can span sessions."""
+    return Path(policy_dir or POLICY_DIR) / f"{task}_progress.pt"
+
+
+def train(task, run_dir, cfg, progress=True, policy_dir=None):
+    """Train SAC on `task`; resumes from run_dir/checkpoint.pt (all state, replay included) or,
+    failing that, from experts/TASK_progress.pt (networks, optimisers, counters: the replay
+    refills from the policy). Keeps an actor snapshot with its measured test return at every
+    evaluation (run_dir/snapshots, curve.csv)."""
     from tqdm import tqdm
     run_dir = Path(run_dir)
     (run_dir / "snapshots").mkdir(parents=True, exist_ok=True)
@@ -223,6 +230,12 @@ def train(task, run_dir, cfg, progress=True):
         rng.bit_generator.state = sd["rng"]
         torch.set_rng_state(sd["torch_rng"].cpu())
         env.set_rng_state(sd["env_rng"])
+    elif progress_path(task, policy_dir).exists():
+        sd = torch.load(progress_path(task, policy_dir), weights_only=False, map_location=device)
+        sac.load_state_dict(sd["sac"])
+        step, curve = sd["step"], sd["curve"]
+        print(f"resuming {task} at step {step} from {progress_path(task, policy_dir)} (the "
+              "replay refills)", file=sys.stderr)
     (run_dir / "config.json").write_text(json.dumps(asdict(cfg) | {"task": task}, indent=2))
     bar = tqdm(total=cfg.steps, initial=step, desc=f"SAC {task}", disable=not progress,
                dynamic_ncols=True, mininterval=1 if sys.stderr.isatty() else 60)
@@ -232,6 +245,9 @@ def train(task, run_dir, cfg, progress=True):
         _atomic_torch_save({"sac": sac.state_dict(), "buffer": buf.state_dict(), "step": step,
                             "curve": curve, "rng": rng.bit_generator.state,
                             "torch_rng": torch.get_rng_state(), "env_rng": env.rng_state()}, ckpt)
+        path = progress_path(task, policy_dir)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _atomic_torch_save({"sac": sac.state_dict(), "step": step, "curve": curve}, path)
 
     try:
         while step < cfg.steps:
@@ -245,7 +261,7 @@ def train(task, run_dir, cfg, progress=True):
             buf.add(s, a, row["reward"], row["state"], float(row["is_terminal"]))
             if row["is_last"]:
                 row, ret = env.reset(), 0.0
-            if step >= cfg.start_steps:
+            if buf.n >= cfg.start_steps:  # as many steps as a fresh run explores at random
                 info = sac.update(*buf.sample(cfg.batch, rng, sac.device))
             step += 1
             bar.update(1)
@@ -283,6 +299,12 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR):
         raise MissingPolicyError(f"no snapshots in {run_dir / 'snapshots'}; run "
                                  f"`python experts.py train --task {task}` first")
     meta = [torch.load(p, weights_only=False) for p in snaps]
+    shipped = Path(out_dir) / f"{task}_suboptimal.pt"
+    if shipped.exists():  # snapshots from before a resume may be gone; the shipped one is kept
+        old = torch.load(shipped, weights_only=False)
+        meta.insert(0, {"actor": old["actor"], "dims": old["dims"], "step": old["train_step"],
+                        "return_mean": old["return_mean"]})
+    meta.sort(key=lambda m: m["step"])
     best = max(range(len(meta)), key=lambda i: meta[i]["return_mean"])
     goal = SUBOPTIMAL_FRACTION * meta[best]["return_mean"]
     sub = min(range(best + 1), key=lambda i: abs(meta[i]["return_mean"] - goal))

@@ -48,7 +48,8 @@ def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("sac")
     cfg = experts.SACConfig(steps=120, start_steps=60, batch=16, hidden=16, eval_every=60,
                             eval_episodes=1, checkpoint_every=60)
-    curve = experts.train("cheetah_run", root / "run", cfg, progress=False)
+    curve = experts.train("cheetah_run", root / "run", cfg, progress=False,
+                          policy_dir=root / "policies")
     summary = experts.export("cheetah_run", root / "run", episodes=1, out_dir=root / "policies")
     return root, curve, summary
 
@@ -59,8 +60,21 @@ def test_train_keeps_snapshots_curve_and_resumes(trained):
     assert len(list((root / "run" / "snapshots").glob("*.pt"))) == 2
     cfg = experts.SACConfig(steps=180, start_steps=60, batch=16, hidden=16, eval_every=60,
                             eval_episodes=1, checkpoint_every=60)
-    curve = experts.train("cheetah_run", root / "run", cfg, progress=False)  # resumes at 120
+    curve = experts.train("cheetah_run", root / "run", cfg, progress=False,
+                          policy_dir=root / "policies")  # resumes at 120
     assert [c["step"] for c in curve] == [60, 120, 180]
+
+
+def test_train_resumes_from_the_small_progress_file(trained, tmp_path):
+    root, _, _ = trained
+    progress = torch.load(experts.progress_path("cheetah_run", root / "policies"),
+                          weights_only=False)
+    assert "buffer" not in progress and progress["step"] >= 120
+    cfg = experts.SACConfig(steps=progress["step"] + 60, start_steps=30, batch=16, hidden=16,
+                            eval_every=60, eval_episodes=1, checkpoint_every=60)
+    curve = experts.train("cheetah_run", tmp_path / "fresh_run", cfg, progress=False,
+                          policy_dir=root / "policies")  # no checkpoint.pt in the new run dir
+    assert curve[-1]["step"] == progress["step"] + 60 and len(curve) == len(progress["curve"]) + 1
 
 
 def test_export_writes_policies_with_measured_returns(trained):
