@@ -257,8 +257,8 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
     n, agent = run.counters, run.agent
     # Algorithm 1: "Initialize expert dataset D_E with N expert trajectories" and D_A
     run.init_datasets()
-    bar = tqdm(total=cfg.episodes * cfg.collect_interval, initial=n["update"], unit="update",
-               disable=not progress, dynamic_ncols=True, desc=getattr(cfg, "agent", "FENet"))
+    bar = tqdm(total=cfg.seed_episodes, initial=n["seed_episodes"], unit="episode",
+               disable=not progress, dynamic_ncols=True, desc="seed episodes")
     try:
         # Algorithm 1: "Initialize agent dataset D_A with S random episodes"
         while n["seed_episodes"] < cfg.seed_episodes:
@@ -266,7 +266,11 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             run.add_episode(episode)
             n["seed_episodes"] += 1
             run.log({"seed/return": ret})
+            bar.update(1)
         run.save()
+        bar.close()
+        bar = tqdm(total=cfg.episodes * cfg.collect_interval, initial=n["update"], unit="update",
+                   disable=not progress, dynamic_ncols=True, desc=getattr(cfg, "agent", "FENet"))
         while n["episode"] < cfg.episodes:  # Algorithm 1: "while not converged"
             datasets = datasets_of(n["episode"])
             sums, t0, n_updates = collections.defaultdict(float), time.time(), 0
