@@ -33,6 +33,8 @@ class Config:
     seed: int = doc("seed for random, numpy, torch and the environment", default=0)
     device: str = doc("'auto' (cuda when available), 'cpu' or 'cuda'", default="auto")
     logdir: str = doc("parent directory of run directories", default="runs")
+    threads: Optional[int] = doc("torch CPU threads (default: torch's choice); 1 is fastest for "
+                                 "state models and when other jobs share the CPU", default=None)
     episodes: int = doc("environment episodes collected after the seed episodes (the 'while "
                         "not converged' loop of Algorithm 1)", default=500)
     # -- Algorithm 1 inputs, Appendix A ------------------------------------------------------

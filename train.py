@@ -196,6 +196,8 @@ class Run:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.ckpt, self.episode_dir = self.run_dir / "checkpoint.pt", self.run_dir / "episodes"
         self.device = resolve_device(cfg.device)  # main() has checked it
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
         self.rng = seed_everything(cfg.seed)
         self.env = make_env(cfg, cfg.seed)
         self.test_env = make_env(cfg, cfg.seed + 10_000, render=cfg.obs == "pixels" or cfg.video)
