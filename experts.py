@@ -377,13 +377,15 @@ def record(task, expert, episodes, out_dir, noise=0.0, seed=1, size=64, progress
     return out_dir
 
 
-def default_data_dir(task, expert):
-    return DATA_DIR / "experts" / f"{task}_{expert}"
+def default_data_dir(task, expert, max_steps=None):
+    """The cache of recorded demonstrations; shortened episodes (--tiny) get their own."""
+    suffix = f"_{max_steps}steps" if max_steps else ""
+    return DATA_DIR / "experts" / f"{task}_{expert}{suffix}"
 
 
 def ensure_demonstrations(task, expert, episodes, out_dir=None, progress=True, max_steps=None):
     """Expert data for train.py: record what is missing (cached), or say how to get a policy."""
-    out_dir = Path(out_dir or default_data_dir(task, expert))
+    out_dir = Path(out_dir or default_data_dir(task, expert, max_steps))
     have = len(list(out_dir.glob("*.npz"))) if out_dir.exists() else 0
     if have < episodes:
         load_policy(task, expert)  # raises MissingPolicyError with the command to run

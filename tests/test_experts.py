@@ -109,7 +109,7 @@ def test_train_py_records_expert_data_on_first_use_and_caches_it(trained, tmp_pa
     args = ["--tiny", "--no-video", "--obs", "state", "--task", "cheetah_run", "--logdir",
             str(tmp_path / "runs")]
     train.main(args)
-    cache = tmp_path / "data" / "experts" / "cheetah_run_optimal"
+    cache = tmp_path / "data" / "experts" / "cheetah_run_optimal_20steps"  # not the full cache
     files = sorted(cache.glob("*.npz"))
     assert len(files) == 2  # --tiny: N = 2 expert episodes of 20 steps
     assert replay.load_episode(files[0])["image"].shape == (21, 64, 64, 3)
