@@ -334,9 +334,9 @@ def warn_if_slow(cfg, device, seconds):
     """On a CPU the full pixel run is slow: say so with the measured seconds per update."""
     if device == "cpu" and cfg.obs == "pixels" and not cfg.tiny:
         hours = seconds * cfg.collect_interval * cfg.episodes / 3600
-        print(f"note: one pixel update took {seconds:.1f} s on this CPU, so "
+        print(f"note: the first pixel update took {seconds:.1f} s on this CPU, so "
               f"{cfg.episodes} episodes x C={cfg.collect_interval} updates need about "
-              f"{hours:.0f} h. Use a GPU (--device cuda), or --obs state for CPU experiments, "
+              f"{hours:.1f} h. Use a GPU (--device cuda), or --obs state for CPU experiments, "
               "or --tiny for a first look.", file=sys.stderr)
 
 
