@@ -50,7 +50,9 @@ def bench_updates(cfg, obs_shape, B, L, device, repeats):
     on 2B chunks without burn-in, i.e. over all L rows, as a PlaNet update computes it."""
     import losses
     from fenet import FENet
-    cfg = dataclasses.replace(cfg, chunk_length=L, batch_size=B)
+    # burn-in 20 of L=50 as the paper; the same 40% of a shorter chunk
+    cfg = dataclasses.replace(cfg, chunk_length=L, batch_size=B, burn_in=min(cfg.burn_in,
+                                                                            2 * L // 5))
     agent = FENet(cfg, obs_shape, 6, device)
     e, a = batch(obs_shape, B, L, 6, device), batch(obs_shape, B, L, 6, device)
     full = timed(lambda: agent.update(e, a, {"expert", "agent"}), repeats)
@@ -127,7 +129,7 @@ def main(argv=None):
             full, wm = bench_updates(cfg, shape, B, L, device, args.repeats)
             ref = KAIXHIN["wm_update_s"]
             ratio = (f"  (Kaixhin/PlaNet {ref} s: x{ref / wm:.2f} faster)"
-                     if obs == "pixels" and not args.tiny else "")
+                     if obs == "pixels" and (B, L) == (25, 50) else "")
             print(f"update {obs + (' --amp' if amp else ''):12s} B={B}+{B} L={L}: FENet "
                   f"imitation RL {full:.3f} s; world "
                   f"model alone (F_t on {2 * B} chunks, no burn-in) {wm:.3f} s{ratio}")

@@ -396,7 +396,9 @@ def ensure_demonstrations(task, expert, episodes, out_dir=None, progress=True, m
 
 
 def main(argv=None):
+    from train import stop_on_sigterm
     envs.use_headless_gl()
+    stop_on_sigterm()
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train a SAC expert from states (resumable)")

@@ -14,6 +14,7 @@ import dataclasses
 import json
 import os
 import random
+import signal
 import sys
 import time
 from pathlib import Path
@@ -369,10 +370,19 @@ def parse(argv, cls=config_lib.Config, description=__doc__):
     return config_lib.from_args(args, cls), None, p
 
 
+def stop_on_sigterm():
+    """`kill PID` (SIGTERM) stops a run like Ctrl-C: checkpoint first. Background jobs of a
+    non-interactive shell ignore SIGINT, so SIGTERM is how they are stopped cleanly."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, handler)
+
+
 def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
          description=__doc__):
     """The command line of train.py; baselines.py passes its config, agent and datasets."""
     envs.use_headless_gl()
+    stop_on_sigterm()
     cfg, run_dir, parser = parse(argv, cls, description)
     try:
         cfg = cfg.resolved()

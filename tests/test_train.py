@@ -160,3 +160,20 @@ def test_cli_entry_point_runs_as_a_script(expert_dir, tmp_path):
                           str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "episode 2" in out.stdout and "test return" in out.stdout  # bar on stderr
+
+
+def test_sigterm_stops_a_run_with_a_checkpoint(expert_dir, tmp_path):
+    import signal
+    import time
+    proc = subprocess.Popen([sys.executable, "train.py", "--tiny", "--obs", "state", "--no-video",
+                             "--task", "cheetah_run", "--expert-dir", str(expert_dir),
+                             "--episodes", "1000", "--logdir", str(tmp_path)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(tmp_path.glob("*/checkpoint.pt")):
+        time.sleep(0.5)
+    time.sleep(2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted: checkpoint saved" in err and "--resume" in err
