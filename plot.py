@@ -59,6 +59,19 @@ def aggregate(runs):
     return steps, means.mean(0), band
 
 
+def write_csv(run_dirs, out):
+    """The curves as rows: task, label, runs, env_steps, mean, std (what the plot draws)."""
+    import csv
+    with open(out, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["task", "label", "runs", "env_steps", "test_return_mean", "test_return_std"])
+        for task, labels in sorted(group_runs(run_dirs).items()):
+            for label, runs in sorted(labels.items()):
+                for s, m, b in zip(*aggregate(runs)):
+                    w.writerow([task, label, len(runs), int(s), f"{m:.2f}", f"{b:.2f}"])
+    return out
+
+
 def plot(run_dirs, out):
     import matplotlib
     matplotlib.use("Agg")
@@ -85,8 +98,11 @@ def main(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", help="run directories made by train.py or baselines.py")
     p.add_argument("--out", default="curves.png")
+    p.add_argument("--csv", default=None, help="also write the curves as CSV here")
     args = p.parse_args(argv)
     print(plot(args.runs, args.out))
+    if args.csv:
+        print(write_csv(args.runs, args.csv))
 
 
 if __name__ == "__main__":

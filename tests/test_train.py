@@ -150,6 +150,9 @@ def test_plot_draws_png_from_runs(expert_dir, tmp_path):
                  str(expert_dir)], tmp_path) for s in (0, 1)]
     out = plot.plot(runs, tmp_path / "curves.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = (plot.write_csv(runs, tmp_path / "curves.csv")).read_text().splitlines()
+    assert rows[0].startswith("task,label,runs") and rows[1].startswith("cheetah_run,")
+    assert rows[1].split(",")[2] == "2"  # two runs averaged
     groups = plot.group_runs(runs)
     assert len(groups["cheetah_run"]["FENet imitation rl"]) == 2
 
