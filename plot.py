@@ -33,7 +33,9 @@ def load_run(run_dir):
 def label_of(cfg):
     name = cfg.get("agent") or f"FENet {cfg['mode'].replace('_', ' ')}"
     extras = [x for x in ("sparse" if cfg.get("sparse") else "",
-                          "suboptimal expert" if cfg.get("expert") == "suboptimal" else "") if x]
+                          "suboptimal expert" if cfg.get("expert") == "suboptimal" else "",
+                          f"action std {cfg['action_std']}" if cfg.get("action_std", 1) != 1
+                          else "") if x]
     return name + (f" ({', '.join(extras)})" if extras else "")
 
 
