@@ -98,7 +98,6 @@ class PlaNetAgent(Agent):
         model = [p for p in groups["theta"] if all(p is not q for q in
                                                   nets.policy_prior.parameters())]
         super().__init__(cfg, nets, {"model": model + groups["phi"]}, device)
-        self._state = self._action = None
 
     def losses(self, expert_batch, agent_batch, datasets):
         """PlaNet's loss on each replay it draws from: -ln p(o) - ln p(r) + max(KL, free nats)."""
@@ -112,17 +111,11 @@ class PlaNetAgent(Agent):
         metrics["loss"] = total.detach()
         return total, metrics
 
-    def reset(self):
-        self._state = self.nets.rssm.initial(1, self.device)
-        self._action = torch.zeros(1, self.nets.action_dim, device=self.device)
-
     @torch.no_grad()
     def act(self, obs, explore_, rng=None):
         """Filter q(u_t|h_t, o_t), plan with CEM, take the first action, add noise if exploring."""
-        o = torch.as_tensor(obs, device=self.device)[None]
-        self._state, _ = self.nets.rssm.obs_step(self._state, self._action, self.nets.embed(o))
-        c = self.cfg
-        plan = cem(lambda a: imagined_return(self.nets, self._state, a), c.planning_horizon,
+        state, c = self.filter(obs), self.cfg
+        plan = cem(lambda a: imagined_return(self.nets, state, a), c.planning_horizon,
                    self.nets.action_dim, c.optimisation_iters, c.candidates, c.top_candidates,
                    self.device)
         self._action = explore(plan[:1], c.expl_noise if explore_ else 0.0, rng)

@@ -70,6 +70,19 @@ class Agent:
     def after_update(self):
         pass
 
+    # -- online filtering, for agents built on the RSSM (FENet, PlaNet) -----------------------
+    def reset(self):
+        self._state = self.nets.rssm.initial(1, self.device)
+        self._action = torch.zeros(1, self.nets.action_dim, device=self.device)
+
+    def filter(self, obs):
+        """u_t ~ q_phi(u_t|h_t, o_t) from (s_{t-1}, a_{t-1}) and one numpy observation o_t."""
+        if getattr(self, "_state", None) is None:
+            self.reset()
+        o = torch.as_tensor(obs, device=self.device)[None]
+        self._state, _ = self.nets.rssm.obs_step(self._state, self._action, self.nets.embed(o))
+        return self._state
+
     def batch_to_torch(self, batch, obs_key):
         """numpy chunks {key: (B, L, ...)} -> tensors on the device (images stay uint8)."""
         def t(x):
@@ -100,7 +113,6 @@ class FENet(Agent):
         nets = Networks(cfg, obs_shape, action_dim)
         # Algorithm 1 lists one update per group: theta, phi, psi with F_IL + F_RL, omega with L.
         super().__init__(cfg, nets, nets.param_groups(), device)
-        self._state = self._action = None
 
     # -- learning ------------------------------------------------------------------------------
     def losses(self, expert_batch, agent_batch, datasets):
@@ -121,18 +133,10 @@ class FENet(Agent):
         self.nets.update_target(self.cfg.target_rate)  # omega_targ toward omega
 
     # -- acting: Algorithm 1, environment interaction ------------------------------------------
-    def reset(self):
-        self._state = self.nets.rssm.initial(1, self.device)
-        self._action = torch.zeros(1, self.nets.action_dim, device=self.device)
-
     @torch.no_grad()
     def act(self, obs, explore_, rng=None):
         """Infer u_t ~ q_phi(u_t|h_t, o_t), take a_t = mean of q_psi(a_t|u_t, h_t), add
         Normal(0, cfg.expl_noise) if `explore_`, clip to [-1, 1]. obs: one observation (numpy)."""
-        if self._state is None:
-            self.reset()
-        o = torch.as_tensor(obs, device=self.device)[None]
-        self._state, _ = self.nets.rssm.obs_step(self._state, self._action, self.nets.embed(o))
-        action = self.nets.posterior_action(get_feat(self._state))
+        action = self.nets.posterior_action(get_feat(self.filter(obs)))
         self._action = explore(action, self.cfg.expl_noise if explore_ else 0.0, rng)
         return self._action[0].cpu().numpy()
