@@ -290,9 +290,13 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
     return curve
 
 
-def export(task, run_dir, episodes=10, out_dir=POLICY_DIR):
+def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
     """Ship the best snapshot as 'optimal' and the one nearest SUBOPTIMAL_FRACTION of its return
-    as 'suboptimal', each with its return measured again over `episodes` test episodes."""
+    as 'suboptimal', each with its return measured again over `episodes` test episodes.
+
+    The training curve's few-episode returns are noisy (quadruped_walk's are bimodal: an episode
+    either rights the robot or not), so the `candidates` best snapshots by that curve are measured
+    over `episodes` episodes and the best measured one ships as 'optimal'."""
     run_dir, out_dir = Path(run_dir), Path(out_dir)
     snaps = sorted((run_dir / "snapshots").glob("step_*.pt"))
     if not snaps:
@@ -305,15 +309,21 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR):
         meta.insert(0, {"actor": old["actor"], "dims": old["dims"], "step": old["train_step"],
                         "return_mean": old["return_mean"]})
     meta.sort(key=lambda m: m["step"])
-    best = max(range(len(meta)), key=lambda i: meta[i]["return_mean"])
-    goal = SUBOPTIMAL_FRACTION * meta[best]["return_mean"]
+
+    def measure(i):
+        actor = Actor(*meta[i]["dims"])
+        actor.load_state_dict(meta[i]["actor"])
+        return evaluate_policy(actor, task, episodes)
+
+    top = sorted(range(len(meta)), key=lambda i: meta[i]["return_mean"])[-candidates:]
+    measured = {i: measure(i) for i in top}
+    best = max(top, key=lambda i: np.mean(measured[i]))
+    goal = SUBOPTIMAL_FRACTION * np.mean(measured[best])
     sub = min(range(best + 1), key=lambda i: abs(meta[i]["return_mean"] - goal))
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = {}
     for name, i in (("optimal", best), ("suboptimal", sub)):
-        actor = Actor(*meta[i]["dims"])
-        actor.load_state_dict(meta[i]["actor"])
-        returns = evaluate_policy(actor, task, episodes)
+        returns = measured[i] if i in measured else measure(i)
         summary[name] = {"train_step": meta[i]["step"], "episodes": episodes,
                          "return_mean": float(np.mean(returns)),
                          "return_std": float(np.std(returns)), "returns": returns}
@@ -411,6 +421,8 @@ def main(argv=None):
     x.add_argument("--task", required=True)
     x.add_argument("--run-dir", default=None)
     x.add_argument("--episodes", type=int, default=10)
+    x.add_argument("--candidates", type=int, default=3,
+                   help="how many of the best snapshots by the training curve to measure")
     for name, h in (("evaluate", "mean and std of an expert's return"),
                     ("record", "record demonstrations")):
         c = sub.add_parser(name, help=h)
@@ -432,7 +444,8 @@ def main(argv=None):
             if not args.no_export:
                 print(json.dumps(export(args.task, run_dir), indent=2))
         elif args.command == "export":
-            print(json.dumps(export(args.task, run_dir, args.episodes), indent=2))
+            print(json.dumps(export(args.task, run_dir, args.episodes, candidates=args.candidates),
+                             indent=2))
         elif args.command == "evaluate":
             returns = evaluate_policy(load_policy(args.task, args.expert), args.task,
                                       args.episodes, seed=args.seed)

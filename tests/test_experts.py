@@ -86,6 +86,33 @@ def test_export_writes_policies_with_measured_returns(trained):
     assert (root / "policies" / "cheetah_run_curve.csv").exists()
 
 
+def test_export_ships_the_best_measured_of_the_top_snapshots(tmp_path, monkeypatch):
+    """Curve returns 38, 10, 50, 90, 95 at steps 1..5: the top three by the curve (95, 90, 50) are
+    measured again; step 4 measures best (100 > 80) and ships as optimal although step 5 led the
+    curve; the snapshot up to step 4 whose curve return is nearest 40% of 100 (step 1) ships as
+    suboptimal."""
+    measured = {38: 30.0, 10: 4.0, 50: 60.0, 90: 100.0, 95: 80.0}  # curve -> measured return
+    (tmp_path / "run" / "snapshots").mkdir(parents=True)
+    for step, curve_return in enumerate(measured, 1):
+        actor = experts.Actor(3, 1, hidden=4)
+        torch.nn.init.constant_(actor.net[-1].bias, curve_return)  # marks the snapshot
+        torch.save({"actor": actor.state_dict(), "dims": actor.dims, "step": step,
+                    "return_mean": curve_return},
+                   tmp_path / "run" / "snapshots" / f"step_{step:08d}.pt")
+    calls = []
+
+    def fake_evaluate(actor, task, episodes, seed=10_000, deterministic=True):
+        calls.append(mark := float(actor.net[-1].bias[0]))
+        return [measured[mark]] * episodes
+
+    monkeypatch.setattr(experts, "evaluate_policy", fake_evaluate)
+    summary = experts.export("cheetah_run", tmp_path / "run", episodes=2,
+                             out_dir=tmp_path / "out", candidates=3)
+    assert sorted(calls) == [38.0, 50.0, 90.0, 95.0]  # each measured once
+    assert summary["optimal"]["train_step"] == 4 and summary["optimal"]["return_mean"] == 100
+    assert summary["suboptimal"]["train_step"] == 1 and summary["suboptimal"]["returns"] == [30] * 2
+
+
 def test_record_writes_episodes_that_load_as_expert_data(trained, tmp_path):
     root, _, _ = trained
     out = experts.record("cheetah_run", "optimal", 2, tmp_path, policy_dir=root / "policies",
