@@ -296,7 +296,9 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
 
     The training curve's few-episode returns are noisy (quadruped_walk's are bimodal: an episode
     either rights the robot or not), so the `candidates` best snapshots by that curve are measured
-    over `episodes` episodes and the best measured one ships as 'optimal'."""
+    over `episodes` episodes and the best measured one ships as 'optimal'; likewise the
+    `candidates` earlier snapshots whose curve returns are nearest SUBOPTIMAL_FRACTION of that
+    are measured, and the one measured nearest it ships as 'suboptimal'."""
     run_dir, out_dir = Path(run_dir), Path(out_dir)
     snaps = sorted((run_dir / "snapshots").glob("step_*.pt"))
     if not snaps:
@@ -319,7 +321,9 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
     measured = {i: measure(i) for i in top}
     best = max(top, key=lambda i: np.mean(measured[i]))
     goal = SUBOPTIMAL_FRACTION * np.mean(measured[best])
-    sub = min(range(best + 1), key=lambda i: abs(meta[i]["return_mean"] - goal))
+    near = sorted(range(best), key=lambda i: abs(meta[i]["return_mean"] - goal))[:candidates]
+    measured |= {i: measure(i) for i in near if i not in measured}
+    sub = min(near or [best], key=lambda i: abs(np.mean(measured[i]) - goal))
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = {}
     for name, i in (("optimal", best), ("suboptimal", sub)):
@@ -330,7 +334,8 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
         _atomic_torch_save({"actor": meta[i]["actor"], "dims": meta[i]["dims"], "task": task,
                             "expert": name, **summary[name]}, out_dir / f"{task}_{name}.pt")
     summary["date"] = time.strftime("%Y-%m-%d")
-    summary["command"] = f"python experts.py export --task {task} --run-dir {run_dir}"
+    summary["command"] = (f"python experts.py export --task {task} --run-dir {run_dir} "
+                          f"--episodes {episodes} --candidates {candidates}")
     (out_dir / f"{task}.json").write_text(json.dumps(summary, indent=2))
     if (run_dir / "curve.csv").exists():
         (out_dir / f"{task}_curve.csv").write_text((run_dir / "curve.csv").read_text())

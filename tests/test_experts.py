@@ -87,11 +87,11 @@ def test_export_writes_policies_with_measured_returns(trained):
 
 
 def test_export_ships_the_best_measured_of_the_top_snapshots(tmp_path, monkeypatch):
-    """Curve returns 38, 10, 50, 90, 95 at steps 1..5: the top three by the curve (95, 90, 50) are
-    measured again; step 4 measures best (100 > 80) and ships as optimal although step 5 led the
-    curve; the snapshot up to step 4 whose curve return is nearest 40% of 100 (step 1) ships as
-    suboptimal."""
-    measured = {38: 30.0, 10: 4.0, 50: 60.0, 90: 100.0, 95: 80.0}  # curve -> measured return
+    """Curve returns 38, 10, 45, 50, 90, 95 at steps 1..6: the top three by the curve (95, 90, 50)
+    are measured again; step 5 measures best (100 > 80) and ships as optimal although step 6 led
+    the curve. The goal for the suboptimal is 40% of 100: of steps 1..4 the three whose curve
+    returns are nearest 40 (38, 45, 50) are measured, and step 3, measured at 41, ships."""
+    measured = {38: 20.0, 10: 4.0, 45: 41.0, 50: 60.0, 90: 100.0, 95: 80.0}  # curve -> measured
     (tmp_path / "run" / "snapshots").mkdir(parents=True)
     for step, curve_return in enumerate(measured, 1):
         actor = experts.Actor(3, 1, hidden=4)
@@ -108,9 +108,9 @@ def test_export_ships_the_best_measured_of_the_top_snapshots(tmp_path, monkeypat
     monkeypatch.setattr(experts, "evaluate_policy", fake_evaluate)
     summary = experts.export("cheetah_run", tmp_path / "run", episodes=2,
                              out_dir=tmp_path / "out", candidates=3)
-    assert sorted(calls) == [38.0, 50.0, 90.0, 95.0]  # each measured once
-    assert summary["optimal"]["train_step"] == 4 and summary["optimal"]["return_mean"] == 100
-    assert summary["suboptimal"]["train_step"] == 1 and summary["suboptimal"]["returns"] == [30] * 2
+    assert sorted(calls) == [38.0, 45.0, 50.0, 90.0, 95.0]  # each measured once; never 10
+    assert summary["optimal"]["train_step"] == 5 and summary["optimal"]["return_mean"] == 100
+    assert summary["suboptimal"]["train_step"] == 3 and summary["suboptimal"]["returns"] == [41] * 2
 
 
 def test_record_writes_episodes_that_load_as_expert_data(trained, tmp_path):
