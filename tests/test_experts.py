@@ -102,7 +102,7 @@ def test_export_ships_the_best_measured_of_the_top_snapshots(tmp_path, monkeypat
     calls = []
 
     def fake_evaluate(actor, task, episodes, seed=10_000, deterministic=True):
-        calls.append(mark := float(actor.net[-1].bias[0]))
+        calls.append(mark := actor.net[-1].bias[0].item())
         return [measured[mark]] * episodes
 
     monkeypatch.setattr(experts, "evaluate_policy", fake_evaluate)
