@@ -327,7 +327,7 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = {}
     for name, i in (("optimal", best), ("suboptimal", sub)):
-        returns = measured[i] if i in measured else measure(i)
+        returns = measured[i]  # best and sub are among the measured candidates
         summary[name] = {"train_step": meta[i]["step"], "episodes": episodes,
                          "return_mean": float(np.mean(returns)),
                          "return_std": float(np.std(returns)), "returns": returns}
