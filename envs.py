@@ -112,6 +112,19 @@ class DMCEnv:
             self._env.physics.model.vis.quality.offsamples = 0
         self._t = 0
 
+    def state_index(self, key):
+        """Position of the scalar observation `key` (e.g. 'torso_upright') in the flat state."""
+        start = 0
+        for k, v in self._env.observation_spec().items():
+            size = int(np.prod(v.shape))
+            if k == key:
+                if size != 1:
+                    raise ValueError(f"observation {key!r} has {size} values, not one")
+                return start
+            start += size
+        raise ValueError(f"{key!r} is not an observation of this task; it has "
+                         f"{list(self._env.observation_spec())}")
+
     def rng_state(self):
         """The task's random state (initial states), saved in checkpoints for exact resume."""
         return self._env.task.random.get_state()

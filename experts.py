@@ -54,6 +54,8 @@ class SACConfig:
     checkpoint_every: int = 20_000
     seed: int = 0
     device: str = "auto"        # 'auto' (cuda when available), 'cpu' or 'cuda'
+    target_entropy_scale: float = 1.0  # target entropy = -scale * |A| (SAC paper: scale 1)
+    upright_shaping: float = 0.0  # c of the potential c * torso_upright (shaped_reward); 0: off
 
 
 def mlp(inp, out, hidden):
@@ -96,7 +98,7 @@ class SAC:
                             for _ in range(2))
         self.q1_targ, self.q2_targ = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
         self.log_alpha = torch.zeros((), requires_grad=True, device=self.device)
-        self.target_entropy = -float(action_dim)
+        self.target_entropy = -cfg.target_entropy_scale * float(action_dim)
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
         self.opt_q = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=cfg.lr)
         self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
@@ -180,6 +182,16 @@ class Buffer:
         self.n, self.i = int(sd["n"]), int(sd["i"])
 
 
+def shaped_reward(r, s, s2, index, c, gamma):
+    """Potential-based shaping (Ng, Harada & Russell 1999): r + gamma * Phi(s') - Phi(s) with
+    Phi(s) = c * s[index]. It leaves the optimal policy unchanged and only makes progress towards
+    a high potential pay at once; for quadruped the potential is torso_upright, so rolling from the
+    side onto the feet is rewarded when it happens. Used only for the critic's targets in
+    training; curves, snapshots and shipped returns are the task's own reward.
+    r: (B,), s, s2: (B, D) -> (B,)"""
+    return r + c * (gamma * s2[:, index] - s[:, index])
+
+
 def evaluate_policy(actor, task, episodes, seed=10_000, deterministic=True):
     """Returns of `episodes` test episodes (dense reward, FENet's action repeat)."""
     env = envs.make(task, obs="state", render=False, seed=seed)
@@ -220,6 +232,7 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
     buf = Buffer(env.state_dim, env.action_dim, min(cfg.buffer, cfg.steps))
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
+    upright = env.state_index("torso_upright") if cfg.upright_shaping else None
     step, curve = 0, []
     ckpt = run_dir / "checkpoint.pt"
     if ckpt.exists():
@@ -262,7 +275,10 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
             if row["is_last"]:
                 row, ret = env.reset(), 0.0
             if buf.n >= cfg.start_steps:  # as many steps as a fresh run explores at random
-                info = sac.update(*buf.sample(cfg.batch, rng, sac.device))
+                s_, a_, r_, s2_, d_ = buf.sample(cfg.batch, rng, sac.device)
+                if upright is not None:
+                    r_ = shaped_reward(r_, s_, s2_, upright, cfg.upright_shaping, cfg.gamma)
+                info = sac.update(s_, a_, r_, s2_, d_)
             step += 1
             bar.update(1)
             if step % cfg.eval_every == 0:
@@ -422,6 +438,8 @@ def main(argv=None):
     for k, v in asdict(SACConfig()).items():
         t.add_argument("--" + k.replace("_", "-"), type=type(v), default=v)
     t.add_argument("--no-export", action="store_true", help="do not export when done")
+    t.add_argument("--policy-dir", default=None,
+                   help="where the progress checkpoint and exported actors go (default experts/)")
     x = sub.add_parser("export", help="ship optimal and suboptimal actors from a training run")
     x.add_argument("--task", required=True)
     x.add_argument("--run-dir", default=None)
@@ -445,9 +463,10 @@ def main(argv=None):
         run_dir = Path(getattr(args, "run_dir", None) or ROOT / "runs" / "experts" / args.task)
         if args.command == "train":
             cfg = SACConfig(**{k: getattr(args, k) for k in asdict(SACConfig())})
-            train(args.task, run_dir, cfg)
+            train(args.task, run_dir, cfg, policy_dir=args.policy_dir)
             if not args.no_export:
-                print(json.dumps(export(args.task, run_dir), indent=2))
+                print(json.dumps(export(args.task, run_dir, out_dir=args.policy_dir or POLICY_DIR),
+                                 indent=2))
         elif args.command == "export":
             print(json.dumps(export(args.task, run_dir, args.episodes, candidates=args.candidates),
                              indent=2))

@@ -113,3 +113,14 @@ def test_rendering_failure_says_what_to_install(backend):
                          cwd=Path(__file__).resolve().parents[1], timeout=120)
     assert out.returncode != 0
     assert "MUJOCO_GL=egl" in out.stderr and "apt-get install libegl1" in out.stderr
+
+
+def test_state_index_finds_a_scalar_observation():
+    env = envs.make("quadruped_walk", obs="state", render=False, seed=0)
+    row = env.reset()
+    i = env.state_index("torso_upright")
+    assert row["state"][i] == pytest.approx(env._env.physics.torso_upright(), abs=1e-6)
+    with pytest.raises(ValueError, match="not an observation"):
+        env.state_index("height")
+    with pytest.raises(ValueError, match="values, not one"):
+        env.state_index("imu")

@@ -42,6 +42,46 @@ def test_sac_update_changes_actor_and_critics():
         torch.testing.assert_close(t1, t0 + cfg.tau * (q - t0))  # Polyak step
 
 
+def test_shaped_reward_hand_values_and_telescoping():
+    s = torch.tensor([[5.0, 0.0], [5.0, 1.0]])
+    s2 = torch.tensor([[5.0, 1.0], [5.0, 0.5]])
+    r = torch.tensor([1.0, 0.0])
+    # index 1, c = 2, gamma = 0.5: 1 + 2 * (0.5 * 1 - 0) = 2;  0 + 2 * (0.5 * 0.5 - 1) = -1.5
+    torch.testing.assert_close(experts.shaped_reward(r, s, s2, 1, 2.0, 0.5),
+                               torch.tensor([2.0, -1.5]))
+    # Potential-based: the discounted sum of the shaping terms along a trajectory telescopes to
+    # gamma^T Phi(s_T) - Phi(s_0), whatever happens in between (Ng et al. 1999).
+    g, c = 0.9, 3.0
+    states = torch.randn(11, 1, 4)
+    terms = [experts.shaped_reward(torch.zeros(1), states[t], states[t + 1], 2, c, g)
+             for t in range(10)]
+    total = sum(g ** t * x for t, x in enumerate(terms))
+    torch.testing.assert_close(total, c * (g ** 10 * states[10, :, 2] - states[0, :, 2]))
+
+
+def test_train_applies_upright_shaping_to_the_sampled_rewards(tmp_path, monkeypatch):
+    calls = []
+    real = experts.shaped_reward
+
+    def spy(r, s, s2, index, c, gamma):
+        calls.append((index, c, gamma))
+        return real(r, s, s2, index, c, gamma)
+
+    monkeypatch.setattr(experts, "shaped_reward", spy)
+    cfg = experts.SACConfig(steps=30, start_steps=20, batch=8, hidden=8, eval_every=10**6,
+                            checkpoint_every=10**6, upright_shaping=5.0)
+    experts.train("quadruped_walk", tmp_path / "run", cfg, progress=False,
+                  policy_dir=tmp_path / "policies")
+    assert calls == [(47, 5.0, cfg.gamma)] * 11  # one per update, from step 20 on; index 47:
+    # egocentric_state (44) and torso_velocity (3) come before torso_upright
+
+
+def test_target_entropy_scale():
+    assert experts.SAC(4, 6, experts.SACConfig(hidden=8)).target_entropy == -6.0
+    cfg = experts.SACConfig(hidden=8, target_entropy_scale=0.25)
+    assert experts.SAC(4, 6, cfg).target_entropy == -1.5
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """SAC on a tiny budget, exported to a temporary policy directory."""
