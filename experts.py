@@ -56,6 +56,8 @@ class SACConfig:
     device: str = "auto"        # 'auto' (cuda when available), 'cpu' or 'cuda'
     target_entropy_scale: float = 1.0  # target entropy = -scale * |A| (SAC paper: scale 1)
     upright_shaping: float = 0.0  # c of the potential c * torso_upright (shaped_reward); 0: off
+    objective: str = "task"     # 'task': the task's reward; 'getup': torso_upright (see GetUp)
+    episode_steps: int = 0      # agent steps per training/test episode; 0: the task's 500/250
 
 
 def mlp(inp, out, hidden):
@@ -88,6 +90,22 @@ class Actor(nn.Module):
         a, _ = self(torch.as_tensor(state, dtype=torch.float32, device=device)[None],
                     deterministic)
         return a[0].cpu().numpy()
+
+
+class GetUpThenWalk(nn.Module):
+    """A quadruped expert made of two SAC actors: `getup` (trained with objective 'getup' to
+    maximise torso_upright) acts while the torso is tilted (torso_upright < `switch`), `walk`
+    (trained on the task) acts once it is upright. dm_control's quadruped starts each episode in
+    a random orientation, and the walking actor alone walks on its side when it starts tilted."""
+
+    def __init__(self, walk, getup, index, switch):
+        super().__init__()
+        self.walk, self.getup, self.index, self.switch = walk, getup, index, switch
+
+    @torch.no_grad()
+    def act(self, state, deterministic=True):
+        actor = self.getup if state[self.index] < self.switch else self.walk
+        return actor.act(state, deterministic)
 
 
 class SAC:
@@ -192,15 +210,24 @@ def shaped_reward(r, s, s2, index, c, gamma):
     return r + c * (gamma * s2[:, index] - s[:, index])
 
 
-def evaluate_policy(actor, task, episodes, seed=10_000, deterministic=True):
-    """Returns of `episodes` test episodes (dense reward, FENet's action repeat)."""
-    env = envs.make(task, obs="state", render=False, seed=seed)
+def getup_reward(s2, index):
+    """The get-up objective's reward: torso_upright of the state reached, in [-1, 1].
+    s2: (B, D) -> (B,)"""
+    return s2[:, index]
+
+
+def evaluate_policy(actor, task, episodes, seed=10_000, deterministic=True, objective="task",
+                    max_steps=None):
+    """Returns of `episodes` test episodes (dense reward, FENet's action repeat); for the
+    'getup' objective, the sum of torso_upright over the episode instead."""
+    env = envs.make(task, obs="state", render=False, seed=seed, max_steps=max_steps or None)
+    index = env.state_index("torso_upright") if objective == "getup" else None
     returns = []
     for _ in range(episodes):
         row, ret = env.reset(), 0.0
         while not row["is_last"]:
             row = env.step(actor.act(row["state"], deterministic))
-            ret += float(row["dense_reward"])
+            ret += float(row["dense_reward"] if index is None else row["state"][index])
         returns.append(ret)
     return returns
 
@@ -227,12 +254,16 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
     torch.set_num_threads(1)  # small networks: one thread is fastest, and leaves a core free
     device = "cuda" if cfg.device == "auto" and torch.cuda.is_available() else cfg.device
     device = "cpu" if device == "auto" else device
-    env = envs.make(task, obs="state", render=False, seed=cfg.seed)
+    if cfg.objective not in ("task", "getup"):
+        raise ValueError(f"objective must be 'task' or 'getup', got {cfg.objective!r}")
+    env = envs.make(task, obs="state", render=False, seed=cfg.seed,
+                    max_steps=cfg.episode_steps or None)
     sac = SAC(env.state_dim, env.action_dim, cfg, device)
     buf = Buffer(env.state_dim, env.action_dim, min(cfg.buffer, cfg.steps))
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
-    upright = env.state_index("torso_upright") if cfg.upright_shaping else None
+    upright = (env.state_index("torso_upright")
+               if cfg.upright_shaping or cfg.objective == "getup" else None)
     step, curve = 0, []
     ckpt = run_dir / "checkpoint.pt"
     if ckpt.exists():
@@ -276,13 +307,16 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
                 row, ret = env.reset(), 0.0
             if buf.n >= cfg.start_steps:  # as many steps as a fresh run explores at random
                 s_, a_, r_, s2_, d_ = buf.sample(cfg.batch, rng, sac.device)
-                if upright is not None:
+                if cfg.objective == "getup":
+                    r_ = getup_reward(s2_, upright)
+                if cfg.upright_shaping:
                     r_ = shaped_reward(r_, s_, s2_, upright, cfg.upright_shaping, cfg.gamma)
                 info = sac.update(s_, a_, r_, s2_, d_)
             step += 1
             bar.update(1)
             if step % cfg.eval_every == 0:
-                returns = evaluate_policy(sac.actor, task, cfg.eval_episodes)
+                returns = evaluate_policy(sac.actor, task, cfg.eval_episodes,
+                                          objective=cfg.objective, max_steps=cfg.episode_steps)
                 curve.append({"step": step, "sim_steps": step * env.action_repeat,
                               "return_mean": float(np.mean(returns)),
                               "return_std": float(np.std(returns)), **info})
@@ -306,7 +340,8 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
     return curve
 
 
-def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
+def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3, getup=None,
+           switch=0.8):
     """Ship the best snapshot as 'optimal' and the one nearest SUBOPTIMAL_FRACTION of its return
     as 'suboptimal', each with its return measured again over `episodes` test episodes.
 
@@ -314,8 +349,17 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
     either rights the robot or not), so the `candidates` best snapshots by that curve are measured
     over `episodes` episodes and the best measured one ships as 'optimal'; likewise the
     `candidates` earlier snapshots whose curve returns are nearest SUBOPTIMAL_FRACTION of that
-    are measured, and the one measured nearest it ships as 'suboptimal'."""
+    are measured, and the one measured nearest it ships as 'suboptimal'.
+
+    `getup` (a snapshot file of an 'getup' run) makes every candidate a GetUpThenWalk expert with
+    that get-up actor, handing over at torso_upright `switch`."""
     run_dir, out_dir = Path(run_dir), Path(out_dir)
+    extra = {}
+    if getup is not None:
+        g = torch.load(getup, weights_only=False, map_location="cpu")
+        index = envs.make(task, obs="state", render=False).state_index("torso_upright")
+        extra = {"getup": g["actor"], "getup_dims": g["dims"], "switch": float(switch),
+                 "upright_index": index, "getup_file": str(getup)}
     snaps = sorted((run_dir / "snapshots").glob("step_*.pt"))
     if not snaps:
         raise MissingPolicyError(f"no snapshots in {run_dir / 'snapshots'}; run "
@@ -329,9 +373,7 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
     meta.sort(key=lambda m: m["step"])
 
     def measure(i):
-        actor = Actor(*meta[i]["dims"])
-        actor.load_state_dict(meta[i]["actor"])
-        return evaluate_policy(actor, task, episodes)
+        return evaluate_policy(_policy_from(meta[i] | extra), task, episodes)
 
     top = sorted(range(len(meta)), key=lambda i: meta[i]["return_mean"])[-candidates:]
     measured = {i: measure(i) for i in top}
@@ -348,14 +390,27 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
                          "return_mean": float(np.mean(returns)),
                          "return_std": float(np.std(returns)), "returns": returns}
         _atomic_torch_save({"actor": meta[i]["actor"], "dims": meta[i]["dims"], "task": task,
-                            "expert": name, **summary[name]}, out_dir / f"{task}_{name}.pt")
+                            "expert": name, **summary[name], **extra},
+                           out_dir / f"{task}_{name}.pt")
     summary["date"] = time.strftime("%Y-%m-%d")
     summary["command"] = (f"python experts.py export --task {task} --run-dir {run_dir} "
-                          f"--episodes {episodes} --candidates {candidates}")
+                          f"--episodes {episodes} --candidates {candidates}"
+                          + (f" --getup {getup} --switch {switch}" if getup else ""))
     (out_dir / f"{task}.json").write_text(json.dumps(summary, indent=2))
     if (run_dir / "curve.csv").exists():
         (out_dir / f"{task}_curve.csv").write_text((run_dir / "curve.csv").read_text())
     return summary
+
+
+def _policy_from(sd):
+    """An Actor, or a GetUpThenWalk when the file also holds a get-up actor."""
+    actor = Actor(*sd["dims"])
+    actor.load_state_dict(sd["actor"])
+    if "getup" not in sd:
+        return actor.eval()
+    getup = Actor(*sd["getup_dims"])
+    getup.load_state_dict(sd["getup"])
+    return GetUpThenWalk(actor, getup, sd["upright_index"], sd["switch"]).eval()
 
 
 def load_policy(task, expert, policy_dir=None):
@@ -370,14 +425,12 @@ def load_policy(task, expert, policy_dir=None):
                                  f"with {train_cmd}, or pass --expert-dir DIR with recorded "
                                  "episodes.")
     try:
-        sd = torch.load(path, weights_only=False, map_location="cpu")
-        actor = Actor(*sd["dims"])
-        actor.load_state_dict(sd["actor"])
+        policy = _policy_from(torch.load(path, weights_only=False, map_location="cpu"))
     except Exception as e:  # noqa: BLE001 - any unreadable file gets the same advice
         raise MissingPolicyError(f"expert policy {path} is corrupt ({type(e).__name__}: {e}); "
                                  f"restore it with `git checkout -- {path}` if it is shipped, "
                                  f"or re-create it with {train_cmd}") from e
-    return actor.eval()
+    return policy
 
 
 def record(task, expert, episodes, out_dir, noise=0.0, seed=1, size=64, progress=True,
@@ -446,6 +499,10 @@ def main(argv=None):
     x.add_argument("--episodes", type=int, default=10)
     x.add_argument("--candidates", type=int, default=3,
                    help="how many of the best snapshots by the training curve to measure")
+    x.add_argument("--getup", default=None,
+                   help="snapshot of a `--objective getup` run: ship GetUpThenWalk experts")
+    x.add_argument("--switch", type=float, default=0.8,
+                   help="torso_upright at which the get-up actor hands over (with --getup)")
     for name, h in (("evaluate", "mean and std of an expert's return"),
                     ("record", "record demonstrations")):
         c = sub.add_parser(name, help=h)
@@ -468,8 +525,8 @@ def main(argv=None):
                 print(json.dumps(export(args.task, run_dir, out_dir=args.policy_dir or POLICY_DIR),
                                  indent=2))
         elif args.command == "export":
-            print(json.dumps(export(args.task, run_dir, args.episodes, candidates=args.candidates),
-                             indent=2))
+            print(json.dumps(export(args.task, run_dir, args.episodes, candidates=args.candidates,
+                                    getup=args.getup, switch=args.switch), indent=2))
         elif args.command == "evaluate":
             returns = evaluate_policy(load_policy(args.task, args.expert), args.task,
                                       args.episodes, seed=args.seed)
