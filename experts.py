@@ -56,7 +56,7 @@ class SACConfig:
     device: str = "auto"        # 'auto' (cuda when available), 'cpu' or 'cuda'
     target_entropy_scale: float = 1.0  # target entropy = -scale * |A| (SAC paper: scale 1)
     upright_shaping: float = 0.0  # c of the potential c * torso_upright (shaped_reward); 0: off
-    objective: str = "task"     # 'task': the task's reward; 'getup': torso_upright (see GetUp)
+    objective: str = "task"     # 'task': the task's reward; 'getup': torso_upright (getup_reward)
     episode_steps: int = 0      # agent steps per training/test episode; 0: the task's 500/250
 
 
@@ -90,22 +90,6 @@ class Actor(nn.Module):
         a, _ = self(torch.as_tensor(state, dtype=torch.float32, device=device)[None],
                     deterministic)
         return a[0].cpu().numpy()
-
-
-class GetUpThenWalk(nn.Module):
-    """A quadruped expert made of two SAC actors: `getup` (trained with objective 'getup' to
-    maximise torso_upright) acts while the torso is tilted (torso_upright < `switch`), `walk`
-    (trained on the task) acts once it is upright. dm_control's quadruped starts each episode in
-    a random orientation, and the walking actor alone walks on its side when it starts tilted."""
-
-    def __init__(self, walk, getup, index, switch):
-        super().__init__()
-        self.walk, self.getup, self.index, self.switch = walk, getup, index, switch
-
-    @torch.no_grad()
-    def act(self, state, deterministic=True):
-        actor = self.getup if state[self.index] < self.switch else self.walk
-        return actor.act(state, deterministic)
 
 
 class SAC:
@@ -340,8 +324,7 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
     return curve
 
 
-def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3, getup=None,
-           switch=0.8):
+def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
     """Ship the best snapshot as 'optimal' and the one nearest SUBOPTIMAL_FRACTION of its return
     as 'suboptimal', each with its return measured again over `episodes` test episodes.
 
@@ -349,17 +332,8 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3, getup=N
     either rights the robot or not), so the `candidates` best snapshots by that curve are measured
     over `episodes` episodes and the best measured one ships as 'optimal'; likewise the
     `candidates` earlier snapshots whose curve returns are nearest SUBOPTIMAL_FRACTION of that
-    are measured, and the one measured nearest it ships as 'suboptimal'.
-
-    `getup` (a snapshot file of an 'getup' run) makes every candidate a GetUpThenWalk expert with
-    that get-up actor, handing over at torso_upright `switch`."""
+    are measured, and the one measured nearest it ships as 'suboptimal'."""
     run_dir, out_dir = Path(run_dir), Path(out_dir)
-    extra = {}
-    if getup is not None:
-        g = torch.load(getup, weights_only=False, map_location="cpu")
-        index = envs.make(task, obs="state", render=False).state_index("torso_upright")
-        extra = {"getup": g["actor"], "getup_dims": g["dims"], "switch": float(switch),
-                 "upright_index": index, "getup_file": str(getup)}
     snaps = sorted((run_dir / "snapshots").glob("step_*.pt"))
     if not snaps:
         raise MissingPolicyError(f"no snapshots in {run_dir / 'snapshots'}; run "
@@ -373,7 +347,7 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3, getup=N
     meta.sort(key=lambda m: m["step"])
 
     def measure(i):
-        return evaluate_policy(_policy_from(meta[i] | extra), task, episodes)
+        return evaluate_policy(_actor_from(meta[i]), task, episodes)
 
     top = sorted(range(len(meta)), key=lambda i: meta[i]["return_mean"])[-candidates:]
     measured = {i: measure(i) for i in top}
@@ -390,27 +364,21 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3, getup=N
                          "return_mean": float(np.mean(returns)),
                          "return_std": float(np.std(returns)), "returns": returns}
         _atomic_torch_save({"actor": meta[i]["actor"], "dims": meta[i]["dims"], "task": task,
-                            "expert": name, **summary[name], **extra},
-                           out_dir / f"{task}_{name}.pt")
+                            "expert": name, **summary[name]}, out_dir / f"{task}_{name}.pt")
     summary["date"] = time.strftime("%Y-%m-%d")
     summary["command"] = (f"python experts.py export --task {task} --run-dir {run_dir} "
-                          f"--episodes {episodes} --candidates {candidates}"
-                          + (f" --getup {getup} --switch {switch}" if getup else ""))
+                          f"--episodes {episodes} --candidates {candidates}")
     (out_dir / f"{task}.json").write_text(json.dumps(summary, indent=2))
     if (run_dir / "curve.csv").exists():
         (out_dir / f"{task}_curve.csv").write_text((run_dir / "curve.csv").read_text())
     return summary
 
 
-def _policy_from(sd):
-    """An Actor, or a GetUpThenWalk when the file also holds a get-up actor."""
+def _actor_from(sd):
+    """The Actor of a snapshot or shipped policy file's contents."""
     actor = Actor(*sd["dims"])
     actor.load_state_dict(sd["actor"])
-    if "getup" not in sd:
-        return actor.eval()
-    getup = Actor(*sd["getup_dims"])
-    getup.load_state_dict(sd["getup"])
-    return GetUpThenWalk(actor, getup, sd["upright_index"], sd["switch"]).eval()
+    return actor.eval()
 
 
 def load_policy(task, expert, policy_dir=None):
@@ -425,12 +393,12 @@ def load_policy(task, expert, policy_dir=None):
                                  f"with {train_cmd}, or pass --expert-dir DIR with recorded "
                                  "episodes.")
     try:
-        policy = _policy_from(torch.load(path, weights_only=False, map_location="cpu"))
+        actor = _actor_from(torch.load(path, weights_only=False, map_location="cpu"))
     except Exception as e:  # noqa: BLE001 - any unreadable file gets the same advice
         raise MissingPolicyError(f"expert policy {path} is corrupt ({type(e).__name__}: {e}); "
                                  f"restore it with `git checkout -- {path}` if it is shipped, "
                                  f"or re-create it with {train_cmd}") from e
-    return policy
+    return actor
 
 
 def record(task, expert, episodes, out_dir, noise=0.0, seed=1, size=64, progress=True,
@@ -499,10 +467,6 @@ def main(argv=None):
     x.add_argument("--episodes", type=int, default=10)
     x.add_argument("--candidates", type=int, default=3,
                    help="how many of the best snapshots by the training curve to measure")
-    x.add_argument("--getup", default=None,
-                   help="snapshot of a `--objective getup` run: ship GetUpThenWalk experts")
-    x.add_argument("--switch", type=float, default=0.8,
-                   help="torso_upright at which the get-up actor hands over (with --getup)")
     for name, h in (("evaluate", "mean and std of an expert's return"),
                     ("record", "record demonstrations")):
         c = sub.add_parser(name, help=h)
@@ -525,8 +489,8 @@ def main(argv=None):
                 print(json.dumps(export(args.task, run_dir, out_dir=args.policy_dir or POLICY_DIR),
                                  indent=2))
         elif args.command == "export":
-            print(json.dumps(export(args.task, run_dir, args.episodes, candidates=args.candidates,
-                                    getup=args.getup, switch=args.switch), indent=2))
+            print(json.dumps(export(args.task, run_dir, args.episodes, candidates=args.candidates),
+                             indent=2))
         elif args.command == "evaluate":
             returns = evaluate_policy(load_policy(args.task, args.expert), args.task,
                                       args.episodes, seed=args.seed)

@@ -95,51 +95,6 @@ def test_getup_objective_rewards_torso_upright(tmp_path, monkeypatch):
                       progress=False, policy_dir=tmp_path / "policies")
 
 
-def _marked_actor(state_dim, action_dim, mark):
-    """An actor whose deterministic action is tanh(mark) in every dimension."""
-    actor = experts.Actor(state_dim, action_dim, hidden=4)
-    torch.nn.init.zeros_(actor.net[-1].weight)
-    torch.nn.init.constant_(actor.net[-1].bias, mark)
-    return actor
-
-
-def test_getup_then_walk_switches_on_torso_upright():
-    policy = experts.GetUpThenWalk(_marked_actor(3, 2, 1.0), _marked_actor(3, 2, -1.0), index=1,
-                                   switch=0.8)
-    tilted, upright = np.array([0.0, 0.5, 0.0]), np.array([0.0, 0.9, 0.0])
-    np.testing.assert_allclose(policy.act(tilted), [np.tanh(-1.0)] * 2, rtol=1e-6)  # get-up
-    np.testing.assert_allclose(policy.act(upright), [np.tanh(1.0)] * 2, rtol=1e-6)  # walk
-
-
-def test_export_with_getup_ships_getup_then_walk_experts(tmp_path, monkeypatch):
-    (tmp_path / "run" / "snapshots").mkdir(parents=True)
-    for step, curve_return in ((1, 300.0), (2, 800.0)):
-        torch.save({"actor": _marked_actor(78, 12, 0.5).state_dict(), "dims": (78, 12, 4),
-                    "step": step, "return_mean": curve_return},
-                   tmp_path / "run" / "snapshots" / f"step_{step:08d}.pt")
-    torch.save({"actor": _marked_actor(78, 12, -0.5).state_dict(), "dims": (78, 12, 4),
-                "step": 7, "return_mean": 100.0}, tmp_path / "getup.pt")
-    seen = []
-
-    def fake_evaluate(policy, task, episodes, seed=10_000, deterministic=True):
-        seen.append(policy)
-        return [300.0 if len(seen) == 2 else 800.0] * episodes
-
-    monkeypatch.setattr(experts, "evaluate_policy", fake_evaluate)
-    summary = experts.export("quadruped_walk", tmp_path / "run", episodes=1,
-                             out_dir=tmp_path / "out", candidates=2, getup=tmp_path / "getup.pt",
-                             switch=0.7)
-    assert all(isinstance(p, experts.GetUpThenWalk) for p in seen)
-    assert "--getup" in summary["command"] and "--switch 0.7" in summary["command"]
-    policy = experts.load_policy("quadruped_walk", "optimal", tmp_path / "out")
-    assert isinstance(policy, experts.GetUpThenWalk)
-    assert (policy.index, policy.switch) == (47, 0.7)
-    state = np.zeros(78, np.float32)  # torso_upright 0: the get-up actor acts
-    np.testing.assert_allclose(policy.act(state), [np.tanh(-0.5)] * 12, rtol=1e-6)
-    state[47] = 1.0
-    np.testing.assert_allclose(policy.act(state), [np.tanh(0.5)] * 12, rtol=1e-6)
-
-
 def test_target_entropy_scale():
     assert experts.SAC(4, 6, experts.SACConfig(hidden=8)).target_entropy == -6.0
     cfg = experts.SACConfig(hidden=8, target_entropy_scale=0.25)
