@@ -112,6 +112,28 @@ class DMCEnv:
             self._env.physics.model.vis.quality.offsamples = 0
         self._t = 0
 
+    def _to_bounds(self, action):
+        """[-1, 1] (out-of-range values clipped, as documented) onto the actuators' bounds."""
+        action = np.clip(action, -1.0, 1.0)
+        return self._low + (action + 1.0) * 0.5 * (self._high - self._low)
+
+    @property
+    def physics(self):
+        return self._env.physics
+
+    def simulate(self, physics_state, actions):
+        """Open loop from a saved `physics.get_state()`: apply each agent action (A,) for R
+        simulator steps, as step() does, without rewards or the time limit; returns the physics.
+        The episode in progress cannot go on afterwards (its physics state is overwritten)."""
+        physics = self._env.physics
+        with physics.reset_context():  # recomputes what depends on the state, as a reset does
+            physics.set_state(physics_state)
+        for action in actions:
+            physics.set_control(self._to_bounds(np.asarray(action, np.float64)))
+            for _ in range(self.action_repeat):
+                physics.step(self._env._n_sub_steps)  # one simulator (control) step
+        return physics
+
     def state_index(self, key):
         """Position of the scalar observation `key` (e.g. 'torso_upright') in the flat state."""
         start = 0
@@ -167,8 +189,7 @@ class DMCEnv:
                              f"({self.action_dim},)")
         if not np.all(np.isfinite(action)):
             raise ValueError(f"{self.task}: action is not finite: {action}")
-        action = np.clip(action, -1.0, 1.0)  # documented: out-of-range actions are clipped
-        action = self._low + (action + 1.0) * 0.5 * (self._high - self._low)
+        action = self._to_bounds(action)
         sim_rewards = []
         for _ in range(self.action_repeat):
             ts = self._env.step(action)

@@ -7,6 +7,7 @@ states: twin Q, tanh-Gaussian actor, automatic temperature, acting at FENet's ac
 
     python experts.py train    --task cheetah_run          # resumable; exports when done
     python experts.py export   --task cheetah_run          # pick optimal/suboptimal, measure
+    python experts.py righting --task quadruped_walk       # its righting motion (Righted)
     python experts.py evaluate --task cheetah_run --expert optimal --episodes 10
     python experts.py record   --task cheetah_run --expert optimal --episodes 100 --out DIR
 """
@@ -84,12 +85,88 @@ class Actor(nn.Module):
         logp = logp - (2 * (np.log(2) - x - F.softplus(-2 * x))).sum(-1)  # tanh correction
         return a, logp
 
+    def reset(self):
+        """Start of an episode (an Actor is stateless; Righted is not)."""
+
     @torch.no_grad()
     def act(self, state, deterministic=True):
         device = next(self.parameters()).device
         a, _ = self(torch.as_tensor(state, dtype=torch.float32, device=device)[None],
                     deterministic)
         return a[0].cpu().numpy()
+
+
+class Righted(nn.Module):
+    """A walking actor with a righting reflex (quadruped). dm_control's quadruped starts each
+    episode in a random orientation, and the SAC actor, started tilted, ends up walking on its
+    side. Here, whenever |torso_upright| < `band` (lying on its side), the open-loop `sequence`
+    (K, A) found by find_righting is played, each action held `hold` agent steps, and then the
+    actor acts again."""
+
+    def __init__(self, actor, sequence, hold, index, band):
+        super().__init__()
+        self.actor, self.hold, self.index, self.band = actor, int(hold), int(index), float(band)
+        self.sequence = np.asarray(sequence, np.float32)
+        self.t = None  # agent steps into the sequence, None while the actor acts
+
+    def reset(self):
+        self.t = None
+        self.actor.reset()
+
+    @torch.no_grad()
+    def act(self, state, deterministic=True):
+        if self.t is None and abs(state[self.index]) < self.band:
+            self.t = 0
+        if self.t is None:
+            return self.actor.act(state, deterministic)
+        action = self.sequence[self.t // self.hold].copy()
+        self.t += 1
+        if self.t == len(self.sequence) * self.hold:
+            self.t = None
+        return action
+
+
+def side_states(task, actor, n, settle=100, band=0.3, seed=0, tries=1000):
+    """Physics states where `actor`, started as the task starts, lies on its side
+    (|torso_upright| < band) after `settle` agent steps."""
+    env = envs.make(task, obs="state", render=False, seed=seed)
+    index, found = env.state_index("torso_upright"), []
+    for _ in range(tries):
+        row = env.reset()
+        for _ in range(settle):
+            row = env.step(actor.act(row["state"]))
+        if abs(row["state"][index]) < band:
+            found.append(env.physics.get_state().copy())
+            if len(found) == n:
+                return env, found
+    raise RuntimeError(f"the actor lay on its side in only {len(found)} of {tries} episodes")
+
+
+def find_righting(task, actor, states=6, horizon=30, hold=3, population=128, elites=8,
+                  iterations=10, seed=0, progress=True, settle=100, band=0.3):
+    """The cross-entropy method, with the simulator itself, over one open-loop action sequence
+    of `horizon` agent steps (horizon / hold actions, each held `hold` steps) that maximises the
+    mean torso_upright at its end over `states` side states of `actor`.
+    Returns (sequence (horizon // hold, A) in [-1, 1], that mean for the final mean sequence)."""
+    from tqdm import tqdm
+    env, starts = side_states(task, actor, states, settle, band, seed)
+    rng = np.random.default_rng(seed)
+    k, a_dim = horizon // hold, env.action_dim
+
+    def score(seq):  # mean torso_upright after the sequence, over the start states
+        return float(np.mean([env.simulate(s, np.repeat(seq, hold, 0)).torso_upright()
+                              for s in starts]))
+
+    mean, std = np.zeros((k, a_dim)), np.ones((k, a_dim))
+    for _ in tqdm(range(iterations), desc=f"righting {task}", disable=not progress):
+        seqs = np.clip(mean + std * rng.normal(size=(population, k, a_dim)), -1, 1)
+        best = seqs[np.argsort([score(q) for q in seqs])[-elites:]]
+        mean, std = best.mean(0), best.std(0) + 0.05  # a floor keeps the search exploring
+    return mean.astype(np.float32), score(mean)
+
+
+def righting_path(task, policy_dir=None):
+    return Path(policy_dir or POLICY_DIR) / f"{task}_righting.pt"
 
 
 class SAC:
@@ -209,6 +286,7 @@ def evaluate_policy(actor, task, episodes, seed=10_000, deterministic=True, obje
     returns = []
     for _ in range(episodes):
         row, ret = env.reset(), 0.0
+        actor.reset()
         while not row["is_last"]:
             row = env.step(actor.act(row["state"], deterministic))
             ret += float(row["dense_reward"] if index is None else row["state"][index])
@@ -332,8 +410,13 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
     either rights the robot or not), so the `candidates` best snapshots by that curve are measured
     over `episodes` episodes and the best measured one ships as 'optimal'; likewise the
     `candidates` earlier snapshots whose curve returns are nearest SUBOPTIMAL_FRACTION of that
-    are measured, and the one measured nearest it ships as 'suboptimal'."""
+    are measured, and the one measured nearest it ships as 'suboptimal'. Where out_dir holds a
+    righting sequence for the task (`experts.py righting`), every candidate is measured and
+    shipped as a Righted expert with it."""
     run_dir, out_dir = Path(run_dir), Path(out_dir)
+    extra = {}
+    if righting_path(task, out_dir).exists():
+        extra = {"righting": torch.load(righting_path(task, out_dir), weights_only=False)}
     snaps = sorted((run_dir / "snapshots").glob("step_*.pt"))
     if not snaps:
         raise MissingPolicyError(f"no snapshots in {run_dir / 'snapshots'}; run "
@@ -347,7 +430,7 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
     meta.sort(key=lambda m: m["step"])
 
     def measure(i):
-        return evaluate_policy(_actor_from(meta[i]), task, episodes)
+        return evaluate_policy(_actor_from(meta[i] | extra), task, episodes)
 
     top = sorted(range(len(meta)), key=lambda i: meta[i]["return_mean"])[-candidates:]
     measured = {i: measure(i) for i in top}
@@ -364,7 +447,9 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
                          "return_mean": float(np.mean(returns)),
                          "return_std": float(np.std(returns)), "returns": returns}
         _atomic_torch_save({"actor": meta[i]["actor"], "dims": meta[i]["dims"], "task": task,
-                            "expert": name, **summary[name]}, out_dir / f"{task}_{name}.pt")
+                            "expert": name, **summary[name], **extra},
+                           out_dir / f"{task}_{name}.pt")
+    summary["righting"] = bool(extra)
     summary["date"] = time.strftime("%Y-%m-%d")
     summary["command"] = (f"python experts.py export --task {task} --run-dir {run_dir} "
                           f"--episodes {episodes} --candidates {candidates}")
@@ -375,10 +460,27 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
 
 
 def _actor_from(sd):
-    """The Actor of a snapshot or shipped policy file's contents."""
+    """The Actor of a snapshot or shipped policy file's contents; Righted if it has righting."""
     actor = Actor(*sd["dims"])
     actor.load_state_dict(sd["actor"])
-    return actor.eval()
+    if "righting" not in sd:
+        return actor.eval()
+    r = sd["righting"]
+    return Righted(actor.eval(), r["sequence"], r["hold"], r["index"], r["band"]).eval()
+
+
+def make_righting(task, policy_dir=None, states=6, horizon=30, hold=3, band=0.3, seed=0):
+    """Find a righting sequence for the shipped optimal actor and save it beside it."""
+    actor = load_policy(task, "optimal", policy_dir)
+    walker = actor.actor if isinstance(actor, Righted) else actor
+    sequence, score = find_righting(task, walker, states, horizon, hold, seed=seed)
+    index = envs.make(task, obs="state", render=False).state_index("torso_upright")
+    out = {"sequence": sequence, "hold": hold, "index": index, "band": band, "score": score,
+           "states": states, "horizon": horizon, "seed": seed, "date": time.strftime("%Y-%m-%d"),
+           "command": f"python experts.py righting --task {task} --states {states} "
+                      f"--horizon {horizon} --hold {hold} --band {band} --seed {seed}"}
+    _atomic_torch_save(out, righting_path(task, policy_dir))
+    return out
 
 
 def load_policy(task, expert, policy_dir=None):
@@ -418,6 +520,7 @@ def record(task, expert, episodes, out_dir, noise=0.0, seed=1, size=64, progress
     for i in tqdm(range(done, episodes), desc=f"recording {expert} {task}", initial=done,
                   total=episodes, disable=not progress, dynamic_ncols=True):
         rows, actions = [env.reset()], []
+        actor.reset()
         while not rows[-1]["is_last"]:
             a = actor.act(rows[-1]["state"])
             if noise > 0:
@@ -467,6 +570,15 @@ def main(argv=None):
     x.add_argument("--episodes", type=int, default=10)
     x.add_argument("--candidates", type=int, default=3,
                    help="how many of the best snapshots by the training curve to measure")
+    g = sub.add_parser("righting", help="find an open-loop righting sequence for the optimal "
+                                        "expert (quadruped); `export` then ships it")
+    g.add_argument("--task", required=True)
+    g.add_argument("--states", type=int, default=6, help="side states the sequence must right")
+    g.add_argument("--horizon", type=int, default=30, help="agent steps of the sequence")
+    g.add_argument("--hold", type=int, default=3, help="agent steps each action is held")
+    g.add_argument("--band", type=float, default=0.3,
+                   help="play the sequence while |torso_upright| < band")
+    g.add_argument("--seed", type=int, default=0)
     for name, h in (("evaluate", "mean and std of an expert's return"),
                     ("record", "record demonstrations")):
         c = sub.add_parser(name, help=h)
@@ -491,6 +603,12 @@ def main(argv=None):
         elif args.command == "export":
             print(json.dumps(export(args.task, run_dir, args.episodes, candidates=args.candidates),
                              indent=2))
+        elif args.command == "righting":
+            r = make_righting(args.task, None, args.states, args.horizon, args.hold, args.band,
+                              args.seed)
+            print(f"{righting_path(args.task)}: mean torso_upright {r['score']:.3f} after the "
+                  f"sequence over {args.states} side states; now run `python experts.py export "
+                  f"--task {args.task}` to ship it")
         elif args.command == "evaluate":
             returns = evaluate_policy(load_policy(args.task, args.expert), args.task,
                                       args.episodes, seed=args.seed)

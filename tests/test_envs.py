@@ -124,3 +124,17 @@ def test_state_index_finds_a_scalar_observation():
         env.state_index("height")
     with pytest.raises(ValueError, match="values, not one"):
         env.state_index("imu")
+
+
+def test_simulate_replays_step_from_a_saved_physics_state():
+    env = envs.make("quadruped_walk", obs="state", render=False, seed=0)
+    env.reset()
+    for _ in range(5):
+        env.step(np.zeros(env.action_dim))
+    saved = env.physics.get_state().copy()
+    actions = np.random.default_rng(0).uniform(-1.2, 1.2, (4, env.action_dim))  # some clipped
+    for a in actions:
+        env.step(a)
+    qpos = env.physics.data.qpos.copy()
+    np.testing.assert_allclose(env.simulate(saved, actions).data.qpos, qpos, atol=1e-9)
+    assert not np.allclose(env.simulate(saved, actions[:3]).data.qpos, qpos, atol=1e-6)

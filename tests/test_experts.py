@@ -95,6 +95,76 @@ def test_getup_objective_rewards_torso_upright(tmp_path, monkeypatch):
                       progress=False, policy_dir=tmp_path / "policies")
 
 
+def _marked_actor(state_dim, action_dim, mark):
+    """An actor whose deterministic action is tanh(mark) in every dimension."""
+    actor = experts.Actor(state_dim, action_dim, hidden=4)
+    torch.nn.init.zeros_(actor.net[-1].weight)
+    torch.nn.init.constant_(actor.net[-1].bias, mark)
+    return actor
+
+
+def test_righted_plays_the_sequence_while_on_its_side():
+    sequence = np.array([[-0.5, -0.5], [0.25, 0.25]], np.float32)
+    policy = experts.Righted(_marked_actor(3, 2, 1.0), sequence, hold=2, index=1, band=0.3)
+    upright, side = np.array([0.0, 0.95, 0.0]), np.array([0.0, -0.1, 0.0])
+    walk = [np.tanh(1.0)] * 2
+    np.testing.assert_allclose(policy.act(upright), walk, rtol=1e-6)
+    # on its side: each action of the sequence held 2 steps, whatever the state says meanwhile
+    got = [policy.act(s) for s in (side, upright, side, upright)]
+    np.testing.assert_allclose(got, [[-0.5] * 2, [-0.5] * 2, [0.25] * 2, [0.25] * 2])
+    np.testing.assert_allclose(policy.act(upright), walk, rtol=1e-6)  # done: the actor again
+    policy.act(side)  # starts again; reset() (a new episode) drops it
+    policy.reset()
+    np.testing.assert_allclose(policy.act(upright), walk, rtol=1e-6)
+
+
+def test_find_righting_scores_its_sequence_with_the_simulator():
+    torch.manual_seed(0)
+    actor = experts.Actor(78, 12, hidden=4)
+    kw = dict(settle=3, band=2.0, seed=0)  # band 2: any state counts as lying on its side
+    seq, score = experts.find_righting("quadruped_walk", actor, states=2, horizon=4, hold=2,
+                                       population=4, elites=2, iterations=1, progress=False, **kw)
+    assert seq.shape == (2, 12) and np.abs(seq).max() <= 1
+    env, starts = experts.side_states("quadruped_walk", actor, 2, **kw)
+    ups = [env.simulate(s, np.repeat(seq, 2, 0)).torso_upright() for s in starts]
+    assert score == pytest.approx(np.mean(ups)) and -1 <= score <= 1
+
+
+def test_evaluate_resets_the_policy_every_episode():
+    actor = experts.Actor(17, 6, hidden=4)
+    resets = []
+    actor.reset = lambda: resets.append(1)
+    assert len(experts.evaluate_policy(actor, "cheetah_run", 2, max_steps=3)) == 2
+    assert len(resets) == 2
+
+
+def test_export_ships_righted_experts_where_a_righting_sequence_exists(tmp_path, monkeypatch):
+    (tmp_path / "run" / "snapshots").mkdir(parents=True)
+    for step, curve_return in ((1, 300.0), (2, 800.0)):
+        torch.save({"actor": _marked_actor(78, 12, 0.5).state_dict(), "dims": (78, 12, 4),
+                    "step": step, "return_mean": curve_return},
+                   tmp_path / "run" / "snapshots" / f"step_{step:08d}.pt")
+    (tmp_path / "out").mkdir()
+    torch.save({"sequence": np.full((1, 12), -0.5, np.float32), "hold": 1, "index": 47,
+                "band": 0.3}, experts.righting_path("quadruped_walk", tmp_path / "out"))
+    seen = []
+
+    def fake_evaluate(policy, task, episodes, seed=10_000, deterministic=True):
+        seen.append(policy)
+        return [300.0 if len(seen) == 2 else 800.0] * episodes
+
+    monkeypatch.setattr(experts, "evaluate_policy", fake_evaluate)
+    summary = experts.export("quadruped_walk", tmp_path / "run", episodes=1,
+                             out_dir=tmp_path / "out", candidates=2)
+    assert summary["righting"] and all(isinstance(p, experts.Righted) for p in seen)
+    policy = experts.load_policy("quadruped_walk", "optimal", tmp_path / "out")
+    assert isinstance(policy, experts.Righted)
+    state = np.zeros(78, np.float32)  # torso_upright 0: lying on its side
+    np.testing.assert_allclose(policy.act(state), [-0.5] * 12)
+    state[47] = 1.0
+    np.testing.assert_allclose(policy.act(state), [np.tanh(0.5)] * 12, rtol=1e-6)
+
+
 def test_target_entropy_scale():
     assert experts.SAC(4, 6, experts.SACConfig(hidden=8)).target_entropy == -6.0
     cfg = experts.SACConfig(hidden=8, target_entropy_scale=0.25)
