@@ -300,3 +300,16 @@ def test_shipped_policy_loads_and_acts_within_bounds(path):
         row = env.step(a)
     meta = json.loads((experts.POLICY_DIR / f"{task}.json").read_text())
     assert meta[expert]["episodes"] >= 10
+
+
+def test_shipped_quadruped_experts_carry_their_righting_sequence(tmp_path):
+    assert json.loads((experts.POLICY_DIR / "quadruped_walk.json").read_text())["righting"]
+    for expert in ("optimal", "suboptimal"):
+        policy = experts.load_policy("quadruped_walk", expert)
+        assert isinstance(policy, experts.Righted)
+        assert policy.sequence.shape == (10, 12) and np.abs(policy.sequence).max() <= 1
+        on_its_side = np.zeros(78, np.float32)  # torso_upright (index 47) 0
+        np.testing.assert_array_equal(policy.act(on_its_side), policy.sequence[0])
+    out = experts.record("quadruped_walk", "optimal", 1, tmp_path, progress=False, max_steps=4)
+    ep = replay.load_episode(out / "000000.npz")
+    assert ep["action"].shape == (5, 12) and np.abs(ep["action"]).max() <= 1  # 4 steps + first
