@@ -416,7 +416,13 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
     run_dir, out_dir = Path(run_dir), Path(out_dir)
     extra = {}
     if righting_path(task, out_dir).exists():
-        extra = {"righting": torch.load(righting_path(task, out_dir), weights_only=False)}
+        try:
+            extra = {"righting": torch.load(righting_path(task, out_dir), weights_only=False)}
+        except Exception as e:  # noqa: BLE001 - any unreadable file gets the same advice
+            raise MissingPolicyError(
+                f"righting sequence {righting_path(task, out_dir)} is corrupt ({e}); restore it "
+                f"with `git checkout -- {righting_path(task, out_dir)}` or re-create it with "
+                f"`python experts.py righting --task {task}`") from e
     snaps = sorted((run_dir / "snapshots").glob("step_*.pt"))
     if not snaps:
         raise MissingPolicyError(f"no snapshots in {run_dir / 'snapshots'}; run "

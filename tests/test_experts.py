@@ -163,6 +163,9 @@ def test_export_ships_righted_experts_where_a_righting_sequence_exists(tmp_path,
     np.testing.assert_allclose(policy.act(state), [-0.5] * 12)
     state[47] = 1.0
     np.testing.assert_allclose(policy.act(state), [np.tanh(0.5)] * 12, rtol=1e-6)
+    experts.righting_path("quadruped_walk", tmp_path / "out").write_bytes(b"garbage")
+    with pytest.raises(experts.MissingPolicyError, match="python experts.py righting"):
+        experts.export("quadruped_walk", tmp_path / "run", episodes=1, out_dir=tmp_path / "out")
 
 
 def test_target_entropy_scale():
