@@ -48,6 +48,7 @@ class Agent:
         self.cfg, self.device = cfg, torch.device(device)
         self.nets = nets.to(self.device)
         self.optims = {name: torch.optim.Adam(params, lr=cfg.lr) for name, params in groups.items()}
+        self._state = self._action = None  # the online filter's (s_{t-1}, a_{t-1}); see filter
 
     def losses(self, expert_batch, agent_batch, datasets):
         raise NotImplementedError
@@ -77,7 +78,7 @@ class Agent:
 
     def filter(self, obs):
         """u_t ~ q_phi(u_t|h_t, o_t) from (s_{t-1}, a_{t-1}) and one numpy observation o_t."""
-        if getattr(self, "_state", None) is None:
+        if self._state is None:
             self.reset()
         o = torch.as_tensor(obs, device=self.device)[None]
         self._state, _ = self.nets.rssm.obs_step(self._state, self._action, self.nets.embed(o))
