@@ -414,14 +414,14 @@ def export(task, run_dir, episodes=10, out_dir=POLICY_DIR, candidates=3):
     righting sequence for the task (`experts.py righting`), every candidate is measured and
     shipped as a Righted expert with it."""
     run_dir, out_dir = Path(run_dir), Path(out_dir)
-    extra = {}
-    if righting_path(task, out_dir).exists():
+    extra, righting = {}, righting_path(task, out_dir)
+    if righting.exists():
         try:
-            extra = {"righting": torch.load(righting_path(task, out_dir), weights_only=False)}
+            extra = {"righting": torch.load(righting, weights_only=False)}
         except Exception as e:  # noqa: BLE001 - any unreadable file gets the same advice
             raise MissingPolicyError(
-                f"righting sequence {righting_path(task, out_dir)} is corrupt ({e}); restore it "
-                f"with `git checkout -- {righting_path(task, out_dir)}` or re-create it with "
+                f"righting sequence {righting} is corrupt ({e}); restore it with "
+                f"`git checkout -- {righting}` or re-create it with "
                 f"`python experts.py righting --task {task}`") from e
     snaps = sorted((run_dir / "snapshots").glob("step_*.pt"))
     if not snaps:
