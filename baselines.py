@@ -23,8 +23,8 @@ import losses
 import train
 from config import TINY, Config, doc
 from fenet import Agent, explore
-from rssm import (ConvDecoder, ConvEncoder, DenseDecoder, DenseEncoder, Networks, State,
-                  get_feat, mlp, preprocess_image)
+from rssm import (ConvDecoder, ConvEncoder, DenseDecoder, DenseEncoder, Networks, Standardize,
+                  State, get_feat, mlp)
 
 AGENTS = ("planet", "planet_demos", "bc_rnn", "bc_rnn_decoder")
 
@@ -130,6 +130,7 @@ class RecurrentBC(nn.Module):
     def __init__(self, cfg, obs_shape, action_dim, decoder=False):
         super().__init__()
         pixels = len(obs_shape) == 3
+        self.standardize = Standardize(obs_shape)  # as FENet's, fitted to the same data
         self.encoder = (ConvEncoder(cfg.cnn_depth, cfg.amp) if pixels else
                         DenseEncoder(obs_shape[0], cfg.embed_size, cfg.hidden_size))
         self.cell = nn.GRUCell(self.encoder.out_size, cfg.deter_size)
@@ -141,7 +142,7 @@ class RecurrentBC(nn.Module):
         self.pixels, self.obs_shape, self.action_dim = pixels, tuple(obs_shape), action_dim
 
     def embed(self, obs):
-        return self.encoder(preprocess_image(obs) if obs.dtype == torch.uint8 else obs)
+        return self.encoder(self.standardize(obs))
 
     def step(self, hidden, obs):
         """h_t = GRU(h_{t-1}, e(o_t)) -> (h_t, mean of a_t in [-1, 1])."""
@@ -172,8 +173,7 @@ class BCAgent(Agent):
         hiddens, means = torch.stack(hiddens[K:], 1), torch.stack(means[K:], 1)  # (B, L-1-K, .)
         terms = {"policy_prior": losses.gaussian_nll(act[:, K + 1:], means, self.cfg.action_std)}
         if net.decoder is not None:  # o_{t+1} from h_t
-            target = obs[:, K + 1:]
-            target = preprocess_image(target) if net.pixels else target
+            target = net.standardize(obs[:, K + 1:])
             terms["obs"] = losses.gaussian_nll(target, net.decoder(hiddens), self.cfg.obs_std,
                                                len(net.obs_shape))
         mean_terms = {k: v.mean() for k, v in terms.items()}

@@ -67,8 +67,9 @@ class Config:
     pretrain_episodes: int = doc("imitation_pretrained_rl only: episodes of F_IL before F_RL "
                                  "takes over (paper silent)", default=100)
     prior_on_agent_data: bool = doc("fit the policy prior -ln p(a_t|u_t,h_t) on agent data too, "
-                                    "as F_t is written (Sec. 3.3); off: expert data only",
-                                    default=True)
+                                    "as F_t is written (Sec. 3.3); off (default): on expert data "
+                                    "only, the prior 'encodes experts' behavior' (Sec. 3.1; "
+                                    "NOTES decision 11)", default=False)
     # -- weights of the terms of G (paper: all 1) --------------------------------------------
     epistemic_weight: float = doc("weight of -KL(q_phi(u|h,o^)||q(u)) in G^RL", default=1.0)
     g_reward_weight: float = doc("weight of -r^ in G^RL", default=1.0)
@@ -83,6 +84,9 @@ class Config:
                           default=1024)
     amp: bool = doc("bfloat16 autocast in the convolutional encoder and decoder (~1.5x faster "
                     "on this CPU's AMX, see NOTES.md); off: float32 as the paper", default=False)
+    standardize: bool = doc("feed and predict state vectors standardised by the mean and std of "
+                            "the data the run starts from (NOTES decision 17); --no-standardize: "
+                            "raw states. Pixels always scale to [-0.5, 0.5]", default=True)
     min_std: float = doc("minimum std of state prior and posterior (PlaNet 0.1)", default=0.1)
     obs_std: float = doc("fixed std of the observation likelihood p(o_t|u_t,h_t)", default=1.0)
     reward_std: float = doc("fixed std of the reward likelihood p(r_{t-1}|u_t,h_t)",

@@ -50,8 +50,15 @@ class Agent:
         self.optims = {name: torch.optim.Adam(params, lr=cfg.lr) for name, params in groups.items()}
         self._state = self._action = None  # the online filter's (s_{t-1}, a_{t-1}); see filter
 
+    # the policies a test episode can act with (train.evaluate logs each; "posterior" first)
+    test_policies = ("posterior",)
+
     def losses(self, expert_batch, agent_batch, datasets):
         raise NotImplementedError
+
+    def fit_standardizer(self, mean, std):
+        """State standardisation from data (rssm.Standardize); it is saved with the networks."""
+        self.nets.standardize.fit(mean, std)
 
     def update(self, expert_batch, agent_batch, datasets):
         """One update step c of Algorithm 1: losses, a clipped gradient step per group."""
@@ -110,6 +117,8 @@ def explore(action, noise_std, rng):
 
 
 class FENet(Agent):
+    test_policies = ("posterior", "prior")  # diagnostics: does the prior imitate, does q_psi?
+
     def __init__(self, cfg, obs_shape, action_dim, device="cpu"):
         nets = Networks(cfg, obs_shape, action_dim)
         # Algorithm 1 lists one update per group: theta, phi, psi with F_IL + F_RL, omega with L.
@@ -135,9 +144,12 @@ class FENet(Agent):
 
     # -- acting: Algorithm 1, environment interaction ------------------------------------------
     @torch.no_grad()
-    def act(self, obs, explore_, rng=None):
+    def act(self, obs, explore_, rng=None, policy="posterior"):
         """Infer u_t ~ q_phi(u_t|h_t, o_t), take a_t = mean of q_psi(a_t|u_t, h_t), add
-        Normal(0, cfg.expl_noise) if `explore_`, clip to [-1, 1]. obs: one observation (numpy)."""
-        action = self.nets.posterior_action(get_feat(self.filter(obs)))
+        Normal(0, cfg.expl_noise) if `explore_`, clip to [-1, 1]. obs: one observation (numpy).
+        policy="prior" acts with the mean of p_theta(a_t|u_t, h_t) instead (a diagnostic)."""
+        feat = get_feat(self.filter(obs))
+        head = {"posterior": self.nets.posterior_action, "prior": self.nets.prior_action}[policy]
+        action = head(feat)
         self._action = explore(action, self.cfg.expl_noise if explore_ else 0.0, rng)
         return self._action[0].cpu().numpy()

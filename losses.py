@@ -20,7 +20,7 @@ import math
 
 import torch
 
-from rssm import get_feat, flatten_state, preprocess_image
+from rssm import get_feat, flatten_state
 
 LOG_2PI = math.log(2 * math.pi)
 
@@ -116,7 +116,7 @@ def free_energy(nets, batch, cfg, with_reward, with_policy_prior=True):
     feat = get_feat(posts)  # (B, T, stoch + deter), T = L - K
     T = L - K
 
-    target = preprocess_image(obs[:, K:]) if nets.pixels else obs[:, K:]
+    target = nets.standardize(obs[:, K:])  # what the encoder saw: scaled pixels or states
     obs_dims = len(nets.obs_shape)
     terms = {"obs": gaussian_nll(target, nets.decoder(feat), cfg.obs_std, obs_dims)}
     kl = gaussian_kl(posts.mean, posts.std, priors.mean, priors.std)  # (B, T)
@@ -153,9 +153,23 @@ def world_model(nets):
 
 
 def _policy_kl_term(nets, feat, cfg):
-    """KL(q_psi(a_{t+1}|u_{t+1},h_{t+1}) || p_theta(a_{t+1}|.)), floored at cfg.policy_kl_floor."""
+    """KL(q_psi(a_{t+1}|u_{t+1},h_{t+1}) || p_theta(a_{t+1}|.)), floored at cfg.policy_kl_floor.
+    Returns (floored (N,), unfloored (N,), share of elements below the floor: no gradient)."""
     kl = policy_kl(nets.posterior_action(feat), nets.prior_action(feat), cfg.action_std)
-    return floor(kl, cfg.policy_kl_floor), kl
+    below = (kl < cfg.policy_kl_floor).float().mean()
+    return floor(kl, cfg.policy_kl_floor), kl, below
+
+
+@torch.no_grad()
+def action_errors(nets, posts, batch, cfg):
+    """A diagnostic, no gradient: teacher-forced mean squared error (per action dimension) of the
+    policy prior's and the posterior's means against the recorded a_t, at the filtered posterior
+    states (u_t, h_t) of `posts` (B, T, ...) where the agent acts; a_t sits in row t+1."""
+    feat = get_feat(posts)[:, :-1]
+    target = batch["action"][:, cfg.burn_in + 1:]
+    assert feat.shape[:2] == target.shape[:2], (feat.shape, target.shape)
+    return {"mse/prior": ((nets.prior_action(feat) - target) ** 2).mean(),
+            "mse/posterior": ((nets.posterior_action(feat) - target) ** 2).mean()}
 
 
 def expected_free_energy_il(nets, start, cfg):
@@ -173,10 +187,11 @@ def expected_free_energy_il(nets, start, cfg):
         f1 = get_feat(s1)
         dims = math.prod(nets.obs_shape)
         terms = {"entropy": torch.full_like(s1.deter[:, 0], gaussian_entropy(cfg.obs_std, dims))}
-        terms["policy_kl"], raw_kl = _policy_kl_term(nets, f1, cfg)
+        terms["policy_kl"], raw_kl, below = _policy_kl_term(nets, f1, cfg)
         g = weighted_sum(terms, g_weights(cfg))
     metrics = {f"G_IL/{k}": v.mean().detach() for k, v in terms.items()}
     metrics["G_IL/policy_kl_unfloored"] = raw_kl.mean().detach()
+    metrics["G_IL/policy_kl_below_floor"] = below
     return g, metrics
 
 
@@ -201,12 +216,13 @@ def expected_free_energy_rl(nets, start, cfg):
         q_post = nets.rssm.posterior(s1.deter, nets.encoder(o_hat))
         terms = {"epistemic": gaussian_kl(q_post.mean, q_post.std, s1.mean, s1.std),
                  "reward": nets.reward_mean(f1)}
-        terms["policy_kl"], raw_kl = _policy_kl_term(nets, f1, cfg)
+        terms["policy_kl"], raw_kl, below = _policy_kl_term(nets, f1, cfg)
         g = weighted_sum(terms, g_weights(cfg))
         _, s2 = imagine_step(nets, s1)
         v_next = cfg.gamma * nets.value_of(s2.stoch, target=True)  # gamma V_omega_targ(u_{t+2})
     metrics = {f"G_RL/{k}": v.mean().detach() for k, v in terms.items()}
     metrics["G_RL/policy_kl_unfloored"] = raw_kl.mean().detach()
+    metrics["G_RL/policy_kl_below_floor"] = below
     metrics["G_RL/gamma_V_targ"] = v_next.mean().detach()
     return g, v_next, s1, metrics
 
@@ -226,7 +242,7 @@ def f_il(nets, batch, cfg):
     f, metrics, posts = free_energy(nets, batch, cfg, with_reward=False)
     g, m = expected_free_energy_il(nets, flatten_state(_detach(posts)), cfg)
     loss = f + g.mean()
-    return loss, {**metrics, **m, "F_IL": loss.detach()}
+    return loss, {**metrics, **m, **action_errors(nets, posts, batch, cfg), "F_IL": loss.detach()}
 
 
 def f_rl(nets, batch, cfg, with_policy_prior=True):

@@ -15,27 +15,38 @@ from pathlib import Path
 import numpy as np
 
 
-def load_run(run_dir):
-    """(config dict, env_steps (n,), return mean (n,), return std (n,)) of one run directory."""
+# test returns in metrics.jsonl: the posterior's (every agent) and FENet's policy prior's
+POLICIES = {"test/": "", "test/prior_": " [policy prior]"}
+# settings named in a label when a run's value differs from the default
+LABELLED = ("obs", "expert", "expert_episodes", "action_std", "policy_kl_floor",
+            "policy_prior_scale", "standardize", "prior_on_agent_data", "tiny")
+
+
+def load_run(run_dir, prefix="test/"):
+    """(config dict, env_steps (n,), return mean (n,), return std (n,)) of one run directory;
+    prefix "test/prior_" reads the policy prior's test returns instead."""
     run_dir = Path(run_dir)
     cfg = json.loads((run_dir / "config.json").read_text())
     steps, means, stds = [], [], []
     with open(run_dir / "metrics.jsonl") as f:
         for line in f:
             row = json.loads(line)
-            if "test/return_mean" in row:
+            if f"{prefix}return_mean" in row:
                 steps.append(row["env_steps"])
-                means.append(row["test/return_mean"])
-                stds.append(row["test/return_std"])
+                means.append(row[f"{prefix}return_mean"])
+                stds.append(row[f"{prefix}return_std"])
     return cfg, np.array(steps), np.array(means), np.array(stds)
 
 
 def label_of(cfg):
+    from config import Config
     name = cfg.get("agent") or f"FENet {cfg['mode'].replace('_', ' ')}"
-    extras = [x for x in ("sparse" if cfg.get("sparse") else "",
-                          "suboptimal expert" if cfg.get("expert") == "suboptimal" else "",
-                          f"action std {cfg['action_std']}" if cfg.get("action_std", 1) != 1
-                          else "") if x]
+    extras = ["sparse"] if cfg.get("sparse") else []
+    for k in LABELLED:
+        default = getattr(Config, k)
+        if k in cfg and cfg[k] != default:
+            extras.append(f"{k.replace('_', ' ')} {cfg[k]}" if not isinstance(default, bool)
+                          else (k.replace("_", " ") if cfg[k] else f"no {k.replace('_', ' ')}"))
     return name + (f" ({', '.join(extras)})" if extras else "")
 
 
@@ -46,9 +57,10 @@ def group_runs(run_dirs):
         if not (Path(d) / "config.json").exists() or not (Path(d) / "metrics.jsonl").exists():
             print(f"skipping {d}: not a run directory", file=sys.stderr)
             continue
-        cfg, steps, mean, std = load_run(d)
-        if len(steps):
-            groups[cfg["task"]][label_of(cfg)].append((steps, mean, std))
+        for prefix, suffix in POLICIES.items():
+            cfg, steps, mean, std = load_run(d, prefix)
+            if len(steps):
+                groups[cfg["task"]][label_of(cfg) + suffix].append((steps, mean, std))
     return groups
 
 
@@ -85,7 +97,8 @@ def plot(run_dirs, out):
     for ax, (task, labels) in zip(axes[0], sorted(groups.items())):
         for label, runs in sorted(labels.items()):
             steps, mean, band = aggregate(runs)
-            line, = ax.plot(steps, mean, label=f"{label} (n={len(runs)})")
+            line, = ax.plot(steps, mean, label=f"{label} (n={len(runs)})",
+                            linestyle="--" if label.endswith(POLICIES["test/prior_"]) else "-")
             ax.fill_between(steps, mean - band, mean + band, color=line.get_color(), alpha=0.2)
         ax.set(title=task, xlabel="environment steps", ylabel="test return")
         ax.grid(alpha=0.3)

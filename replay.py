@@ -208,3 +208,17 @@ class EpisodeDataset:
             for k in self.keys:
                 chunks[k].append(ep[k][s:s + length])
         return {k: np.stack(v) for k, v in chunks.items()}
+
+
+def moments(datasets, key):
+    """Per-dimension mean and std of `key` over every row of every episode of `datasets`, pooled
+    (float64 sums): the state standardisation of rssm.Standardize. Returns two (D,) arrays."""
+    n, total, squares = 0, 0.0, 0.0
+    for data in datasets:
+        for i in range(len(data)):
+            x = np.asarray(data.episode(i)[key], np.float64)
+            n, total, squares = n + len(x), total + x.sum(0), squares + (x ** 2).sum(0)
+    if n == 0:
+        raise ValueError(f"no {key!r} rows to compute the standardisation from")
+    mean = total / n
+    return mean, np.sqrt(np.maximum(squares / n - mean ** 2, 0.0))

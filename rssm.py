@@ -58,6 +58,34 @@ def preprocess_image(image):
     return image.float() / 255.0 - 0.5
 
 
+class Standardize(nn.Module):
+    """o_t -> the input and reconstruction target of the networks.
+
+    Images: uint8 -> [-0.5, 0.5] (preprocess_image), a fixed scale. State vectors: (o_t - m) / s
+    with the per-dimension mean m and standard deviation s of the data the run starts from
+    (train.Run.fit_standardizer; NOTES decision 17). Until `fit` is called m = 0, s = 1, so
+    --no-standardize feeds raw states. m and s are buffers: they travel in every checkpoint.
+    """
+
+    def __init__(self, obs_shape, min_std=1e-2):
+        super().__init__()
+        dims = 1 if len(obs_shape) == 3 else obs_shape[0]
+        self.min_std = min_std
+        self.register_buffer("mean", torch.zeros(dims))
+        self.register_buffer("std", torch.ones(dims))
+
+    @torch.no_grad()
+    def fit(self, mean, std):
+        """Set m and s (D,); s is floored at min_std so a constant dimension stays finite."""
+        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        self.std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp(min=self.min_std))
+
+    def forward(self, obs):  # (..., 64, 64, 3) uint8 or (..., D) float -> float, same shape
+        if obs.dtype == torch.uint8:
+            return preprocess_image(obs)
+        return (obs - self.mean) / self.std
+
+
 def autocast(x, enabled):
     """bfloat16 autocast for the convolutions (cfg.amp); the losses stay in float32."""
     return torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=enabled)
@@ -194,6 +222,7 @@ class Networks(nn.Module):
     def __init__(self, cfg, obs_shape, action_dim):
         super().__init__()
         self.pixels = len(obs_shape) == 3
+        self.standardize = Standardize(obs_shape)  # o_t as the networks see and predict it
         if self.pixels:
             assert tuple(obs_shape) == (64, 64, 3), obs_shape
             self.encoder = ConvEncoder(cfg.cnn_depth, cfg.amp)
@@ -215,7 +244,7 @@ class Networks(nn.Module):
 
     # -- the heads, named after what they compute ------------------------------------------
     def embed(self, obs):
-        return self.encoder(preprocess_image(obs) if obs.dtype == torch.uint8 else obs)
+        return self.encoder(self.standardize(obs))
 
     def prior_action(self, feat):
         """Mean of p_theta(a_t | u_t, h_t); unbounded, it regresses expert actions."""

@@ -120,9 +120,11 @@ def expert_dataset(cfg, key):
     return data
 
 
-def run_episode(env, agent, explore, rng, frames=None):
+def run_episode(env, agent, explore, rng, frames=None, policy="posterior"):
     """One episode with `agent` (reset(), act(obs, explore, rng)), or uniform random actions if
-    it is None. Returns (episode dict in replay.py's format, return)."""
+    it is None; `policy` names one of agent.test_policies. Returns (episode dict in replay.py's
+    format, return)."""
+    kwargs = {} if policy == "posterior" else {"policy": policy}
     rows, actions = [env.reset()], []
     if agent is not None:
         agent.reset()
@@ -133,7 +135,7 @@ def run_episode(env, agent, explore, rng, frames=None):
         if agent is None:
             a = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
         else:
-            a = agent.act(rows[-1][key], explore, rng)
+            a = agent.act(rows[-1][key], explore, rng, **kwargs)
         actions.append(a)
         rows.append(env.step(a))
     episode = replay.episode_from_rows(rows, actions)
@@ -146,19 +148,28 @@ def dense_return(episode):
 
 
 def evaluate(cfg, agent, env, rng, video_path=None):
-    """E test episodes without exploration noise; mean and std of the return (paper: 10)."""
-    returns, dense, frames = [], [], []
-    for i in range(cfg.eval_episodes):
-        want_video = i == 0 and video_path is not None and env.render_images
-        episode, ret = run_episode(env, agent, False, rng, frames if want_video else None)
-        returns.append(ret)
-        dense.append(dense_return(episode))
+    """E test episodes without exploration noise per policy of agent.test_policies (FENet: the
+    posterior, then the prior's mean); mean and std of the return (paper: 10). Keys: test/return_*
+    for the posterior, test/prior_return_* for the prior."""
+    out, frames = {}, []
+    for policy in agent.test_policies:
+        returns, dense = [], []
+        for i in range(cfg.eval_episodes):
+            want_video = (i == 0 and policy == "posterior" and video_path is not None
+                          and env.render_images)
+            episode, ret = run_episode(env, agent, False, rng, frames if want_video else None,
+                                       policy)
+            returns.append(ret)
+            dense.append(dense_return(episode))
+        p = "test/" if policy == "posterior" else f"test/{policy}_"
+        out.update({f"{p}return_mean": float(np.mean(returns)),
+                    f"{p}return_std": float(np.std(returns)),
+                    f"{p}dense_return_mean": float(np.mean(dense))})
     if frames:
         import imageio.v3 as iio
         video_path.parent.mkdir(parents=True, exist_ok=True)
         iio.imwrite(video_path, np.stack(frames), duration=40, loop=0)
-    return {"test/return_mean": float(np.mean(returns)), "test/return_std": float(np.std(returns)),
-            "test/dense_return_mean": float(np.mean(dense))}
+    return out
 
 
 def save_checkpoint(path, agent, counters, rngs, cfg):
@@ -230,6 +241,18 @@ class Run:
         self.data_a = replay.EpisodeDataset(self.episode_dir if stored else None,
                                             keys=(self.key, "action", "reward"), limit=stored)
 
+    def fit_standardizer(self):
+        """NOTES decision 17: states are standardised by the per-dimension mean and std of the
+        data the run trains on first (datasets_of(0)): D_E for imitation, the S seed episodes of
+        D_A for RL, both pooled for imitation RL. Fixed from then on; a resumed run keeps the
+        values from its checkpoint."""
+        if self.cfg.obs != "state" or not self.cfg.standardize or self.counters["update"] > 0:
+            return
+        first = self.datasets_of(0)
+        data = [d for name, d in (("expert", self.data_e), ("agent", self.data_a))
+                if name in first]
+        self.agent.fit_standardizer(*replay.moments(data, self.key))
+
     def add_episode(self, episode):
         self.data_a.add(episode, self.episode_dir / f"{len(self.data_a):06d}.npz")
         self.counters["env_steps"] += (len(episode["action"]) - 1) * self.env.action_repeat
@@ -247,8 +270,11 @@ class Run:
                  else None)
         test = evaluate(self.cfg, self.agent, self.test_env, self.rng, video)
         self.log({**test, "episode": episode})
+        prior = ("" if "test/prior_return_mean" not in test else
+                 f"; policy prior {test['test/prior_return_mean']:.1f} +- "
+                 f"{test['test/prior_return_std']:.1f}")
         bar.write(f"  test return {test['test/return_mean']:.1f} +- "
-                  f"{test['test/return_std']:.1f} over {self.cfg.eval_episodes} episodes")
+                  f"{test['test/return_std']:.1f} over {self.cfg.eval_episodes} episodes{prior}")
 
 
 def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
@@ -270,6 +296,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             n["seed_episodes"] += 1
             run.log({"seed/return": ret})
             bar.update(1)
+        run.fit_standardizer()
         run.save()
         bar.close()
         bar = tqdm(total=cfg.episodes * cfg.collect_interval, initial=n["update"], unit="update",

@@ -25,6 +25,7 @@ def test_each_baseline_runs_tiny_on_states(agent, expert_dir, tmp_path):
     trained = [r for r in rows if "train/return" in r]
     assert len(trained) == 2 and all("loss" in r for r in trained)
     assert any("test/return_mean" in r for r in rows)
+    assert not any("test/prior_return_mean" in r for r in rows)  # FENet's diagnostic only
     cfg = json.loads((Path(run_dir) / "config.json").read_text())
     assert cfg["agent"] == agent and Path(run_dir).name.startswith(agent)
     keys = set().union(*trained)

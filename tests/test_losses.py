@@ -231,3 +231,32 @@ def test_deterministic_with_fixed_seed():
         out.append(agent.update(random_batch((5,)), random_batch((5,), seed=1),
                                 {"expert", "agent"}))
     assert out[0] == out[1]
+
+
+def test_policy_kl_share_below_floor_by_hand():
+    # mu_q = h/2 = 1.5 at h_{t+1} = 3 (mock), mu_p = 0: KL = 1.125 per element
+    start = State(*(torch.tensor([[1.0], [1.0]]),) * 2, torch.ones(2, 1),
+                  torch.tensor([[2.0], [0.0]]))  # h_t = 2 -> KL 1.125; h_t = 0 -> KL 0
+    _, m = losses.expected_free_energy_il(MockNets(), start, tiny_cfg(policy_kl_floor=0.6))
+    assert float(m["G_IL/policy_kl_below_floor"]) == pytest.approx(0.5)
+    *_, m = losses.expected_free_energy_rl(MockNets(), start, tiny_cfg(policy_kl_floor=2.0))
+    assert float(m["G_RL/policy_kl_below_floor"]) == pytest.approx(1.0)
+
+
+def test_action_errors_at_filtered_states_by_hand():
+    # posts over T = 3 rows (burn-in 1 of L = 4): h = [2, 4, 6]; mu_q = h/2, mu_p = 0
+    cfg = tiny_cfg(burn_in=1, chunk_length=4)
+    h = torch.tensor([2.0, 4.0, 6.0]).reshape(1, 3, 1)
+    posts = State(h, h, torch.zeros_like(h), h)
+    actions = torch.tensor([9.0, 9.0, 1.0, 1.0]).reshape(1, 4, 1)  # a_t in row t+1
+    m = losses.action_errors(MockNets(), posts, {"action": actions}, cfg)
+    # a_1 = 1 at h = 2 and a_2 = 1 at h = 4 (the last filtered row has no recorded a_t)
+    assert float(m["mse/prior"]) == pytest.approx(1.0)
+    assert float(m["mse/posterior"]) == pytest.approx(((1 - 1) ** 2 + (2 - 1) ** 2) / 2)
+
+
+def test_f_il_logs_action_errors_and_floor_share():
+    agent = FENet(tiny_cfg(), (5,), 2)
+    m = agent.update(random_batch((5,)), None, {"expert"})
+    for k in ("expert/mse/prior", "expert/mse/posterior", "expert/G_IL/policy_kl_below_floor"):
+        assert k in m and math.isfinite(m[k])

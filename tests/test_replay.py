@@ -104,3 +104,22 @@ def test_disk_dataset_needs_long_enough_episode(tmp_path):
     data = replay.EpisodeDataset(tmp_path)
     with pytest.raises(ValueError, match="length 50"):
         data.sample(2, 50, np.random.default_rng(0))
+
+
+def test_moments_pool_every_row_of_every_dataset():
+    rng = np.random.default_rng(0)
+    a, b = replay.EpisodeDataset(keys=("state",)), replay.EpisodeDataset(keys=("state",))
+    rows = []
+    for data, n in ((a, 2), (b, 1)):
+        for _ in range(n):
+            ep = {"state": rng.normal(3.0, 2.0, size=(7, 4)).astype(np.float32),
+                  "action": np.zeros((7, 1), np.float32), "reward": np.zeros(7, np.float32),
+                  "discount": np.ones(7, np.float32), "is_first": np.eye(7)[0] > 0,
+                  "is_last": np.eye(7)[-1] > 0, "is_terminal": np.zeros(7, bool)}
+            data.add(ep)
+            rows.append(ep["state"])
+    mean, std = replay.moments([a, b], "state")
+    np.testing.assert_allclose(mean, np.concatenate(rows).mean(0), rtol=1e-6)
+    np.testing.assert_allclose(std, np.concatenate(rows).std(0), rtol=1e-5)
+    with pytest.raises(ValueError, match="no 'state' rows"):
+        replay.moments([replay.EpisodeDataset(keys=("state",))], "state")

@@ -1,9 +1,10 @@
+import numpy as np
 import pytest
 import torch
 
 from config import Config
 from helpers import random_batch, tiny_cfg
-from rssm import ConvDecoder, ConvEncoder, Networks, get_feat
+from rssm import ConvDecoder, ConvEncoder, Networks, Standardize, get_feat
 
 
 def test_conv_encoder_decoder_paper_sizes():
@@ -89,3 +90,23 @@ def test_bfloat16_autocast_keeps_float32_outputs_close():
     torch.testing.assert_close(e, ref_e, atol=0.05, rtol=0.05)
     torch.testing.assert_close(d, ref_d, atol=0.05, rtol=0.05)
     assert not torch.equal(e, ref_e)  # bfloat16 really ran
+
+
+def test_standardize_states_and_pixels():
+    s = Standardize((3,))
+    x = torch.tensor([[1.0, 2.0, 3.0]])
+    assert torch.equal(s(x), x)  # identity until fitted
+    s.fit(np.array([1.0, 0.0, 3.0]), np.array([2.0, 4.0, 0.0]))
+    torch.testing.assert_close(s(x), torch.tensor([[0.0, 0.5, 0.0]]))
+    assert float(s.std[2]) == pytest.approx(s.min_std)  # a constant dimension stays finite
+    image = torch.full((2, 64, 64, 3), 255, dtype=torch.uint8)
+    assert float(Standardize((64, 64, 3))(image).max()) == 0.5  # pixels: fixed scale
+
+
+def test_standardization_travels_with_the_networks():
+    cfg = tiny_cfg()
+    a, b = Networks(cfg, (3,), 2), Networks(cfg, (3,), 2)
+    a.standardize.fit(np.ones(3), 2 * np.ones(3))
+    b.load_state_dict(a.state_dict())
+    torch.testing.assert_close(b.standardize.mean, torch.ones(3))
+    torch.testing.assert_close(b.embed(torch.ones(1, 3)), a.embed(torch.ones(1, 3)))

@@ -150,11 +150,14 @@ def test_plot_draws_png_from_runs(expert_dir, tmp_path):
                  str(expert_dir)], tmp_path) for s in (0, 1)]
     out = plot.plot(runs, tmp_path / "curves.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    rows = (plot.write_csv(runs, tmp_path / "curves.csv")).read_text().splitlines()
-    assert rows[0].startswith("task,label,runs") and rows[1].startswith("cheetah_run,")
-    assert rows[1].split(",")[2] == "2"  # two runs averaged
-    groups = plot.group_runs(runs)
-    assert len(groups["cheetah_run"]["FENet imitation rl"]) == 2
+    import csv
+    rows = list(csv.reader(plot.write_csv(runs, tmp_path / "curves.csv").open()))
+    assert rows[0][:3] == ["task", "label", "runs"] and rows[1][0] == "cheetah_run"
+    assert rows[1][2] == "2"  # two runs averaged
+    groups = plot.group_runs(runs)["cheetah_run"]
+    label = "FENet imitation rl (obs state, expert episodes 2, tiny)"  # what differs, named
+    assert set(groups) == {label, label + " [policy prior]"}
+    assert len(groups[label]) == len(groups[label + " [policy prior]"]) == 2
 
 
 def test_cli_entry_point_runs_as_a_script(expert_dir, tmp_path):
@@ -180,3 +183,34 @@ def test_sigterm_stops_a_run_with_a_checkpoint(expert_dir, tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "interrupted: checkpoint saved" in err and "--resume" in err
+
+
+@pytest.mark.parametrize("mode", ["imitation_only", "rl_only", "imitation_rl"])
+def test_states_standardised_by_the_first_phase_data(mode, expert_dir, tmp_path):
+    import replay
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--mode", mode,
+                   "--expert-dir", str(expert_dir), "--episodes", "1"], tmp_path)
+    nets = torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)["agent"]["nets"]
+    expert = replay.EpisodeDataset(expert_dir, keys=("state",), limit=2)
+    seed = replay.EpisodeDataset(Path(run_dir) / "episodes", keys=("state",), limit=1)
+    data = {"imitation_only": [expert], "rl_only": [seed], "imitation_rl": [expert, seed]}[mode]
+    mean, std = replay.moments(data, "state")
+    torch.testing.assert_close(nets["standardize.mean"], torch.as_tensor(mean).float())
+    torch.testing.assert_close(nets["standardize.std"],
+                               torch.as_tensor(std).float().clamp(min=1e-2))
+
+
+def test_no_standardize_feeds_raw_states(expert_dir, tmp_path):
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--no-standardize",
+                   "--expert-dir", str(expert_dir), "--episodes", "1"], tmp_path)
+    nets = torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)["agent"]["nets"]
+    assert not nets["standardize.mean"].any() and bool((nets["standardize.std"] == 1).all())
+
+
+def test_fenet_evaluation_logs_the_policy_prior_return_too(expert_dir, tmp_path):
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--mode", "imitation_only",
+                   "--expert-dir", str(expert_dir)], tmp_path)
+    tests = [r for r in metrics(run_dir) if "test/return_mean" in r]
+    assert tests and all("test/prior_return_mean" in r for r in tests)
+    trained = [r for r in metrics(run_dir) if "train/return" in r]
+    assert "expert/mse/prior" in trained[-1] and "expert/G_IL/policy_kl_below_floor" in trained[-1]
