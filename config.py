@@ -71,6 +71,10 @@ class Config:
                                     "only, the prior 'encodes experts' behavior' (Sec. 3.1; "
                                     "NOTES decision 11)", default=False)
     # -- weights of the terms of G (paper: all 1) --------------------------------------------
+    scales_in_g: bool = doc("apply the Appendix A scales to the terms of G as well: r^ x "
+                            "reward_scale and KL(q_psi||p_theta) x policy_prior_scale (NOTES "
+                            "decision 8); off: they scale the likelihoods of F only",
+                            default=False)
     epistemic_weight: float = doc("weight of -KL(q_phi(u|h,o^)||q(u)) in G^RL", default=1.0)
     g_reward_weight: float = doc("weight of -r^ in G^RL", default=1.0)
     policy_kl_weight: float = doc("weight of KL(q_psi||p_theta) in G^IL and G^RL", default=1.0)
@@ -91,7 +95,9 @@ class Config:
     obs_std: float = doc("fixed std of the observation likelihood p(o_t|u_t,h_t)", default=1.0)
     reward_std: float = doc("fixed std of the reward likelihood p(r_{t-1}|u_t,h_t)",
                             default=1.0)
-    action_std: float = doc("fixed std of the policy prior and posterior", default=1.0)
+    action_std: float = doc("sigma_a, fixed std of the policy prior and posterior: 0.3, the std "
+                            "of Appendix A's exploration noise, so acting samples q_psi (NOTES "
+                            "decision 1); 1: the unit reading", default=0.3)
     # -- environment -------------------------------------------------------------------------
     action_repeat: Optional[int] = doc("R; default from the paper (cheetah 4, walker and "
                                        "quadruped 2)", default=None)

@@ -88,9 +88,12 @@ def f_scales(cfg):
 
 
 def g_weights(cfg):
-    """Weights of the terms of G (paper: all 1)."""
-    return {"entropy": 1.0, "epistemic": -cfg.epistemic_weight, "reward": -cfg.g_reward_weight,
-            "policy_kl": cfg.policy_kl_weight}
+    """Weights of the terms of G (paper: all 1). With cfg.scales_in_g the Appendix A scales of
+    the "reward-related" and "policy-prior-related" losses multiply r^ and KL(q_psi||p_theta)."""
+    reward, policy = ((cfg.reward_scale, cfg.policy_prior_scale) if cfg.scales_in_g
+                      else (1.0, 1.0))
+    return {"entropy": 1.0, "epistemic": -cfg.epistemic_weight,
+            "reward": -cfg.g_reward_weight * reward, "policy_kl": cfg.policy_kl_weight * policy}
 
 
 # -- F_t --------------------------------------------------------------------------------------

@@ -187,13 +187,18 @@ class MockNets(nn.Module):
         return 2 * stoch.squeeze(-1)               # V(u) = 2u
 
 
+def mock_cfg(**kw):
+    """The mock's hand-computed values take sigma_a = 1: KL(q_psi||p_theta) = ||mu_q - mu_p||^2 / 2."""
+    return tiny_cfg(action_std=1.0, **kw)
+
+
 def mock_start():
     one = torch.ones(1, 1)
     return State(one, one, one, 2 * one)  # u_t = 1, h_t = 2
 
 
 def test_expected_free_energy_rl_by_hand():
-    cfg = tiny_cfg(gamma=0.99, policy_kl_floor=0.6)
+    cfg = mock_cfg(gamma=0.99, policy_kl_floor=0.6)
     g, v_next, s1, m = losses.expected_free_energy_rl(MockNets(), mock_start(), cfg)
     # a_t = h/2 = 1 -> h_{t+1} = 3, u_{t+1} = 3; o^ = [3, 3]; q_phi = N(3, .5) vs q(u) = N(3, 1)
     epistemic = math.log(1 / 0.5) + 0.25 / 2 - 0.5
@@ -208,17 +213,20 @@ def test_expected_free_energy_rl_by_hand():
 
 
 def test_expected_free_energy_il_by_hand_and_policy_floor():
-    cfg = tiny_cfg(policy_kl_floor=0.6)
+    cfg = mock_cfg(policy_kl_floor=0.6)
     g, m = losses.expected_free_energy_il(MockNets(), mock_start(), cfg)
     entropy = 2 * 0.5 * math.log(2 * math.pi * math.e)  # H[N(., I_2)], a constant
     assert float(g) == pytest.approx(entropy + 1.125)
-    cfg = tiny_cfg(policy_kl_floor=2.0)  # the floor takes over below 2
+    cfg = mock_cfg(policy_kl_floor=2.0)  # the floor takes over below 2
     g, _ = losses.expected_free_energy_il(MockNets(), mock_start(), cfg)
     assert float(g) == pytest.approx(entropy + 2.0)
+    cfg = tiny_cfg(policy_kl_floor=0.6)  # the default sigma_a = 0.3: KL = 1.5^2 / (2 * 0.09)
+    g, _ = losses.expected_free_energy_il(MockNets(), mock_start(), cfg)
+    assert cfg.action_std == 0.3 and float(g) == pytest.approx(entropy + 12.5)
 
 
 def test_g_term_weights_apply():
-    cfg = tiny_cfg(epistemic_weight=0.0, g_reward_weight=2.0, policy_kl_weight=0.0)
+    cfg = mock_cfg(epistemic_weight=0.0, g_reward_weight=2.0, policy_kl_weight=0.0)
     g, _, _, _ = losses.expected_free_energy_rl(MockNets(), mock_start(), cfg)
     assert float(g) == pytest.approx(-12.0)
 
@@ -237,15 +245,15 @@ def test_policy_kl_share_below_floor_by_hand():
     # mu_q = h/2 = 1.5 at h_{t+1} = 3 (mock), mu_p = 0: KL = 1.125 per element
     start = State(*(torch.tensor([[1.0], [1.0]]),) * 2, torch.ones(2, 1),
                   torch.tensor([[2.0], [0.0]]))  # h_t = 2 -> KL 1.125; h_t = 0 -> KL 0
-    _, m = losses.expected_free_energy_il(MockNets(), start, tiny_cfg(policy_kl_floor=0.6))
+    _, m = losses.expected_free_energy_il(MockNets(), start, mock_cfg(policy_kl_floor=0.6))
     assert float(m["G_IL/policy_kl_below_floor"]) == pytest.approx(0.5)
-    *_, m = losses.expected_free_energy_rl(MockNets(), start, tiny_cfg(policy_kl_floor=2.0))
+    *_, m = losses.expected_free_energy_rl(MockNets(), start, mock_cfg(policy_kl_floor=2.0))
     assert float(m["G_RL/policy_kl_below_floor"]) == pytest.approx(1.0)
 
 
 def test_action_errors_at_filtered_states_by_hand():
     # posts over T = 3 rows (burn-in 1 of L = 4): h = [2, 4, 6]; mu_q = h/2, mu_p = 0
-    cfg = tiny_cfg(burn_in=1, chunk_length=4)
+    cfg = mock_cfg(burn_in=1, chunk_length=4)
     h = torch.tensor([2.0, 4.0, 6.0]).reshape(1, 3, 1)
     posts = State(h, h, torch.zeros_like(h), h)
     actions = torch.tensor([9.0, 9.0, 1.0, 1.0]).reshape(1, 4, 1)  # a_t in row t+1
@@ -260,3 +268,13 @@ def test_f_il_logs_action_errors_and_floor_share():
     m = agent.update(random_batch((5,)), None, {"expert"})
     for k in ("expert/mse/prior", "expert/mse/posterior", "expert/G_IL/policy_kl_below_floor"):
         assert k in m and math.isfinite(m[k])
+
+
+def test_scales_in_g_multiply_reward_and_policy_kl():
+    # mock: epistemic = ln 2 + 1/8 - 1/2, r^ = 6, KL = 1.125 (test_expected_free_energy_rl_by_hand)
+    epistemic = math.log(2) + 0.125 - 0.5
+    cfg = mock_cfg(scales_in_g=True, reward_scale=100.0, policy_prior_scale=10.0)
+    g, *_ = losses.expected_free_energy_rl(MockNets(), mock_start(), cfg)
+    assert float(g) == pytest.approx(-epistemic - 100 * 6 + 10 * 1.125)
+    g, _ = losses.expected_free_energy_il(MockNets(), mock_start(), cfg)
+    assert float(g) == pytest.approx(2 * 0.5 * math.log(2 * math.pi * math.e) + 10 * 1.125)
