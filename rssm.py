@@ -209,8 +209,10 @@ class RSSM(nn.Module):
         assert actions.shape[:2] == (B, T), (actions.shape, embed.shape)
         state = self.initial(B, embed.device) if state is None else state
         posts, priors = [], []
-        for t in range(T):
-            state, prior = self.obs_step(state, actions[:, t], embed[:, t])
+        # unbind, not embed[:, t]: the backward of T slices would fill T zero tensors of the
+        # whole (B, T, E) shape (20% of a state update); unbind's backward stacks once
+        for a_prev, e in zip(actions.unbind(1), embed.unbind(1)):
+            state, prior = self.obs_step(state, a_prev, e)
             posts.append(state)
             priors.append(prior)
         return stack_states(posts), stack_states(priors)
