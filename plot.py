@@ -22,9 +22,13 @@ LABELLED = ("obs", "expert", "expert_episodes", "action_std", "policy_kl_floor",
             "policy_prior_scale", "standardize", "prior_on_agent_data", "tiny")
 
 
-def load_run(run_dir, prefix="test/"):
-    """(config dict, env_steps (n,), return mean (n,), return std (n,)) of one run directory;
-    prefix "test/prior_" reads the policy prior's test returns instead."""
+X_AXES = {"env_steps": "environment steps", "episode": "collected episodes (after the seed "
+                                                            "episodes)"}
+
+
+def load_run(run_dir, prefix="test/", x="env_steps"):
+    """(config dict, x (n,), return mean (n,), return std (n,)) of one run directory; x is
+    "env_steps" or "episode"; prefix "test/prior_" reads the policy prior's test returns."""
     run_dir = Path(run_dir)
     cfg = json.loads((run_dir / "config.json").read_text())
     steps, means, stds = [], [], []
@@ -32,7 +36,7 @@ def load_run(run_dir, prefix="test/"):
         for line in f:
             row = json.loads(line)
             if f"{prefix}return_mean" in row:
-                steps.append(row["env_steps"])
+                steps.append(row[x])
                 means.append(row[f"{prefix}return_mean"])
                 stds.append(row[f"{prefix}return_std"])
     return cfg, np.array(steps), np.array(means), np.array(stds)
@@ -50,7 +54,7 @@ def label_of(cfg):
     return name + (f" ({', '.join(extras)})" if extras else "")
 
 
-def group_runs(run_dirs):
+def group_runs(run_dirs, x="env_steps"):
     """{task: {label: [(steps, mean, std), ...]}}, skipping directories without evaluations."""
     groups = collections.defaultdict(lambda: collections.defaultdict(list))
     for d in run_dirs:
@@ -58,7 +62,7 @@ def group_runs(run_dirs):
             print(f"skipping {d}: not a run directory", file=sys.stderr)
             continue
         for prefix, suffix in POLICIES.items():
-            cfg, steps, mean, std = load_run(d, prefix)
+            cfg, steps, mean, std = load_run(d, prefix, x)
             if len(steps):
                 groups[cfg["task"]][label_of(cfg) + suffix].append((steps, mean, std))
     return groups
@@ -73,24 +77,24 @@ def aggregate(runs):
     return steps, means.mean(0), band
 
 
-def write_csv(run_dirs, out):
-    """The curves as rows: task, label, runs, env_steps, mean, std (what the plot draws)."""
+def write_csv(run_dirs, out, x="env_steps"):
+    """The curves as rows: task, label, runs, x, mean, std (what the plot draws)."""
     import csv
     with open(out, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["task", "label", "runs", "env_steps", "test_return_mean", "test_return_std"])
-        for task, labels in sorted(group_runs(run_dirs).items()):
+        w.writerow(["task", "label", "runs", x, "test_return_mean", "test_return_std"])
+        for task, labels in sorted(group_runs(run_dirs, x).items()):
             for label, runs in sorted(labels.items()):
                 for s, m, b in zip(*aggregate(runs)):
                     w.writerow([task, label, len(runs), int(s), f"{m:.2f}", f"{b:.2f}"])
     return out
 
 
-def plot(run_dirs, out):
+def plot(run_dirs, out, x="env_steps"):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    groups = group_runs(run_dirs)
+    groups = group_runs(run_dirs, x)
     if not groups:
         raise SystemExit("error: no evaluations found in the given run directories")
     fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 3.8), squeeze=False)
@@ -100,9 +104,9 @@ def plot(run_dirs, out):
             line, = ax.plot(steps, mean, label=f"{label} (n={len(runs)})",
                             linestyle="--" if label.endswith(POLICIES["test/prior_"]) else "-")
             ax.fill_between(steps, mean - band, mean + band, color=line.get_color(), alpha=0.2)
-        ax.set(title=task, xlabel="environment steps", ylabel="test return")
+        ax.set(title=task, xlabel=X_AXES[x], ylabel="test return")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     return out
@@ -114,10 +118,13 @@ def main(argv=None):
     p.add_argument("runs", nargs="+", help="run directories made by train.py or baselines.py")
     p.add_argument("--out", default="curves.png")
     p.add_argument("--csv", default=None, help="also write the curves as CSV here")
+    p.add_argument("--x", choices=tuple(X_AXES), default="env_steps",
+                   help="horizontal axis: environment steps (seed episodes included) or "
+                        "collected episodes (C updates each)")
     args = p.parse_args(argv)
-    print(plot(args.runs, args.out))
+    print(plot(args.runs, args.out, args.x))
     if args.csv:
-        print(write_csv(args.runs, args.csv))
+        print(write_csv(args.runs, args.csv, args.x))
 
 
 if __name__ == "__main__":

@@ -278,3 +278,16 @@ def test_scales_in_g_multiply_reward_and_policy_kl():
     assert float(g) == pytest.approx(-epistemic - 100 * 6 + 10 * 1.125)
     g, _ = losses.expected_free_energy_il(MockNets(), mock_start(), cfg)
     assert float(g) == pytest.approx(2 * 0.5 * math.log(2 * math.pi * math.e) + 10 * 1.125)
+
+
+@pytest.mark.parametrize("on_agent", [False, True])
+def test_policy_prior_fitted_on_agent_data_only_when_asked(on_agent):
+    """Default: p_theta(a_t|u_t,h_t) explains the experts only (Sec. 3.1); F_RL leaves it alone."""
+    agent = FENet(tiny_cfg(prior_on_agent_data=on_agent), (5,), 2)
+    loss, _, m = losses.f_rl(agent.nets, random_batch((5,)), agent.cfg,
+                             with_policy_prior=agent.cfg.prior_on_agent_data)
+    loss.backward()
+    grad = sum(float(p.grad.abs().sum()) for p in agent.nets.policy_prior.parameters()
+               if p.grad is not None)
+    assert ("F/policy_prior" in m) == on_agent
+    assert (grad > 0) == on_agent  # G's KL reaches the prior head only as a frozen module

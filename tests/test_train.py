@@ -158,6 +158,9 @@ def test_plot_draws_png_from_runs(expert_dir, tmp_path):
     label = "FENet imitation rl (obs state, expert episodes 2, tiny)"  # what differs, named
     assert set(groups) == {label, label + " [policy prior]"}
     assert len(groups[label]) == len(groups[label + " [policy prior]"]) == 2
+    steps = groups[label][0][0]
+    episodes = plot.group_runs(runs, x="episode")["cheetah_run"][label][0][0]
+    assert list(episodes) == [2] and steps[0] > 2  # tiny: one evaluation, after episode 2
 
 
 def test_cli_entry_point_runs_as_a_script(expert_dir, tmp_path):
