@@ -242,15 +242,13 @@ class Run:
                                             keys=(self.key, "action", "reward"), limit=stored)
 
     def fit_standardizer(self):
-        """NOTES decision 17: states are standardised by the per-dimension mean and std of the
-        data the run trains on first (datasets_of(0)): D_E for imitation, the S seed episodes of
-        D_A for RL, both pooled for imitation RL. Fixed from then on; a resumed run keeps the
-        values from its checkpoint."""
+        """NOTES decision 17: states are standardised by the per-dimension mean and std of D_E
+        when the run learns from it at all (what is to be imitated, and the same statistics for
+        every mode on the same demonstrations), else of the S seed episodes of D_A. Fixed from
+        then on; a resumed run keeps the values from its checkpoint."""
         if self.cfg.obs != "state" or not self.cfg.standardize or self.counters["update"] > 0:
             return
-        first = self.datasets_of(0)
-        data = [d for name, d in (("expert", self.data_e), ("agent", self.data_a))
-                if name in first]
+        data = [self.data_e] if self.data_e is not None else [self.data_a]
         self.agent.fit_standardizer(*replay.moments(data, self.key))
 
     def add_episode(self, episode):

@@ -189,14 +189,15 @@ def test_sigterm_stops_a_run_with_a_checkpoint(expert_dir, tmp_path):
 
 
 @pytest.mark.parametrize("mode", ["imitation_only", "rl_only", "imitation_rl"])
-def test_states_standardised_by_the_first_phase_data(mode, expert_dir, tmp_path):
+def test_states_standardised_by_the_expert_data_else_the_seed_episodes(mode, expert_dir,
+                                                                       tmp_path):
     import replay
     run_dir = run(["--task", "cheetah_run", "--obs", "state", "--mode", mode,
                    "--expert-dir", str(expert_dir), "--episodes", "1"], tmp_path)
     nets = torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)["agent"]["nets"]
     expert = replay.EpisodeDataset(expert_dir, keys=("state",), limit=2)
     seed = replay.EpisodeDataset(Path(run_dir) / "episodes", keys=("state",), limit=1)
-    data = {"imitation_only": [expert], "rl_only": [seed], "imitation_rl": [expert, seed]}[mode]
+    data = {"imitation_only": [expert], "rl_only": [seed], "imitation_rl": [expert]}[mode]
     mean, std = replay.moments(data, "state")
     torch.testing.assert_close(nets["standardize.mean"], torch.as_tensor(mean).float())
     torch.testing.assert_close(nets["standardize.std"],
