@@ -117,12 +117,12 @@ def explore(action, noise_std, rng):
 
 
 class FENet(Agent):
-    test_policies = ("posterior", "prior")  # diagnostics: does the prior imitate, does q_psi?
-
     def __init__(self, cfg, obs_shape, action_dim, device="cpu"):
         nets = Networks(cfg, obs_shape, action_dim)
         # Algorithm 1 lists one update per group: theta, phi, psi with F_IL + F_RL, omega with L.
         super().__init__(cfg, nets, nets.param_groups(), device)
+        if cfg.mode != "rl_only" or cfg.prior_on_agent_data:  # a prior fitted to some data:
+            self.test_policies = ("posterior", "prior")       # does it imitate, does q_psi?
 
     # -- learning ------------------------------------------------------------------------------
     def losses(self, expert_batch, agent_batch, datasets):

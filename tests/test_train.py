@@ -218,3 +218,6 @@ def test_fenet_evaluation_logs_the_policy_prior_return_too(expert_dir, tmp_path)
     assert tests and all("test/prior_return_mean" in r for r in tests)
     trained = [r for r in metrics(run_dir) if "train/return" in r]
     assert "expert/mse/prior" in trained[-1] and "expert/G_IL/policy_kl_below_floor" in trained[-1]
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--mode", "rl_only"], tmp_path)
+    tests = [r for r in metrics(run_dir) if "test/return_mean" in r]  # the prior never learns
+    assert tests and not any("test/prior_return_mean" in r for r in tests)
