@@ -294,7 +294,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             n["seed_episodes"] += 1
             run.log({"seed/return": ret})
             bar.update(1)
-        run.fit_standardizer()
+        run.fit_standardizer()  # states only, not in Algorithm 1 (pixels have a fixed scale)
         run.save()
         bar.close()
         bar = tqdm(total=cfg.episodes * cfg.collect_interval, initial=n["update"], unit="update",
