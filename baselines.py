@@ -160,12 +160,14 @@ class BCAgent(Agent):
         self._hidden = None
 
     def losses(self, expert_batch, agent_batch, datasets):
-        obs, act = expert_batch["obs"], expert_batch["action"]
+        obs, act, first = expert_batch["obs"], expert_batch["action"], expert_batch.get("is_first")
         B, L, A = act.shape
         K, net = self.cfg.burn_in, self.nets
         hidden = torch.zeros(B, self.cfg.deter_size, device=self.device)
         hiddens, means = [], []
         for t in range(L - 1):  # o_t in row t; its action a_t is in row t+1
+            if first is not None:  # an episode begins: the GRU state starts at zero, as in act
+                hidden = hidden * (~first[:, t]).to(hidden.dtype)[:, None]
             with torch.set_grad_enabled(t >= K):
                 hidden, mean = net.step(hidden, obs[:, t])
             hiddens.append(hidden)

@@ -47,6 +47,11 @@ class Config:
                                     "the other modes (paper)", default=None)
     chunk_length: int = doc("L, rows per chunk (paper 50)", default=50)
     burn_in: int = doc("burn-in rows per chunk that only recover h_t (paper 20)", default=20)
+    episode_starts: bool = doc("chunks may begin up to burn_in rows before an episode, the state "
+                               "reset to its initial value at the first row, so the losses also "
+                               "cover an episode's first burn_in rows from the state acting starts "
+                               "in (NOTES decision 19); off: chunks lie inside episodes and those "
+                               "rows are never learned", default=True)
     lr: float = doc("alpha, Adam learning rate for theta, phi, psi, omega (paper 1e-3)",
                     default=1e-3)
     grad_clip: float = doc("gradient norms above this are scaled down (paper 1000)",

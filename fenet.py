@@ -95,8 +95,11 @@ class Agent:
         """numpy chunks {key: (B, L, ...)} -> tensors on the device (images stay uint8)."""
         def t(x):
             return torch.as_tensor(x, device=self.device)
-        return {"obs": t(batch[obs_key]), "action": t(batch["action"]).float(),
-                "reward": t(batch["reward"]).float()}
+        out = {"obs": t(batch[obs_key]), "action": t(batch["action"]).float(),
+               "reward": t(batch["reward"]).float()}
+        if "is_first" in batch:  # (B, L) bool: replay.EpisodeDataset.sample
+            out["is_first"] = t(batch["is_first"])
+        return out
 
     def state_dict(self):
         return {"nets": self.nets.state_dict(),

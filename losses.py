@@ -108,14 +108,17 @@ def free_energy(nets, batch, cfg, with_reward, with_policy_prior=True):
     Returns (loss, metrics, posterior states (B, L - burn_in, ...)).
     """
     obs, act, rew = batch["obs"], batch["action"], batch["reward"]
+    first = batch.get("is_first")  # (B, L): an episode's first row, where h_t starts afresh
     B, L, A = act.shape  # batch, chunk length, action dims
     K = cfg.burn_in
     state = nets.rssm.initial(B, act.device)
     if K:  # Appendix A burn-in: unroll with no gradient and no loss
         with torch.no_grad():
-            burn, _ = nets.rssm.observe(nets.embed(obs[:, :K]), act[:, :K], state)
+            burn, _ = nets.rssm.observe(nets.embed(obs[:, :K]), act[:, :K], state,
+                                        None if first is None else first[:, :K])
             state = type(burn)(*(x[:, -1] for x in burn))
-    posts, priors = nets.rssm.observe(nets.embed(obs[:, K:]), act[:, K:], state)
+    posts, priors = nets.rssm.observe(nets.embed(obs[:, K:]), act[:, K:], state,
+                                      None if first is None else first[:, K:])
     feat = get_feat(posts)  # (B, T, stoch + deter), T = L - K
     T = L - K
 

@@ -189,14 +189,18 @@ class EpisodeDataset:
             self._cached_bytes -= sum(v.nbytes for v in old.values())
         return ep
 
-    def sample(self, batch, length, rng):
-        """B chunks of L rows, batch-major: {key: (B, L, ...)}, each chunk inside one episode.
+    def sample(self, batch, length, rng, before=0):
+        """B chunks of L rows, batch-major: {key: (B, L, ...)} plus "is_first" (B, L) bool.
 
+        A chunk lies inside one episode, or begins up to `before` rows ahead of its first row:
+        those rows repeat row 0 and are marked by "is_first" at the episode's true first row,
+        where the model resets its state (train.py passes the burn-in, so the padding stays in
+        the burn-in and the losses reach the episode's first rows from its true initial state).
         An episode is drawn with probability proportional to its number of chunk starts, so
-        every chunk of every episode is equally likely (uniform over chunks).
+        every chunk start is equally likely (uniform over chunks).
         """
         lengths = np.asarray(self._lengths)
-        starts = np.maximum(lengths - length + 1, 0)
+        starts = np.where(lengths >= length, lengths - length + 1 + before, 0)
         if starts.sum() == 0:
             raise ValueError(f"no episode has {length} rows to sample a chunk of length {length} "
                              f"(longest has {lengths.max() if len(lengths) else 0})")
@@ -204,11 +208,17 @@ class EpisodeDataset:
         chunks = collections.defaultdict(list)
         for i in idx:
             ep = self.episode(i)
-            s = rng.integers(0, starts[i])
+            s = int(rng.integers(0, starts[i])) - before  # s < 0: starts before the episode
+            pad = max(-s, 0)
             for k in self.keys:
-                chunks[k].append(ep[k][s:s + length])
+                rows = ep[k][max(s, 0):s + length]
+                chunks[k].append(np.concatenate([np.repeat(rows[:1], pad, 0), rows]) if pad
+                                 else rows)
+            first = np.zeros(length, bool)
+            if s <= 0:
+                first[pad] = True
+            chunks["is_first"].append(first)
         return {k: np.stack(v) for k, v in chunks.items()}
-
 
 def moments(datasets, key):
     """Per-dimension mean and std of `key` over every row of every episode of `datasets`, pooled

@@ -195,7 +195,7 @@ class RSSM(nn.Module):
         prior = self.img_step(prev, prev_action)
         return self.posterior(prior.deter, embed), prior
 
-    def observe(self, embed, actions, state=None):
+    def observe(self, embed, actions, state=None, is_first=None):
         """Filter a chunk with the posterior.
 
             row t       0        1        2     ...
@@ -203,20 +203,27 @@ class RSSM(nn.Module):
             actions   a_{-1}   a_0      a_1         (actions[:, t] = a_{t-1}, see replay.py)
             state     s_{-1} ->  s_0  ->  s_1   -> ...   s_t from (s_{t-1}, a_{t-1}, o_t)
 
-        embed (B, T, E), actions (B, T, A) -> posts, priors: State of (B, T, ...).
+        embed (B, T, E), actions (B, T, A), is_first (B, T) bool or None -> posts, priors: State
+        of (B, T, ...). Where is_first[b, t], s_{t-1} is replaced by the initial state, so row t
+        is filtered as the first step of an episode, exactly as acting starts (Agent.reset).
         """
         B, T, _ = embed.shape
         assert actions.shape[:2] == (B, T), (actions.shape, embed.shape)
-        state = self.initial(B, embed.device) if state is None else state
+        assert is_first is None or is_first.shape == (B, T), is_first.shape
+        start = self.initial(B, embed.device)
+        state = start if state is None else state
+        firsts = is_first.unbind(1) if is_first is not None else [None] * T
         posts, priors = [], []
         # unbind, not embed[:, t]: the backward of T slices would fill T zero tensors of the
         # whole (B, T, E) shape (20% of a state update); unbind's backward stacks once
-        for a_prev, e in zip(actions.unbind(1), embed.unbind(1)):
+        for a_prev, e, first in zip(actions.unbind(1), embed.unbind(1), firsts):
+            if first is not None and bool(first.any()):
+                keep = (~first).to(e.dtype)[:, None]  # (B, 1): 0 where an episode begins
+                state = State(*(x * keep + x0 * (1 - keep) for x, x0 in zip(state, start)))
             state, prior = self.obs_step(state, a_prev, e)
             posts.append(state)
             priors.append(prior)
         return stack_states(posts), stack_states(priors)
-
 
 class Networks(nn.Module):
     """All of FENet's functions, with the paper's parameter groups theta, phi, psi, omega."""

@@ -259,7 +259,8 @@ class Run:
         """B chunks of L rows from D_E or D_A, as tensors, if this phase trains on it."""
         if name not in datasets:
             return None
-        chunks = data.sample(self.cfg.batch_size, self.cfg.chunk_length, self.rng)
+        before = self.cfg.burn_in if self.cfg.episode_starts else 0  # NOTES decision 19
+        chunks = data.sample(self.cfg.batch_size, self.cfg.chunk_length, self.rng, before)
         return self.agent.batch_to_torch(chunks, self.key)
 
     def evaluate(self, bar):

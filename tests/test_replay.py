@@ -123,3 +123,29 @@ def test_moments_pool_every_row_of_every_dataset():
     np.testing.assert_allclose(std, np.concatenate(rows).std(0), rtol=1e-5)
     with pytest.raises(ValueError, match="no 'state' rows"):
         replay.moments([replay.EpisodeDataset(keys=("state",))], "state")
+
+
+def test_chunks_may_begin_before_an_episode_with_its_first_row_marked():
+    data = replay.EpisodeDataset(keys=("reward",))
+    data.add(fake_episode(T=9))  # 10 rows, reward = row index
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(200):
+        b = data.sample(1, 6, rng, before=3)
+        r, first = b["reward"][0], b["is_first"][0]
+        s = int(r[-1]) - 5  # the chunk's start row (negative: before the episode)
+        seen.add(s)
+        if s < 0:  # padding repeats row 0, and row 0 is marked where it truly sits
+            assert list(r) == [0] * (-s) + list(range(6 + s)) and first.tolist() == \
+                [i == -s for i in range(6)]
+        else:
+            assert list(r) == list(range(s, s + 6)) and first.tolist() == [s == 0] + [False] * 5
+    assert seen == set(range(-3, 5))  # every start from 3 rows ahead to the last chunk
+
+
+def test_chunks_without_before_stay_inside_episodes():
+    data = replay.EpisodeDataset(keys=("reward",))
+    data.add(fake_episode(T=9))
+    b = data.sample(50, 6, np.random.default_rng(0))
+    assert (b["reward"][:, 0] == np.arange(5)[:, None]).any(0).all()
+    assert (b["is_first"][:, 1:] == False).all()  # noqa: E712

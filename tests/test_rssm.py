@@ -110,3 +110,22 @@ def test_standardization_travels_with_the_networks():
     b.load_state_dict(a.state_dict())
     torch.testing.assert_close(b.standardize.mean, torch.ones(3))
     torch.testing.assert_close(b.embed(torch.ones(1, 3)), a.embed(torch.ones(1, 3)))
+
+
+def test_observe_restarts_the_state_where_an_episode_begins():
+    cfg = tiny_cfg()
+    nets = Networks(cfg, (5,), 2)
+    b = random_batch((5,))
+    embed = nets.embed(b["obs"])
+    first = torch.zeros(3, 8, dtype=torch.bool)
+    first[1, 4] = True  # chunk 1: the episode starts at row 4
+    posts, _ = nets.rssm.observe(embed, b["action"], is_first=first)
+    fresh, _ = nets.rssm.obs_step(nets.rssm.initial(1), b["action"][1:2, 4], embed[1:2, 4])
+    torch.testing.assert_close(posts.deter[1, 4], fresh.deter[0])  # as Agent.reset starts
+    torch.testing.assert_close(posts.mean[1, 4], fresh.mean[0])
+    torch.manual_seed(0)
+    plain, _ = nets.rssm.observe(embed, b["action"])
+    torch.manual_seed(0)
+    marked, _ = nets.rssm.observe(embed, b["action"], is_first=first)
+    torch.testing.assert_close(plain.deter[0], marked.deter[0])  # other chunks unchanged
+    assert not torch.allclose(plain.deter[1, 4:], marked.deter[1, 4:])
