@@ -19,7 +19,8 @@ import numpy as np
 POLICIES = {"test/": "", "test/prior_": " [policy prior]"}
 # settings named in a label when a run's value differs from the default
 LABELLED = ("obs", "expert", "expert_episodes", "action_std", "policy_kl_floor",
-            "policy_prior_scale", "standardize", "prior_on_agent_data", "tiny")
+            "policy_prior_scale", "standardize", "prior_on_agent_data", "episode_starts",
+            "scales_in_g", "tiny")
 
 
 X_AXES = {"env_steps": "environment steps", "episode": "collected episodes (after the seed "
