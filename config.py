@@ -94,8 +94,9 @@ class Config:
     amp: bool = doc("bfloat16 autocast in the convolutional encoder and decoder (~1.5x faster "
                     "on this CPU's AMX, see NOTES.md); off: float32 as the paper", default=False)
     standardize: bool = doc("feed and predict state vectors standardised by the mean and std of "
-                            "the data the run starts from (NOTES decision 17); --no-standardize: "
-                            "raw states. Pixels always scale to [-0.5, 0.5]", default=True)
+                            "D_E, or of the seed episodes without expert data (NOTES decision "
+                            "17); --no-standardize: raw states. Pixels always scale to "
+                            "[-0.5, 0.5]", default=True)
     min_std: float = doc("minimum std of state prior and posterior (PlaNet 0.1)", default=0.1)
     obs_std: float = doc("fixed std of the observation likelihood p(o_t|u_t,h_t)", default=1.0)
     reward_std: float = doc("fixed std of the reward likelihood p(r_{t-1}|u_t,h_t)",

@@ -62,9 +62,10 @@ class Standardize(nn.Module):
     """o_t -> the input and reconstruction target of the networks.
 
     Images: uint8 -> [-0.5, 0.5] (preprocess_image), a fixed scale. State vectors: (o_t - m) / s
-    with the per-dimension mean m and standard deviation s of the data the run starts from
-    (train.Run.fit_standardizer; NOTES decision 17). Until `fit` is called m = 0, s = 1, so
-    --no-standardize feeds raw states. m and s are buffers: they travel in every checkpoint.
+    with the per-dimension mean m and standard deviation s of D_E, or of the seed episodes when
+    the run has no expert data (train.Run.fit_standardizer; NOTES decision 17). Until `fit` is
+    called m = 0, s = 1, so --no-standardize feeds raw states. m and s are buffers: they travel
+    in every checkpoint.
     """
 
     def __init__(self, obs_shape, min_std=1e-2):
@@ -213,11 +214,13 @@ class RSSM(nn.Module):
         start = self.initial(B, embed.device)
         state = start if state is None else state
         firsts = is_first.unbind(1) if is_first is not None else [None] * T
+        # rows where some chunk begins an episode, read to the host once, not once per step
+        resets = is_first.any(0).tolist() if is_first is not None else [False] * T
         posts, priors = [], []
         # unbind, not embed[:, t]: the backward of T slices would fill T zero tensors of the
         # whole (B, T, E) shape (20% of a state update); unbind's backward stacks once
-        for a_prev, e, first in zip(actions.unbind(1), embed.unbind(1), firsts):
-            if first is not None and bool(first.any()):
+        for a_prev, e, first, reset in zip(actions.unbind(1), embed.unbind(1), firsts, resets):
+            if reset:
                 keep = (~first).to(e.dtype)[:, None]  # (B, 1): 0 where an episode begins
                 state = State(*(x * keep + x0 * (1 - keep) for x, x0 in zip(state, start)))
             state, prior = self.obs_step(state, a_prev, e)
