@@ -217,8 +217,9 @@ class RSSM(nn.Module):
         # rows where some chunk begins an episode, read to the host once, not once per step
         resets = is_first.any(0).tolist() if is_first is not None else [False] * T
         posts, priors = [], []
-        # unbind, not embed[:, t]: the backward of T slices would fill T zero tensors of the
-        # whole (B, T, E) shape (20% of a state update); unbind's backward stacks once
+        # unbind, not embed[:, t]: the backward of T slices fills T zero tensors of the whole
+        # (B, T, E) shape, unbind's backward stacks once (a state update measured 2% faster,
+        # interleaved back to back on a 2-core AMD EPYC, 1 thread, 2026-12-13)
         for a_prev, e, first, reset in zip(actions.unbind(1), embed.unbind(1), firsts, resets):
             if reset:
                 keep = (~first).to(e.dtype)[:, None]  # (B, 1): 0 where an episode begins
