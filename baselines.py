@@ -102,12 +102,14 @@ class PlaNetAgent(Agent):
     def losses(self, expert_batch, agent_batch, datasets):
         """PlaNet's loss on each replay it draws from: -ln p(o) - ln p(r) + max(KL, free nats)."""
         total, metrics = 0.0, {}
-        for name, batch in (("agent", agent_batch), ("expert", expert_batch)):
-            if name in datasets:
-                loss, m, _ = losses.free_energy(self.nets, batch, self.cfg, with_reward=True,
-                                                with_policy_prior=False)
-                total = total + loss
-                metrics.update({f"{name}/{k}": v for k, v in m.items()})
+        drawn = [(n, b) for n, b in (("agent", agent_batch), ("expert", expert_batch))
+                 if n in datasets]
+        filtered = losses.filter_chunks(self.nets, [b for _, b in drawn], self.cfg)  # one unroll
+        for (name, batch), posts_priors in zip(drawn, filtered):
+            loss, m, _ = losses.free_energy(self.nets, batch, self.cfg, with_reward=True,
+                                            with_policy_prior=False, filtered=posts_priors)
+            total = total + loss
+            metrics.update({f"{name}/{k}": v for k, v in m.items()})
         metrics["loss"] = total.detach()
         return total, metrics
 

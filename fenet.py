@@ -88,7 +88,8 @@ class Agent:
         if self._state is None:
             self.reset()
         o = torch.as_tensor(obs, device=self.device)[None]
-        self._state, _ = self.nets.rssm.obs_step(self._state, self._action, self.nets.embed(o))
+        obs_in = self.nets.posterior_input(self.nets.standardize(o))
+        self._state, _ = self.nets.rssm.obs_step(self._state, self._action, obs_in)
         return self._state
 
     def batch_to_torch(self, batch, obs_key):
@@ -131,13 +132,16 @@ class FENet(Agent):
     def losses(self, expert_batch, agent_batch, datasets):
         """The mode's loss composition; returns (sum of losses, metrics)."""
         total, metrics = 0.0, {}
+        both = datasets == {"expert", "agent"}  # then one RSSM unroll filters both batches
+        filtered = (losses.filter_chunks(self.nets, [expert_batch, agent_batch], self.cfg)
+                    if both else [None, None])
         if "expert" in datasets:  # Eq. (fil)
-            loss, m = losses.f_il(self.nets, expert_batch, self.cfg)
+            loss, m = losses.f_il(self.nets, expert_batch, self.cfg, filtered[0])
             total = total + loss
             metrics.update({f"expert/{k}": v for k, v in m.items()})
         if "agent" in datasets:  # Eq. (frl) and Eq. (value_loss)
             loss, lv, m = losses.f_rl(self.nets, agent_batch, self.cfg,
-                                      with_policy_prior=self.cfg.prior_on_agent_data)
+                                      self.cfg.prior_on_agent_data, filtered[1])
             total = total + loss + lv
             metrics.update({f"agent/{k}": v for k, v in m.items()})
         return total, metrics

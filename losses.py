@@ -97,7 +97,39 @@ def g_weights(cfg):
 
 
 # -- F_t --------------------------------------------------------------------------------------
-def free_energy(nets, batch, cfg, with_reward, with_policy_prior=True):
+def filter_chunks(nets, batches, cfg):
+    """q_phi(u_t|h_t, o_t) over every chunk of `batches` (a list of batch dicts), in one RSSM
+    unroll of their chunks side by side: one step of T serial steps serves all of them, so D_E
+    and D_A together cost one unroll of B_E + B_A rows instead of two (rows never mix: the result
+    equals filtering each batch alone, tests/test_losses.py). The first cfg.burn_in rows
+    (Appendix A burn-in) only recover h_t, with no gradient.
+    Returns [(posts, priors)] per batch, States of (B_i, L - burn_in, ...).
+    """
+    sizes = [b["action"].shape[0] for b in batches]
+    cat = (lambda key: batches[0][key] if len(batches) == 1
+           else torch.cat([b[key] for b in batches], 0))
+    obs, act = cat("obs"), cat("action")
+    has_first = {"is_first" in b for b in batches}
+    assert len(has_first) == 1, "every batch or none marks its episode starts (is_first)"
+    first = cat("is_first") if has_first.pop() else None  # (B, L): where h_t starts afresh
+    K = cfg.burn_in
+    burn_in, rest = slice(0, K), slice(K, None)
+
+    def inputs(rows):  # W_e e(o_t), a_{t-1} and is_first of those rows
+        return (nets.posterior_input(nets.standardize(obs[:, rows])), act[:, rows],
+                None if first is None else first[:, rows])
+    state = nets.rssm.initial(obs.shape[0], act.device)
+    if K:
+        with torch.no_grad():
+            obs_in, a, f = inputs(burn_in)
+            burn, _ = nets.rssm.observe(obs_in, a, state, f)
+            state = type(burn)(*(x[:, -1] for x in burn))
+    obs_in, a, f = inputs(rest)
+    posts, priors = nets.rssm.observe(obs_in, a, state, f)
+    return list(zip(_split(posts, sizes), _split(priors, sizes)))
+
+
+def free_energy(nets, batch, cfg, with_reward, with_policy_prior=True, filtered=None):
     """Eq. (proposed_fe), Sec. 3.1, in its Sec. 3.3 form, at every step t after the burn-in:
 
         F_t = E_q[-ln p(o_t|u_t,h_t) - ln p(a_t|u_t,h_t)] + KL(q(u_t|h_t,o_t) || p(u_t|h_t))
@@ -105,22 +137,16 @@ def free_energy(nets, batch, cfg, with_reward, with_policy_prior=True):
 
     batch: obs (B, L, *obs_shape), action (B, L, A) with action[:, t] = a_{t-1}, reward (B, L)
     with reward[:, t] = r_{t-1} (replay.py). The first cfg.burn_in rows only recover h_t.
+    filtered: this batch's (posts, priors) from filter_chunks, when it filtered several at once.
     Returns (loss, metrics, posterior states (B, L - burn_in, ...)).
     """
     obs, act, rew = batch["obs"], batch["action"], batch["reward"]
-    first = batch.get("is_first")  # (B, L): an episode's first row, where h_t starts afresh
     B, L, A = act.shape  # batch, chunk length, action dims
     K = cfg.burn_in
-    state = nets.rssm.initial(B, act.device)
-    if K:  # Appendix A burn-in: unroll with no gradient and no loss
-        with torch.no_grad():
-            burn, _ = nets.rssm.observe(nets.embed(obs[:, :K]), act[:, :K], state,
-                                        None if first is None else first[:, :K])
-            state = type(burn)(*(x[:, -1] for x in burn))
-    posts, priors = nets.rssm.observe(nets.embed(obs[:, K:]), act[:, K:], state,
-                                      None if first is None else first[:, K:])
+    posts, priors = filtered or filter_chunks(nets, [batch], cfg)[0]
     feat = get_feat(posts)  # (B, T, stoch + deter), T = L - K
     T = L - K
+    assert feat.shape[:2] == (B, T), (feat.shape, B, T)
 
     target = nets.standardize(obs[:, K:])  # what the encoder saw: scaled pixels or states
     obs_dims = len(nets.obs_shape)
@@ -219,7 +245,7 @@ def expected_free_energy_rl(nets, start, cfg):
         _, s1 = imagine_step(nets, start)
         f1 = get_feat(s1)
         o_hat = nets.decoder(f1)
-        q_post = nets.rssm.posterior(s1.deter, nets.encoder(o_hat))
+        q_post = nets.rssm.posterior(s1.deter, nets.posterior_input(o_hat))  # W_e e(o^_{t+1})
         terms = {"epistemic": gaussian_kl(q_post.mean, q_post.std, s1.mean, s1.std),
                  "reward": nets.reward_mean(f1)}
         terms["policy_kl"], raw_kl, below = _policy_kl_term(nets, f1, cfg)
@@ -243,23 +269,28 @@ def value_loss(nets, g, v_next, s1):
 
 
 # -- the objectives ---------------------------------------------------------------------------
-def f_il(nets, batch, cfg):
+def f_il(nets, batch, cfg, filtered=None):
     """Eq. (fil), Sec. 3.3: F_IL = F_t + G^IL_{t+1}, on expert data (no reward term)."""
-    f, metrics, posts = free_energy(nets, batch, cfg, with_reward=False)
+    f, metrics, posts = free_energy(nets, batch, cfg, with_reward=False, filtered=filtered)
     g, m = expected_free_energy_il(nets, flatten_state(_detach(posts)), cfg)
     loss = f + g.mean()
     return loss, {**metrics, **m, **action_errors(nets, posts, batch, cfg), "F_IL": loss.detach()}
 
 
-def f_rl(nets, batch, cfg, with_policy_prior=True):
+def f_rl(nets, batch, cfg, with_policy_prior=True, filtered=None):
     """Eq. (frl) and (value_loss), Sec. 3.3, on agent data:
     F_RL = F_t + G^RL_{t+1} + gamma V_targ(u_{t+2}); returns (F_RL, L, metrics)."""
     f, metrics, posts = free_energy(nets, batch, cfg, with_reward=True,
-                                    with_policy_prior=with_policy_prior)
+                                    with_policy_prior=with_policy_prior, filtered=filtered)
     g, v_next, s1, m = expected_free_energy_rl(nets, flatten_state(_detach(posts)), cfg)
     loss = f + (g + v_next).mean()
     lv, mv = value_loss(nets, g, v_next, s1)
     return loss, lv, {**metrics, **m, **mv, "F_RL": loss.detach()}
+
+
+def _split(state, sizes):
+    """A State of (sum(sizes), ...) -> one State per size, along the batch dim."""
+    return [type(state)(*parts) for parts in zip(*(x.split(sizes) for x in state))]
 
 
 def _detach(state):

@@ -110,6 +110,10 @@ class ConvEncoder(nn.Module):
             out = self.net(x)
         return out.float().reshape(*lead, self.out_size)
 
+    def project(self, obs, weight):
+        """W e(o_t) for a linear map W (out, 1024) that follows the encoder."""
+        return F.linear(self(obs), weight)
+
 
 class ConvDecoder(nn.Module):
     """World Models / PlaNet decoder: dense -> 1024 -> deconv 128-64-32-3, kernels 5,5,6,6."""
@@ -141,6 +145,14 @@ class DenseEncoder(nn.Module):
 
     def forward(self, obs):
         return self.net(obs)
+
+    def project(self, obs, weight):
+        """W e(o_t) for a linear map W (out, embed) that follows the encoder. The encoder ends in
+        a linear layer, e = W_L x + b_L, so W e = (W W_L) x + W b_L: the same function of the
+        same parameters, without the embed-wide (1024) product on every row (a third of a state
+        update's FLOPs; tests/test_rssm.py checks values and gradients against the plain form)."""
+        last = self.net[-1]
+        return F.linear(self.net[:-1](obs), weight @ last.weight, weight @ last.bias)
 
 
 class DenseDecoder(nn.Module):
@@ -187,47 +199,61 @@ class RSSM(nn.Module):
         deter = self.cell(x, prev.deter)
         return self._gaussian(self.prior_net(deter), deter)
 
-    def posterior(self, deter, embed):
-        """q_phi(u_t | h_t, o_t), o_t given by its encoder embedding."""
-        return self._gaussian(self.posterior_net(torch.cat([deter, embed], -1)), deter)
+    # The posterior's first layer is W [h_t; e_t] + b = W_h h_t + W_e e_t + b. The W_e e_t part
+    # does not depend on the recurrence: the posterior takes it ready-made, `obs_in`, computed for
+    # all T rows of a chunk in one product (Networks.posterior_input), and each serial step only
+    # multiplies h_t. tests/test_rssm.py checks this against the layer applied to [h_t; e_t].
+    def embed_weight(self):
+        """W_e, the columns of the posterior's first layer that multiply e_t: (hidden, embed)."""
+        return self.posterior_net[0].weight[:, self.deter_size:]
 
-    def obs_step(self, prev, prev_action, embed):
-        """Filter one step: returns (posterior, prior) at t."""
+    def posterior(self, deter, obs_in, w_deter=None):
+        """q_phi(u_t | h_t, o_t), o_t given as obs_in = W_e e(o_t) (..., hidden). w_deter: W_h,
+        when the caller slices it once for many steps."""
+        first = self.posterior_net[0]
+        w_deter = first.weight[:, :self.deter_size] if w_deter is None else w_deter
+        hidden = F.relu(F.linear(deter, w_deter, first.bias) + obs_in)
+        return self._gaussian(self.posterior_net[2](hidden), deter)
+
+    def obs_step(self, prev, prev_action, obs_in, w_deter=None):
+        """Filter one step: returns (posterior, prior) at t; obs_in = W_e e(o_t)."""
         prior = self.img_step(prev, prev_action)
-        return self.posterior(prior.deter, embed), prior
+        return self.posterior(prior.deter, obs_in, w_deter), prior
 
-    def observe(self, embed, actions, state=None, is_first=None):
+    def observe(self, obs_in, actions, state=None, is_first=None):
         """Filter a chunk with the posterior.
 
             row t       0        1        2     ...
-            embed     e(o_0)   e(o_1)   e(o_2)
+            obs_in    o_0      o_1      o_2         (as W_e e(o_t), Networks.posterior_input)
             actions   a_{-1}   a_0      a_1         (actions[:, t] = a_{t-1}, see replay.py)
             state     s_{-1} ->  s_0  ->  s_1   -> ...   s_t from (s_{t-1}, a_{t-1}, o_t)
 
-        embed (B, T, E), actions (B, T, A), is_first (B, T) bool or None -> posts, priors: State
-        of (B, T, ...). Where is_first[b, t], s_{t-1} is replaced by the initial state, so row t
-        is filtered as the first step of an episode, exactly as acting starts (Agent.reset).
+        obs_in (B, T, hidden), actions (B, T, A), is_first (B, T) bool or None -> posts, priors:
+        State of (B, T, ...). Where is_first[b, t], s_{t-1} is replaced by the initial state, so
+        row t is filtered as the first step of an episode, exactly as acting starts (Agent.reset).
         """
-        B, T, _ = embed.shape
-        assert actions.shape[:2] == (B, T), (actions.shape, embed.shape)
+        B, T, _ = obs_in.shape
+        assert actions.shape[:2] == (B, T), (actions.shape, obs_in.shape)
         assert is_first is None or is_first.shape == (B, T), is_first.shape
-        start = self.initial(B, embed.device)
+        start = self.initial(B, obs_in.device)
         state = start if state is None else state
         firsts = is_first.unbind(1) if is_first is not None else [None] * T
         # rows where some chunk begins an episode, read to the host once, not once per step
         resets = is_first.any(0).tolist() if is_first is not None else [False] * T
+        w_deter = self.posterior_net[0].weight[:, :self.deter_size]  # sliced once, not T times
         posts, priors = [], []
-        # unbind, not embed[:, t]: the backward of T slices fills T zero tensors of the whole
-        # (B, T, E) shape, unbind's backward stacks once (a state update measured 2% faster,
+        # unbind, not obs_in[:, t]: the backward of T slices fills T zero tensors of the whole
+        # (B, T, H) shape, unbind's backward stacks once (a state update measured 2% faster,
         # interleaved back to back on a 2-core AMD EPYC, 1 thread, 2026-12-13)
-        for a_prev, e, first, reset in zip(actions.unbind(1), embed.unbind(1), firsts, resets):
+        for a_prev, x, first, reset in zip(actions.unbind(1), obs_in.unbind(1), firsts, resets):
             if reset:
-                keep = (~first).to(e.dtype)[:, None]  # (B, 1): 0 where an episode begins
-                state = State(*(x * keep + x0 * (1 - keep) for x, x0 in zip(state, start)))
-            state, prior = self.obs_step(state, a_prev, e)
+                keep = (~first).to(x.dtype)[:, None]  # (B, 1): 0 where an episode begins
+                state = State(*(s * keep + s0 * (1 - keep) for s, s0 in zip(state, start)))
+            state, prior = self.obs_step(state, a_prev, x, w_deter)
             posts.append(state)
             priors.append(prior)
         return stack_states(posts), stack_states(priors)
+
 
 class Networks(nn.Module):
     """All of FENet's functions, with the paper's parameter groups theta, phi, psi, omega."""
@@ -257,7 +283,13 @@ class Networks(nn.Module):
 
     # -- the heads, named after what they compute ------------------------------------------
     def embed(self, obs):
+        """e(o_t), the encoder's embedding of an observation."""
         return self.encoder(self.standardize(obs))
+
+    def posterior_input(self, x):
+        """W_e e(o_t): o_t's share of the posterior's first layer (RSSM.posterior), for x the
+        standardised o_t (self.standardize) or a decoded o^_t, any leading shape."""
+        return self.encoder.project(x, self.rssm.embed_weight())
 
     def prior_action(self, feat):
         """Mean of p_theta(a_t | u_t, h_t); unbounded, it regresses expert actions."""

@@ -159,8 +159,8 @@ class MockRSSM(nn.Module):
         deter = prev.deter + action
         return State(deter, torch.ones_like(deter), deter, deter)
 
-    def posterior(self, deter, embed):
-        return State(embed, torch.full_like(embed, 0.5), embed, deter)
+    def posterior(self, deter, obs_in):
+        return State(obs_in, torch.full_like(obs_in, 0.5), obs_in, deter)
 
 
 class MockNets(nn.Module):
@@ -170,9 +170,12 @@ class MockNets(nn.Module):
         super().__init__()
         self.rssm = MockRSSM()
         self.decoder = Fn(lambda f: f)            # o^ = [u, h]
-        self.encoder = Fn(lambda o: o[..., :1])   # e(o) = u
+        self.encoder = Fn(lambda o: o[..., :1])   # e(o) = u, and W_e = 1
         self.reward = Fn(lambda f: f.sum(-1))
         self.policy_prior = Fn(lambda f: torch.zeros_like(f[..., :1]))
+
+    def posterior_input(self, obs):
+        return self.encoder(obs)                   # W_e e(o) = u
 
     def posterior_action(self, feat):
         return 0.5 * feat[..., 1:]                 # mu_q = h / 2
@@ -291,3 +294,31 @@ def test_policy_prior_fitted_on_agent_data_only_when_asked(on_agent):
                if p.grad is not None)
     assert ("F/policy_prior" in m) == on_agent
     assert (grad > 0) == on_agent  # G's KL reaches the prior head only as a frozen module
+
+
+@pytest.mark.parametrize("agent_cls", ["fenet", "planet"])
+def test_one_unroll_of_both_batches_equals_filtering_each_alone(agent_cls, monkeypatch):
+    # FENet.losses (and PlaNet's) filter D_E and D_A chunks side by side in one RSSM unroll;
+    # rows never mix, so every loss term and gradient equals the plain path: each batch alone.
+    from baselines import BaselineConfig, PlaNetAgent
+    monkeypatch.setattr(torch, "randn_like", torch.zeros_like)  # no noise: comparable
+    cfg = tiny_cfg() if agent_cls == "fenet" else BaselineConfig(tiny=True, obs="state").resolved()
+    agent = (FENet if agent_cls == "fenet" else PlaNetAgent)(cfg, (5,), 2)
+    e, a = random_batch((5,)), random_batch((5,), B=2, seed=1)
+    e["is_first"], a["is_first"] = torch.zeros(3, 8, dtype=torch.bool), torch.zeros(2, 8).bool()
+    e["is_first"][0, 5] = a["is_first"][1, 3] = True
+    params = [p for p in agent.nets.parameters() if p.requires_grad]
+
+    def grads(total):
+        return torch.autograd.grad(total, params, allow_unused=True)
+    joint, m_joint = agent.losses(e, a, {"expert", "agent"})
+    separate = (agent.losses(e, a, {"expert"}), agent.losses(e, a, {"agent"}))
+    m_sep = {**separate[0][1], **separate[1][1]}
+    m_sep.pop("loss", None)
+    for k, v in m_sep.items():
+        assert torch.allclose(m_joint[k], v, atol=1e-5), k
+    assert torch.allclose(joint, separate[0][0] + separate[1][0], atol=1e-5)
+    for g_joint, g_sep in zip(grads(joint), grads(separate[0][0] + separate[1][0])):
+        assert (g_joint is None) == (g_sep is None)
+        if g_joint is not None:
+            assert torch.allclose(g_joint, g_sep, atol=1e-5)

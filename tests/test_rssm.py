@@ -4,7 +4,7 @@ import torch
 
 from config import Config
 from helpers import random_batch, tiny_cfg
-from rssm import ConvDecoder, ConvEncoder, Networks, Standardize, get_feat
+from rssm import ConvDecoder, ConvEncoder, Networks, Standardize, State, get_feat
 
 
 def test_conv_encoder_decoder_paper_sizes():
@@ -24,7 +24,8 @@ def test_every_network_shape(obs_shape):
     b = random_batch(obs_shape)
     embed = nets.embed(b["obs"])
     assert embed.shape == (3, 8, nets.encoder.out_size)
-    posts, priors = nets.rssm.observe(embed, b["action"])
+    posts, priors = nets.rssm.observe(nets.posterior_input(nets.standardize(b["obs"])),
+                                      b["action"])
     S, D = cfg.stoch_size, cfg.deter_size
     for s in (posts, priors):
         assert s.mean.shape == s.std.shape == s.stoch.shape == (3, 8, S)
@@ -61,10 +62,10 @@ def test_observe_is_causal_in_time():
     nets = Networks(tiny_cfg(), (5,), 2)
     b = random_batch((5,))
     torch.manual_seed(0)
-    a, _ = nets.rssm.observe(nets.embed(b["obs"]), b["action"])
+    a, _ = nets.rssm.observe(nets.posterior_input(b["obs"]), b["action"])
     b["action"][:, 3] += 1.0  # a_2, consumed by h_3
     torch.manual_seed(0)
-    c, _ = nets.rssm.observe(nets.embed(b["obs"]), b["action"])
+    c, _ = nets.rssm.observe(nets.posterior_input(b["obs"]), b["action"])
     assert torch.equal(a.deter[:, :3], c.deter[:, :3])
     assert not torch.allclose(a.deter[:, 3], c.deter[:, 3])
 
@@ -116,7 +117,7 @@ def test_observe_restarts_the_state_where_an_episode_begins():
     cfg = tiny_cfg()
     nets = Networks(cfg, (5,), 2)
     b = random_batch((5,))
-    embed = nets.embed(b["obs"])
+    embed = nets.posterior_input(b["obs"])  # W_e e(o_t)
     first = torch.zeros(3, 8, dtype=torch.bool)
     first[1, 4] = True  # chunk 1: the episode starts at row 4
     posts, _ = nets.rssm.observe(embed, b["action"], is_first=first)
@@ -129,3 +130,37 @@ def test_observe_restarts_the_state_where_an_episode_begins():
     marked, _ = nets.rssm.observe(embed, b["action"], is_first=first)
     torch.testing.assert_close(plain.deter[0], marked.deter[0])  # other chunks unchanged
     assert not torch.allclose(plain.deter[1, 4:], marked.deter[1, 4:])
+
+
+def test_observe_equals_the_plain_posterior_layer_step_by_step(monkeypatch):
+    # observe takes W_e e(o_t) for all t at once, and a state encoder folds W_e into its last
+    # layer; the plain reading applies the encoder, then nn.Linear to [h_t; e_t] at every step.
+    # Same means, stds and gradients, for both encoders.
+    monkeypatch.setattr(torch, "randn_like", torch.zeros_like)  # u_t = mean: comparable
+    for obs_shape in ((5,), (64, 64, 3)):
+        nets = Networks(tiny_cfg(), obs_shape, 2)
+        r, b = nets.rssm, random_batch(obs_shape)
+        params = [*r.parameters(), *nets.encoder.parameters()]
+        first = torch.zeros(3, 8, dtype=torch.bool)
+        first[1, 4] = True
+        posts, _ = r.observe(nets.posterior_input(nets.standardize(b["obs"])), b["action"],
+                             is_first=first)
+        fast = torch.autograd.grad(posts.mean.sum() + posts.std.sum(), params, allow_unused=True)
+        embed, state, means, stds = nets.embed(b["obs"]), r.initial(3), [], []
+        for t in range(8):
+            state = State(*(torch.where(first[:, t, None], x0, x) for x, x0 in
+                            zip(state, r.initial(3))))
+            prior = r.img_step(state, b["action"][:, t])
+            mean, std = r.posterior_net(torch.cat([prior.deter, embed[:, t]], -1)).chunk(2, -1)
+            std = torch.nn.functional.softplus(std) + r.min_std
+            state = State(mean, std, mean, prior.deter)
+            means.append(mean)
+            stds.append(std)
+        plain = torch.autograd.grad(sum(m.sum() + s.sum() for m, s in zip(means, stds)), params,
+                                    allow_unused=True)
+        assert torch.allclose(posts.mean, torch.stack(means, 1), atol=1e-5)
+        assert torch.allclose(posts.std, torch.stack(stds, 1), atol=1e-5)
+        assert sum(g is not None for g in fast) >= 10  # transition, GRU, posterior, encoder
+        for g_fast, g_plain in zip(fast, plain):
+            assert (g_fast is None) == (g_plain is None)
+            assert g_fast is None or torch.allclose(g_fast, g_plain, atol=1e-4, rtol=1e-4)
