@@ -1,79 +1,316 @@
 """Speed benchmark: prints numbers, asserts nothing (timings never belong in tests).
 
-    python bench.py                  # paper sizes (B=50, L=50) and a smaller one, CPU or GPU
+    python bench.py --threads 1 --parts cycle     # the unit of every CPU experiment
+    python bench.py --kaixhin ../shared/anchors/kaixhin-planet   # Kaixhin/PlaNet, same process
+    python bench.py --code /tmp/old --parts cycle # another checkout's modules: commits back to back
     python bench.py --device cuda
-    python bench.py --tiny           # seconds; checks the script itself runs
+    python bench.py --tiny                        # seconds; checks the script itself runs
 
-Reports seconds per update for FENet (pixels and states; the full FENet update and the
-world-model part F_t alone, which is what a PlaNet update computes), milliseconds per CEM action
-of the PlaNet baseline, agent environment steps per second against the raw simulator-plus-render
-rate, and peak memory. Reference on this CPU (Kaixhin/PlaNet): 10.8 s per B=50, L=50 world-model
-update, 0.91 s per CEM action, 4.3 agent steps/s for its cheetah wrapper at R=4.
+Parts (--parts, comma-separated; default all):
+    update   seconds per FENet imitation-RL update and per world-model (F_t) update, pixels
+             (also --amp) and states
+    cycle    one episode cycle of a state run: C imitation-RL updates (B=25+25, L=50) plus one
+             500-step walker_walk episode of acting, and one test episode apart
+    cem      one CEM action of the PlaNet baseline (H=12, I=10, J=1000, K=100): its FLOPs, this
+             machine's matmul rate and the fraction of that limit reached
+    env      agent steps/s against the raw simulator-plus-render rate
+    kaixhin  with --kaixhin DIR: Kaixhin/PlaNet's world-model update (as its main.py computes
+             it) and its planner, imported from DIR at run time, beside ours, with the ratio
+Timings vary across machines and sessions: compare only numbers printed by one run (or runs
+back to back on one machine), never against numbers written down elsewhere.
 """
 import argparse
 import dataclasses
+import importlib.util
 import platform
 import resource
+import sys
 import time
+import warnings
+from pathlib import Path
 
 import numpy as np
 import torch
 
-import envs
+PARTS = ("update", "cycle", "cem", "env", "kaixhin")
 
-KAIXHIN = {"wm_update_s": 10.8, "cem_action_s": 0.91, "env_steps_per_s": 4.3}
+
+def sync():
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
 
 
 def timed(fn, repeats):
-    fn()  # warm-up
-    if torch.cuda.is_available():
-        torch.cuda.synchronize()
+    """Seconds per call of fn, after one warm-up call."""
+    fn()
+    sync()
     t = time.perf_counter()
     for _ in range(repeats):
         fn()
-    if torch.cuda.is_available():
-        torch.cuda.synchronize()
+    sync()
     return (time.perf_counter() - t) / repeats
 
 
-def batch(obs_shape, B, L, A, device):
+def batch(obs_shape, B, L, A, device, time_major=False):
+    """Random chunks shaped as replay.py samples them (images uint8), no episode starts."""
+    lead = (L, B) if time_major else (B, L)
     if len(obs_shape) == 3:
-        obs = torch.randint(0, 256, (B, L, *obs_shape), dtype=torch.uint8, device=device)
+        obs = torch.randint(0, 256, (*lead, *obs_shape), dtype=torch.uint8, device=device)
     else:
-        obs = torch.randn(B, L, *obs_shape, device=device)
-    return {"obs": obs, "action": torch.rand(B, L, A, device=device) * 2 - 1,
-            "reward": torch.rand(B, L, device=device)}
+        obs = torch.randn(*lead, *obs_shape, device=device)
+    return {"obs": obs, "action": torch.rand(*lead, A, device=device) * 2 - 1,
+            "reward": torch.rand(*lead, device=device),
+            "is_first": torch.zeros(lead, dtype=torch.bool, device=device)}
+
+
+def fenet_agent(cfg, obs_shape, B, L, device, action_dim=6):
+    """FENet imitation RL at chunk length L, burn-in 20 of 50 as the paper (40% of shorter L)."""
+    from fenet import FENet
+    cfg = dataclasses.replace(cfg, chunk_length=L, batch_size=B,
+                              burn_in=min(cfg.burn_in, 2 * L // 5))
+    return FENet(cfg, obs_shape, action_dim, device), cfg
 
 
 def bench_updates(cfg, obs_shape, B, L, device, repeats):
     """Seconds per FENet update (imitation_rl: B per dataset) and per world-model (F_t) update
     on 2B chunks without burn-in, i.e. over all L rows, as a PlaNet update computes it."""
-    import losses
-    from fenet import FENet
-    # burn-in 20 of L=50 as the paper; the same 40% of a shorter chunk
-    cfg = dataclasses.replace(cfg, chunk_length=L, batch_size=B, burn_in=min(cfg.burn_in,
-                                                                            2 * L // 5))
-    agent = FENet(cfg, obs_shape, 6, device)
+    agent, cfg = fenet_agent(cfg, obs_shape, B, L, device)
     e, a = batch(obs_shape, B, L, 6, device), batch(obs_shape, B, L, 6, device)
     full = timed(lambda: agent.update(e, a, {"expert", "agent"}), repeats)
+    return full, timed(world_model_update(agent, cfg, obs_shape, 2 * B, L, device), repeats)
+
+
+def world_model_update(agent, cfg, obs_shape, B, L, device):
+    """One PlaNet-style step of F_t (with reward, no policy prior, no burn-in) on B chunks."""
+    import losses
     params = [*agent.nets.param_groups()["theta"], *agent.nets.param_groups()["phi"]]
     opt = torch.optim.Adam(params, lr=cfg.lr)
-    b2 = batch(obs_shape, 2 * B, L, 6, device)  # a PlaNet-style update sees 2B = 50 chunks
-
+    b = batch(obs_shape, B, L, 6, device)
     no_burn_in = dataclasses.replace(cfg, burn_in=0)
 
-    def world_model():
-        loss, _, _ = losses.free_energy(agent.nets, b2, no_burn_in, with_reward=True)
+    def step():
+        loss, _, _ = losses.free_energy(agent.nets, b, no_burn_in, with_reward=True,
+                                        with_policy_prior=False)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
         opt.step()
-    return full, timed(world_model, repeats)
+    return step
+
+
+def bench_cycle(cfg, device, updates, max_steps):
+    """An episode cycle of a walker_walk state run: `updates` FENet imitation-RL updates on
+    B=25+25 chunks of L=50 plus one exploring episode; and one test episode (no noise)."""
+    import train
+    cfg = dataclasses.replace(cfg, obs="state", task="walker_walk", mode="imitation_rl",
+                              max_episode_steps=max_steps)
+    env = train.make_env(cfg, 0)
+    shape = env.reset()["state"].shape
+    agent, cfg = fenet_agent(cfg, shape, cfg.batch_size, cfg.chunk_length, device,
+                             env.action_dim)
+    e, a = (batch(shape, cfg.batch_size, cfg.chunk_length, env.action_dim, device)
+            for _ in range(2))
+    rng = np.random.default_rng(0)
+    agent.update(e, a, {"expert", "agent"})  # warm-up
+    t = time.perf_counter()
+    for _ in range(updates):
+        agent.update(e, a, {"expert", "agent"})
+    sync()
+    t_updates = time.perf_counter() - t
+    t = time.perf_counter()
+    episode, _ = train.run_episode(env, agent, True, rng)
+    t_act = time.perf_counter() - t
+    t = time.perf_counter()
+    train.run_episode(env, agent, False, rng)
+    return t_updates, t_act, time.perf_counter() - t, len(episode["action"]) - 1
+
+
+def matmul_gflops(device, repeats=50):
+    """This machine's fp32 rate on the CEM's typical product, (1000x200) @ (200x600)."""
+    x, w = torch.randn(1000, 200, device=device), torch.randn(200, 600, device=device)
+    seconds = timed(lambda: x @ w, repeats)
+    return 2 * 1000 * 200 * 600 / seconds / 1e9
+
+
+def cem_flops(act):
+    """FLOPs of one call of act() as torch counts them (matmuls: the dense work)."""
+    from torch.utils.flop_counter import FlopCounterMode
+    with FlopCounterMode(display=False) as counter:
+        act()
+    return counter.get_total_flops()
+
+
+def planet_act(tiny, obs_shape, device, amp=False):
+    """act() of the PlaNet baseline (pixels model) at the paper's planner settings."""
+    from baselines import BaselineConfig, PlaNetAgent
+    cfg = BaselineConfig(tiny=tiny, amp=amp).resolved()
+    agent = PlaNetAgent(cfg, obs_shape, 6, device)
+    agent.reset()
+    obs = np.zeros(obs_shape, np.uint8 if len(obs_shape) == 3 else np.float32)
+    return lambda: agent.act(obs, False, np.random.default_rng(0))
+
+
+# -- Kaixhin/PlaNet, imported from a directory at run time: none of its code is in fenet --------
+def load_kaixhin(directory):
+    # its modules are TorchScript, which torch 2.13 calls deprecated on every construction
+    warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.jit")
+    mods = {}
+    for name in ("models", "planner"):
+        path = Path(directory) / f"{name}.py"
+        if not path.is_file():
+            sys.exit(f"bench.py: --kaixhin {directory}: no {name}.py there; give the folder "
+                     "holding Kaixhin/PlaNet's models.py and planner.py")
+        spec = importlib.util.spec_from_file_location(f"kaixhin_{name}", path)
+        mods[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mods[name])
+    return mods["models"], mods["planner"]
+
+
+def kaixhin_update(models, obs_shape, B, L, device):
+    """Its world-model step as its main.py computes it: encoder over o_1:L, the transition with
+    posterior, observation MSE summed over dims, reward MSE, KL floored at 3 free nats, Adam
+    (lr 1e-3, eps 1e-4), gradient-norm clip 1000. Time-major (L, B, ...)."""
+    from torch.distributions import Normal, kl_divergence
+    symbolic = len(obs_shape) == 1
+    size = obs_shape[0] if symbolic else None
+    enc = models.Encoder(symbolic, size, 1024).to(device)
+    trans = models.TransitionModel(200, 30, 6, 200, 1024).to(device)
+    dec = models.ObservationModel(symbolic, size, 200, 30, 1024).to(device)
+    rew = models.RewardModel(200, 30, 200).to(device)
+    params = [p for m in (enc, trans, dec, rew) for p in m.parameters()]
+    opt = torch.optim.Adam(params, lr=1e-3, eps=1e-4)
+    shape = obs_shape if symbolic else (3, 64, 64)
+    obs = torch.randn(L, B, *shape, device=device)
+    act = torch.rand(L, B, 6, device=device) * 2 - 1
+    reward = torch.rand(L, B, device=device)
+    nonterminals = torch.ones(L, B, 1, device=device)
+    free_nats = torch.full((1,), 3.0, device=device)
+    dims = 2 if symbolic else (2, 3, 4)
+
+    def step():
+        belief, state = torch.zeros(B, 200, device=device), torch.zeros(B, 30, device=device)
+        beliefs, _, prior_m, prior_s, post, post_m, post_s = trans(
+            state, act[:-1], belief, models.bottle(enc, (obs[1:],)), nonterminals[:-1])
+        obs_loss = ((models.bottle(dec, (beliefs, post)) - obs[1:]) ** 2).sum(dim=dims).mean()
+        rew_loss = ((models.bottle(rew, (beliefs, post)) - reward[:-1]) ** 2).mean()
+        kl = kl_divergence(Normal(post_m, post_s), Normal(prior_m, prior_s)).sum(dim=2)
+        loss = obs_loss + rew_loss + torch.max(kl, free_nats).mean()
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1000, norm_type=2)
+        opt.step()
+    return step
+
+
+def kaixhin_planner(models, planner, device, tiny):
+    trans = models.TransitionModel(200, 30, 6, 200, 1024).to(device)
+    rew = models.RewardModel(200, 30, 200).to(device)
+    J, K = (50, 5) if tiny else (1000, 100)
+    plan = planner.MPCPlanner(6, 12, 2 if tiny else 10, J, K, trans, rew, -1.0, 1.0)
+    belief, state = torch.zeros(1, 200, device=device), torch.zeros(1, 30, device=device)
+
+    def act():
+        with torch.no_grad():
+            plan(belief, state)
+    return act
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--parts", default="update,cycle,cem,env,kaixhin",
+                   help=f"comma-separated, of {', '.join(PARTS)}")
+    p.add_argument("--updates", type=int, default=100, help="C, updates per cycle (paper: 100)")
+    p.add_argument("--kaixhin", metavar="DIR", help="folder with Kaixhin/PlaNet's models.py and "
+                   "planner.py (e.g. ../shared/anchors/kaixhin-planet), timed beside ours")
+    p.add_argument("--code", metavar="DIR", help="import fenet's modules from this checkout "
+                   "instead (time another commit back to back with this one)")
+    p.add_argument("--tiny", action="store_true", help="tiny sizes: checks the script runs")
+    p.add_argument("--task", default="cheetah_run", help="the env part's task")
+    args = p.parse_args(argv)
+    parts = set(args.parts.split(","))
+    if parts - set(PARTS):
+        p.error(f"--parts: unknown {sorted(parts - set(PARTS))}; choose from {', '.join(PARTS)}")
+    if "kaixhin" in parts and args.kaixhin:
+        kaixhin = load_kaixhin(args.kaixhin)  # a bad folder fails before any timing
+    else:
+        parts.discard("kaixhin")
+    if args.code:
+        if not (Path(args.code) / "fenet.py").is_file():
+            p.error(f"--code {args.code}: no fenet.py there; give a checkout of this project")
+        sys.path.insert(0, str(Path(args.code).resolve()))
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    import envs
+    from config import Config
+    envs.use_headless_gl()
+    base = Config(tiny=args.tiny).resolved()
+    device, tiny = args.device, args.tiny
+    print(f"# fenet bench  {time.strftime('%Y-%m-%d %H:%M')}  code {Path(envs.__file__).parent}"
+          f"  torch {torch.__version__}  device {device}  "
+          f"{platform.processor() or platform.machine()}  threads {torch.get_num_threads()}")
+    sizes = [(3, 8)] if tiny else [(25, 50), (8, 20)]
+    pixel_wm = {}
+    if "update" in parts:
+        for obs, shape, amp in (("pixels", (64, 64, 3), False), ("pixels", (64, 64, 3), True),
+                                ("state", (17,), False)):
+            cfg = dataclasses.replace(base, obs=obs, amp=amp)
+            for B, L in sizes[:1] if amp else sizes:
+                full, wm = bench_updates(cfg, shape, B, L, device, args.repeats)
+                pixel_wm[(obs, amp, B, L)] = wm
+                print(f"update {obs + (' --amp' if amp else ''):12s} B={B}+{B} L={L}: FENet "
+                      f"imitation RL {full:.3f} s; world model alone (F_t on {2 * B} chunks, no "
+                      f"burn-in) {wm:.3f} s")
+    if "cycle" in parts:
+        C = 2 if tiny else args.updates
+        up, act, test, steps = bench_cycle(base, device, C, 20 if tiny else None)
+        print(f"cycle walker_walk state: {C} imitation-RL updates {up:.1f} s + one {steps}-step "
+              f"episode of acting {act:.1f} s = {up + act:.1f} s per episode cycle; a test "
+              f"episode {test:.1f} s")
+    if "cem" in parts:
+        act = planet_act(tiny, (64, 64, 3), device)
+        seconds, flops, rate = timed(act, args.repeats), cem_flops(act), matmul_gflops(device)
+        limit = flops / (rate * 1e9)
+        print(f"CEM action (pixels model): {1000 * seconds:.0f} ms; {flops / 1e9:.1f} GFLOP; "
+              f"matmul (1000x200)@(200x600) fp32 {rate:.0f} GFLOPS, so the fp32 limit is "
+              f"{1000 * limit:.0f} ms: {100 * limit / seconds:.0f}% of it reached")
+        amp_s = timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)
+        print(f"CEM action --amp: {1000 * amp_s:.0f} ms")
+    if "env" in parts:
+        ours, raw, R = bench_env(args.task, 20 if tiny else 300)
+        print(f"env {args.task} R={R}: {ours:.1f} agent steps/s with fast 64x64 pixels; raw "
+              f"simulator + default render {raw:.1f}/s")
+    if "kaixhin" in parts:
+        models, planner = kaixhin
+        note = "  (--tiny: our networks are tiny, theirs full: no ratio to read)" if tiny else ""
+        for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
+            B, L = (6, 8) if tiny else (50, 50)
+            theirs = timed(kaixhin_update(models, shape, B, L, device), args.repeats)
+            for amp in (False, True) if obs == "pixels" else (False,):
+                cfg = dataclasses.replace(base, obs=obs, amp=amp)
+                agent, cfg = fenet_agent(cfg, shape, B, L, device)
+                ours = timed(world_model_update(agent, cfg, shape, B, L, device), args.repeats)
+                print(f"world-model update {obs}{' --amp' if amp else ''} B={B} L={L}: fenet "
+                      f"{ours:.3f} s, Kaixhin/PlaNet {theirs:.3f} s (fp32): x{ours / theirs:.2f}"
+                      f"{note}")
+        theirs = timed(kaixhin_planner(models, planner, device, tiny), args.repeats)
+        ours = timed(planet_act(tiny, (64, 64, 3), device), args.repeats)
+        print(f"CEM action: fenet {1000 * ours:.0f} ms, Kaixhin/PlaNet {1000 * theirs:.0f} ms: "
+              f"x{ours / theirs:.2f}{note}")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    cuda = (f", CUDA {torch.cuda.max_memory_allocated() / 2**20:.0f} MiB"
+            if torch.cuda.is_available() else "")
+    print(f"peak memory: {peak:.0f} MiB RSS{cuda}")
 
 
 def bench_env(task, steps):
     """Agent steps/s of envs.DMCEnv (pixels, fast render) vs raw dm_control step x R plus
     physics.render at MuJoCo's default quality."""
+    import envs
+    from dm_control import suite
     env = envs.make(task)
     env.reset()
     zeros = np.zeros(env.action_dim)
@@ -82,7 +319,6 @@ def bench_env(task, steps):
         if env.step(zeros)["is_last"]:
             env.reset()
     ours = steps / (time.perf_counter() - t)
-    from dm_control import suite
     raw = suite.load(*envs.split_task(task), task_kwargs={"random": 0})
     raw.reset()
     cam = envs.CAMERA.get(envs.split_task(task)[0], 0)
@@ -94,56 +330,6 @@ def bench_env(task, steps):
         if ts.last():
             raw.reset()
     return ours, steps / (time.perf_counter() - t), env.action_repeat
-
-
-def bench_cem(tiny, obs_shape, device, repeats):
-    """Seconds per CEM action of the PlaNet baseline (horizon 12, 10 iterations, 1000/100)."""
-    from baselines import BaselineConfig, PlaNetAgent
-    cfg = BaselineConfig(tiny=tiny).resolved()
-    agent = PlaNetAgent(cfg, obs_shape, 6, device)
-    agent.reset()
-    obs = np.zeros(obs_shape, np.uint8 if len(obs_shape) == 3 else np.float32)
-    return timed(lambda: agent.act(obs, False, np.random.default_rng(0)), repeats)
-
-
-def main(argv=None):
-    envs.use_headless_gl()
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--tiny", action="store_true", help="tiny sizes: checks the script runs")
-    p.add_argument("--task", default="cheetah_run")
-    args = p.parse_args(argv)
-    from config import Config
-    base = Config(tiny=args.tiny).resolved()
-    device = args.device
-    print(f"# fenet bench  {time.strftime('%Y-%m-%d')}  torch {torch.__version__}  device "
-          f"{device}  {platform.processor() or platform.machine()}  "
-          f"threads {torch.get_num_threads()}")
-    sizes = [(3, 8)] if args.tiny else [(25, 50), (8, 20)]
-    for obs, shape, amp in (("pixels", (64, 64, 3), False), ("pixels", (64, 64, 3), True),
-                            ("state", (17,), False)):
-        cfg = dataclasses.replace(base, obs=obs, amp=amp)
-        for B, L in sizes[:1] if amp else sizes:
-            full, wm = bench_updates(cfg, shape, B, L, device, args.repeats)
-            ref = KAIXHIN["wm_update_s"]
-            ratio = (f"  (Kaixhin/PlaNet {ref} s: x{ref / wm:.2f} faster)"
-                     if obs == "pixels" and (B, L) == (25, 50) else "")
-            print(f"update {obs + (' --amp' if amp else ''):12s} B={B}+{B} L={L}: FENet "
-                  f"imitation RL {full:.3f} s; world "
-                  f"model alone (F_t on {2 * B} chunks, no burn-in) {wm:.3f} s{ratio}")
-    cem = bench_cem(args.tiny, (64, 64, 3), device, args.repeats)
-    print(f"CEM action (pixels model): {1000 * cem:.0f} ms  (Kaixhin/PlaNet "
-          f"{KAIXHIN['cem_action_s']} s: x{KAIXHIN['cem_action_s'] / cem:.2f})")
-    ours, raw, R = bench_env(args.task, 20 if args.tiny else 300)
-    print(f"env {args.task} R={R}: {ours:.1f} agent steps/s with fast 64x64 pixels; raw "
-          f"simulator + default render {raw:.1f}/s; (Kaixhin/PlaNet wrapper "
-          f"{KAIXHIN['env_steps_per_s']}/s: x{ours / KAIXHIN['env_steps_per_s']:.1f})")
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    cuda = (f", CUDA {torch.cuda.max_memory_allocated() / 2**20:.0f} MiB"
-            if torch.cuda.is_available() else "")
-    print(f"peak memory: {peak:.0f} MiB RSS{cuda}")
 
 
 if __name__ == "__main__":

@@ -170,12 +170,13 @@ def free_energy(nets, batch, cfg, with_reward, with_policy_prior=True, filtered=
 
 
 # -- imagination under the policy posterior --------------------------------------------------
-def imagine_step(nets, state):
+def imagine_step(nets, state, action=None):
     """a_t = mean of q_psi(a_t|u_t,h_t); h_{t+1} = f(h_t, u_t, a_t); u_{t+1} ~ p_theta(u|h_{t+1}).
 
     This is q(u_{t+1}) = E_{q(u_t) q_psi(a_t|.)}[p_theta(u_{t+1}|h_{t+1})] (Sec. 3.3), one sample.
+    action: that mean, when the caller has computed it at `state` already.
     """
-    action = nets.posterior_action(get_feat(state))
+    action = nets.posterior_action(get_feat(state)) if action is None else action
     return action, nets.rssm.img_step(state, action)
 
 
@@ -186,10 +187,12 @@ def world_model(nets):
 
 def _policy_kl_term(nets, feat, cfg):
     """KL(q_psi(a_{t+1}|u_{t+1},h_{t+1}) || p_theta(a_{t+1}|.)), floored at cfg.policy_kl_floor.
-    Returns (floored (N,), unfloored (N,), share of elements below the floor: no gradient)."""
-    kl = policy_kl(nets.posterior_action(feat), nets.prior_action(feat), cfg.action_std)
+    Returns (floored (N,), unfloored (N,), share of elements below the floor: no gradient,
+    the mean of q_psi (N, A))."""
+    mean_q = nets.posterior_action(feat)
+    kl = policy_kl(mean_q, nets.prior_action(feat), cfg.action_std)
     below = (kl < cfg.policy_kl_floor).float().mean()
-    return floor(kl, cfg.policy_kl_floor), kl, below
+    return floor(kl, cfg.policy_kl_floor), kl, below, mean_q
 
 
 @torch.no_grad()
@@ -219,7 +222,7 @@ def expected_free_energy_il(nets, start, cfg):
         f1 = get_feat(s1)
         dims = math.prod(nets.obs_shape)
         terms = {"entropy": torch.full_like(s1.deter[:, 0], gaussian_entropy(cfg.obs_std, dims))}
-        terms["policy_kl"], raw_kl, below = _policy_kl_term(nets, f1, cfg)
+        terms["policy_kl"], raw_kl, below, _ = _policy_kl_term(nets, f1, cfg)
         g = weighted_sum(terms, g_weights(cfg))
     metrics = {f"G_IL/{k}": v.mean().detach() for k, v in terms.items()}
     metrics["G_IL/policy_kl_unfloored"] = raw_kl.mean().detach()
@@ -248,9 +251,9 @@ def expected_free_energy_rl(nets, start, cfg):
         q_post = nets.rssm.posterior(s1.deter, nets.posterior_input(o_hat))  # W_e e(o^_{t+1})
         terms = {"epistemic": gaussian_kl(q_post.mean, q_post.std, s1.mean, s1.std),
                  "reward": nets.reward_mean(f1)}
-        terms["policy_kl"], raw_kl, below = _policy_kl_term(nets, f1, cfg)
+        terms["policy_kl"], raw_kl, below, a1 = _policy_kl_term(nets, f1, cfg)
         g = weighted_sum(terms, g_weights(cfg))
-        _, s2 = imagine_step(nets, s1)
+        _, s2 = imagine_step(nets, s1, a1)  # a_{t+1}: q_psi's mean at s_{t+1}, computed above
         v_next = cfg.gamma * nets.value_of(s2.stoch, target=True)  # gamma V_omega_targ(u_{t+2})
     metrics = {f"G_RL/{k}": v.mean().detach() for k, v in terms.items()}
     metrics["G_RL/policy_kl_unfloored"] = raw_kl.mean().detach()

@@ -1,9 +1,31 @@
 """bench.py prints numbers and asserts none; this only checks that it still runs."""
+from pathlib import Path
+
+import pytest
+
 import bench
+
+KAIXHIN = Path(__file__).resolve().parents[2] / "shared" / "anchors" / "kaixhin-planet"
 
 
 def test_bench_tiny_runs_and_reports_every_number(capsys):
-    bench.main(["--tiny", "--repeats", "1"])
+    bench.main(["--tiny", "--repeats", "1", "--parts", "update,cycle,cem,env"])
     out = capsys.readouterr().out
-    for text in ("update pixels", "update state", "CEM action", "agent steps/s", "peak memory"):
+    for text in ("update pixels", "update state", "per episode cycle", "CEM action", "GFLOP",
+                 "% of it reached", "agent steps/s", "peak memory"):
         assert text in out
+
+
+def test_bench_rejects_an_unknown_part_and_a_folder_without_the_code(tmp_path):
+    with pytest.raises(SystemExit):
+        bench.main(["--tiny", "--parts", "cyle"])
+    with pytest.raises(SystemExit, match="no models.py"):
+        bench.main(["--tiny", "--parts", "kaixhin", "--kaixhin", str(tmp_path)])
+
+
+@pytest.mark.skipif(not KAIXHIN.is_dir(), reason="Kaixhin/PlaNet anchors not in this checkout")
+def test_bench_times_kaixhin_planet_beside_ours(capsys):
+    bench.main(["--tiny", "--repeats", "1", "--parts", "kaixhin", "--kaixhin", str(KAIXHIN)])
+    out = capsys.readouterr().out
+    assert "Kaixhin/PlaNet" in out and "world-model update state" in out
+    assert "CEM action: fenet" in out
