@@ -24,7 +24,7 @@ import train
 from config import TINY, Config, doc
 from fenet import Agent, explore
 from rssm import (ConvDecoder, ConvEncoder, DenseDecoder, DenseEncoder, Networks, Standardize,
-                  State, get_feat, mlp)
+                  State, autocast, get_feat, mlp)
 
 AGENTS = ("planet", "planet_demos", "bc_rnn", "bc_rnn_decoder")
 
@@ -78,14 +78,15 @@ def cem(objective, horizon, action_dim, iters, candidates, top, device=None, gen
 
 
 def imagined_return(nets, state, actions):
-    """Sum of the reward likelihood's means along the prior rollout p_theta(u|h) of `actions`."""
+    """Sum of the reward likelihood's means along the prior rollout p_theta(u|h) of `actions`.
+    The reward head runs once on all H x J imagined states, after the serial rollout."""
     J, H, _ = actions.shape
     s = State(*(x.expand(J, -1) for x in state))
-    total = torch.zeros(J, device=actions.device)
+    feats = []
     for t in range(H):
         s = nets.rssm.img_step(s, actions[:, t])
-        total = total + nets.reward_mean(get_feat(s))
-    return total
+        feats.append(get_feat(s))
+    return nets.reward_mean(torch.stack(feats)).float().sum(0)  # (H, J) -> (J,), float32
 
 
 class PlaNetAgent(Agent):
@@ -117,9 +118,10 @@ class PlaNetAgent(Agent):
     def act(self, obs, explore_, rng=None):
         """Filter q(u_t|h_t, o_t), plan with CEM, take the first action, add noise if exploring."""
         state, c = self.filter(obs), self.cfg
-        plan = cem(lambda a: imagined_return(self.nets, state, a), c.planning_horizon,
-                   self.nets.action_dim, c.optimisation_iters, c.candidates, c.top_candidates,
-                   self.device)
+        with autocast(state.deter, c.amp):  # --amp: the rollout's dense layers in bfloat16
+            plan = cem(lambda a: imagined_return(self.nets, state, a), c.planning_horizon,
+                       self.nets.action_dim, c.optimisation_iters, c.candidates,
+                       c.top_candidates, self.device)
         self._action = explore(plan[:1], c.expl_noise if explore_ else 0.0, rng)
         return self._action[0].cpu().numpy()
 

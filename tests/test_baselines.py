@@ -7,8 +7,8 @@ import torch
 import baselines
 from baselines import AGENTS, BaselineConfig, BCAgent, cem, imagined_return
 from data import record_random
-from rssm import State
 from helpers import random_batch
+from rssm import Networks, State, get_feat
 
 
 @pytest.fixture(scope="module")
@@ -97,3 +97,38 @@ def test_bc_memorises_a_tiny_dataset(agent):
     if agent == "bc_rnn_decoder":
         const = 5 * 0.5 * torch.log(torch.tensor(2 * torch.pi))  # -ln p at zero error
         assert metrics["expert/BC/obs"] - float(const) < 0.05
+
+
+def test_batched_reward_head_plans_as_the_step_by_step_rollout():
+    # imagined_return runs the reward head once on all H x J states; the plain reference sums
+    # it step by step. Same returns, and CEM with one seed picks the same plan. Under bfloat16
+    # autocast (--amp) the returns stay close.
+    torch.manual_seed(0)
+    cfg = BaselineConfig(tiny=True, obs="state").resolved()
+    nets = Networks(cfg, (5,), 2)
+    start = nets.rssm.initial(1)
+    start = State(*(x + 0.3 * torch.randn_like(x) for x in start))
+
+    def plain(actions):
+        s, total = State(*(x.expand(len(actions), -1) for x in start)), 0.0
+        for t in range(actions.shape[1]):
+            s = nets.rssm.img_step(s, actions[:, t])
+            total = total + nets.reward_mean(get_feat(s))
+        return total
+    with torch.no_grad():
+        actions = torch.rand(64, 5, 2) * 2 - 1
+        torch.manual_seed(1)
+        fast_r = imagined_return(nets, start, actions)
+        torch.manual_seed(1)
+        assert torch.allclose(fast_r, plain(actions), atol=1e-5)
+        plans = []
+        for objective in (lambda a: imagined_return(nets, start, a), plain):
+            torch.manual_seed(2)
+            plans.append(cem(objective, 5, 2, iters=4, candidates=64, top=8,
+                             generator=torch.Generator().manual_seed(3)))
+        assert torch.allclose(plans[0], plans[1], atol=1e-5)
+        torch.manual_seed(1)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            amp_r = imagined_return(nets, start, actions)
+        assert amp_r.dtype == torch.float32
+        assert torch.allclose(amp_r, fast_r, rtol=0.05, atol=0.05 * fast_r.abs().mean())
