@@ -44,12 +44,13 @@ class BaselineConfig(Config):
         return {**TINY, "planning_horizon": 3, "optimisation_iters": 2, "candidates": 16,
                 "top_candidates": 4}
 
-    def resolved(self):
-        if self.batch_size is None:
-            self = dataclasses.replace(self, batch_size=50)  # Appendix A: B=50 for baselines
+    def resolved(self, given=()):
         if self.agent not in AGENTS:
             raise ValueError(f"--agent {self.agent!r} is not one of {', '.join(AGENTS)}")
-        return super().resolved()
+        cfg = super().resolved(given)
+        if self.batch_size is None and not self.tiny:
+            cfg = dataclasses.replace(cfg, batch_size=50)  # Appendix A: B=50 for baselines
+        return cfg
 
 
 def datasets_of(cfg):

@@ -4,6 +4,7 @@ The command-line flags of train.py and baselines.py are generated from these fie
 (`add_arguments`), so a flag and its documentation cannot drift apart.
 """
 import argparse
+import copy
 import dataclasses
 from dataclasses import dataclass, field
 from typing import Optional
@@ -118,16 +119,20 @@ class Config:
                              default=10)
     video: bool = doc("save a GIF of one test episode at each evaluation", default=True)
     checkpoint_every: int = doc("write checkpoint.pt every this many episodes", default=5)
-    tiny: bool = doc("tiny networks and budgets: runs in seconds on a CPU (tests, first looks)",
+    tiny: bool = doc("tiny networks and budgets: runs in seconds on a CPU (tests, first looks); "
+                     "a flag given on the command line wins over it",
                      default=False)
 
-    def resolved(self):
-        """Fill the defaults that depend on other fields, apply --tiny, check values."""
+    def resolved(self, given=()):
+        """Apply --tiny, fill the defaults that depend on other fields, check values.
+        given: names of the fields set on the command line (given_flags); the --tiny preset
+        never overrides them, even where they equal the default. Elsewhere it overrides the
+        fields still at their default."""
         cfg = dataclasses.replace(self)
         if cfg.tiny:
             for k, v in self.tiny_overrides().items():
                 default = getattr(type(cfg), k, None)
-                if getattr(cfg, k) == default or getattr(cfg, k) is None:
+                if k not in given and (getattr(cfg, k) == default or getattr(cfg, k) is None):
                     setattr(cfg, k, v)
         if cfg.batch_size is None:
             cfg.batch_size = 25 if cfg.mode == "imitation_rl" else 50  # Appendix A
@@ -173,6 +178,14 @@ def add_arguments(parser, cls=Config):
             kind = {Optional[int]: int, Optional[str]: str}.get(f.type, f.type)
             parser.add_argument(flag, type=kind, default=f.default, help=helptext)
     return parser
+
+
+def given_flags(parser, argv):
+    """Names of the fields whose flags appear in argv, whatever their values."""
+    quiet = copy.deepcopy(parser)
+    for action in quiet._actions:  # a parser that fills in no defaults
+        action.default = argparse.SUPPRESS
+    return set(vars(quiet.parse_args(argv)))
 
 
 def from_args(args, cls=Config):

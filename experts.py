@@ -533,7 +533,7 @@ def record(task, expert, episodes, out_dir, noise=0.0, seed=1, size=64, progress
                 a = np.clip(a + rng.normal(0, noise, a.shape), -1, 1).astype(np.float32)
             actions.append(a)
             rows.append(env.step(a))
-        ep = replay.episode_from_rows(rows, actions)  # keeps dense_reward and sparse_reward
+        ep = replay.episode_from_rows(rows, actions, task, env.action_repeat)  # and both rewards
         replay.save_episode(out_dir / f"{i:06d}.npz", ep)
     return out_dir
 

@@ -25,6 +25,7 @@ import numpy as np
 
 REQUIRED = ("action", "reward", "discount", "is_first", "is_last", "is_terminal")
 OBS_KEYS = ("image", "state")
+META = ("task", "action_repeat")  # 0-d arrays: where an episode comes from (episode_from_rows)
 
 
 class EpisodeError(ValueError):
@@ -56,7 +57,8 @@ def load_episode(path, keys=None):
     try:
         with np.load(path, allow_pickle=False) as f:
             names = set(f.files)
-            wanted = [k for k in f.files if keys is None or k in keys or k in REQUIRED]
+            wanted = [k for k in f.files
+                      if keys is None or k in keys or k in REQUIRED or k in META]
             missing = [k for k in (keys or ()) if k not in names]
             if missing:
                 raise EpisodeError(f"{path}: missing key(s) {missing}; it has {sorted(names)}")
@@ -108,14 +110,19 @@ def validate(ep, path="<episode>", need_obs=True):
         if ep["image"].dtype != np.uint8 or ep["image"].shape[-1] != 3:
             raise EpisodeError(f"{path}: 'image' must be uint8 (T+1, H, W, 3), got "
                                f"{ep['image'].dtype} {ep['image'].shape}")
+    for k in META:
+        if k in ep and np.asarray(ep[k]).ndim != 0:
+            raise EpisodeError(f"{path}: {k!r} must be a single value, got shape "
+                               f"{np.asarray(ep[k]).shape}")
     for k in ("action", "reward", "state"):
         if k in ep and not np.issubdtype(np.asarray(ep[k]).dtype, np.floating):
             raise EpisodeError(f"{path}: {k!r} must be floating point, got {ep[k].dtype}")
     return ep
 
 
-def episode_from_rows(rows, actions):
-    """Stack env rows (envs.DMCEnv) and the T actions taken into one episode dict.
+def episode_from_rows(rows, actions, task=None, action_repeat=None):
+    """Stack env rows (envs.DMCEnv) and the T actions taken into one episode dict, recording
+    the task and action repeat it comes from (META) when given.
 
     `actions[t]` is a_t, taken at o_t; it is stored in row t+1 (see the table above).
     """
@@ -123,7 +130,15 @@ def episode_from_rows(rows, actions):
     ep = {k: np.stack([r[k] for r in rows]) for k in rows[0]}
     a = np.asarray(actions, np.float32)
     ep["action"] = np.concatenate([np.zeros_like(a[:1]), a], 0)
+    for k, v in (("task", task), ("action_repeat", action_repeat)):
+        if v is not None:
+            ep[k] = np.array(v)
     return _normalise(ep)
+
+
+def meta(episode):
+    """{'task': str, 'action_repeat': int} as far as the episode records them (META)."""
+    return {k: episode[k].item() for k in META if k in episode}
 
 
 class EpisodeDataset:

@@ -10,6 +10,7 @@ and per evaluation), tb/ (TensorBoard), episodes/ (D_A as .npz), videos/ and che
 """
 import argparse
 import collections
+import contextlib
 import dataclasses
 import json
 import os
@@ -80,6 +81,22 @@ def seed_everything(seed):
     return np.random.default_rng(seed)
 
 
+@contextlib.contextmanager
+def kept_global_rngs():
+    """Restore Python's, numpy's and torch's global generators on exit: work inside (building
+    and running an expert policy) draws from them without changing what the run draws after."""
+    states = (random.getstate(), np.random.get_state(), torch.get_rng_state(),
+              torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None)
+    try:
+        yield
+    finally:
+        random.setstate(states[0])
+        np.random.set_state(states[1])
+        torch.set_rng_state(states[2])
+        if states[3] is not None:
+            torch.cuda.set_rng_state_all(states[3])
+
+
 def obs_key(cfg):
     return "image" if cfg.obs == "pixels" else "state"
 
@@ -91,8 +108,9 @@ def make_env(cfg, seed, render=None):
                      render=cfg.obs == "pixels" if render is None else render)
 
 
-def expert_dataset(cfg, key):
-    """D_E: N expert episodes, from --expert-dir or recorded on first use and cached."""
+def expert_dataset(cfg, key, obs_shape=None, action_repeat=None):
+    """D_E: N expert episodes, from --expert-dir or recorded on first use and cached. Episodes
+    of another task, action repeat or observation shape than the run's are an error."""
     if cfg.expert_dir:
         path = Path(cfg.expert_dir)
         if not path.is_dir() or not any(path.glob("*.npz")):
@@ -102,9 +120,11 @@ def expert_dataset(cfg, key):
                 f"--expert {cfg.expert} --episodes {cfg.expert_episodes} --out {path}`")
     else:
         import experts
-        path = experts.ensure_demonstrations(cfg.task, cfg.expert, cfg.expert_episodes,
-                                             max_steps=cfg.max_episode_steps)
+        with kept_global_rngs():  # recording or not, the run's random streams are the same
+            path = experts.ensure_demonstrations(cfg.task, cfg.expert, cfg.expert_episodes,
+                                                 max_steps=cfg.max_episode_steps)
     first = replay.load_episode(sorted(path.glob("*.npz"))[0])
+    check_origin(path, first, cfg.task, action_repeat, key, obs_shape)
     aliases = {}
     if cfg.sparse and "sparse_reward" in first:
         aliases = {"reward": "sparse_reward"}  # recorded by experts.py alongside dense rewards
@@ -118,6 +138,26 @@ def expert_dataset(cfg, key):
         print(f"warning: {path} holds {len(data)} expert episodes, fewer than N="
               f"{cfg.expert_episodes}; using them all", file=sys.stderr)
     return data
+
+
+def check_origin(path, episode, task, action_repeat, key, obs_shape):
+    """Raise replay.EpisodeError if the expert episodes in `path` (`episode` is one of them)
+    come from another task or action repeat, or have other observations, than the run."""
+    origin, fix = replay.meta(episode), (f"give --expert-dir a folder of {task} episodes, or "
+                                         "leave it out to record them")
+    if "task" not in origin:
+        print(f"warning: {path}: the episodes do not record their task and action repeat; "
+              f"taking them for {task}", file=sys.stderr)
+    elif origin["task"] != task or (action_repeat and origin.get("action_repeat", action_repeat)
+                                    != action_repeat):
+        raise replay.EpisodeError(
+            f"{path}: expert episodes of {origin['task']} (action repeat "
+            f"{origin.get('action_repeat', '?')}), but this run is {task} (action repeat "
+            f"{action_repeat}); {fix}")
+    if key in episode and obs_shape is not None and episode[key].shape[1:] != tuple(obs_shape):
+        raise replay.EpisodeError(
+            f"{path}: expert {key!r} observations of shape {episode[key].shape[1:]}, but this "
+            f"run's {task} gives {tuple(obs_shape)}; {fix}")
 
 
 def run_episode(env, agent, explore, rng, frames=None, policy="posterior"):
@@ -138,7 +178,7 @@ def run_episode(env, agent, explore, rng, frames=None, policy="posterior"):
             a = agent.act(rows[-1][key], explore, rng, **kwargs)
         actions.append(a)
         rows.append(env.step(a))
-    episode = replay.episode_from_rows(rows, actions)
+    episode = replay.episode_from_rows(rows, actions, env.task, env.action_repeat)
     return episode, float(episode["reward"].sum())
 
 
@@ -215,6 +255,7 @@ class Run:
         self.test_env = make_env(cfg, cfg.seed + 10_000, render=cfg.obs == "pixels" or cfg.video)
         self.key = obs_key(cfg)
         shape = (self.env.size, self.env.size, 3) if self.key == "image" else (self.env.state_dim,)
+        self.obs_shape = shape
         self.agent = agent_cls(cfg, shape, self.env.action_dim, self.device)
         self.rngs = {"numpy": self.rng, "env": self.env, "test_env": self.test_env}
         self.counters = {"episode": 0, "seed_episodes": 0, "update": 0, "c": 0, "env_steps": 0}
@@ -236,7 +277,8 @@ class Run:
     def init_datasets(self):
         """D_E from the expert data (if the mode uses it); D_A from this run's episodes."""
         uses_expert = any("expert" in self.datasets_of(e) for e in (0, self.cfg.episodes - 1))
-        self.data_e = expert_dataset(self.cfg, self.key) if uses_expert else None
+        self.data_e = (expert_dataset(self.cfg, self.key, self.obs_shape, self.env.action_repeat)
+                       if uses_expert else None)
         stored = self.counters["seed_episodes"] + self.counters["episode"]
         self.data_a = replay.EpisodeDataset(self.episode_dir if stored else None,
                                             keys=(self.key, "action", "reward"), limit=stored)
@@ -392,8 +434,9 @@ def parse(argv, cls=config_lib.Config, description=__doc__):
             if getattr(args, name) != p.get_default(name):
                 saved[name] = getattr(args, name)
         known = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in saved.items() if k in known}), run_dir, p
-    return config_lib.from_args(args, cls), None, p
+        return cls(**{k: v for k, v in saved.items() if k in known}), run_dir, p, known
+    return (config_lib.from_args(args, cls), None, p,
+            config_lib.given_flags(p, argv))  # flags the --tiny preset must not override
 
 
 def stop_on_sigterm():
@@ -409,9 +452,9 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
     """The command line of train.py; baselines.py passes its config, agent and datasets."""
     envs.use_headless_gl()
     stop_on_sigterm()
-    cfg, run_dir, parser = parse(argv, cls, description)
+    cfg, run_dir, parser, given = parse(argv, cls, description)
     try:
-        cfg = cfg.resolved()
+        cfg = cfg.resolved(given)  # a resumed config was resolved when saved: all "given"
         envs.split_task(cfg.task)
         resolve_device(cfg.device)
     except ValueError as e:

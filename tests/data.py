@@ -13,5 +13,6 @@ def record_random(task, out_dir, episodes=2, steps=20, seed=0):
         while not rows[-1]["is_last"]:
             actions.append(rng.uniform(-1, 1, env.action_dim).astype(np.float32))
             rows.append(env.step(actions[-1]))
-        replay.save_episode(out_dir / f"{i:06d}.npz", replay.episode_from_rows(rows, actions))
+        episode = replay.episode_from_rows(rows, actions, task, env.action_repeat)
+        replay.save_episode(out_dir / f"{i:06d}.npz", episode)
     return out_dir

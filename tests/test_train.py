@@ -1,5 +1,6 @@
 """Command-line smoke runs of train.py and plot.py with --tiny settings."""
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -221,3 +222,74 @@ def test_fenet_evaluation_logs_the_policy_prior_return_too(expert_dir, tmp_path)
     run_dir = run(["--task", "cheetah_run", "--obs", "state", "--mode", "rl_only"], tmp_path)
     tests = [r for r in metrics(run_dir) if "test/return_mean" in r]  # the prior never learns
     assert tests and not any("test/prior_return_mean" in r for r in tests)
+
+
+def test_a_flag_given_with_tiny_wins_even_at_its_default():
+    import baselines
+    for cls in (train.config_lib.Config, baselines.BaselineConfig):
+        cfg, _, _, given = train.parse(["--tiny", "--eval-every", "10", "--checkpoint-every",
+                                        "5", "--no-fast-render"], cls)
+        cfg = cfg.resolved(given)
+        assert (cfg.eval_every, cfg.checkpoint_every) == (10, 5)  # the defaults, as given
+        assert cfg.episodes == 2 and cfg.hidden_size == 16       # the rest from the preset
+        assert cfg.batch_size == 3 and not cfg.fast_render
+
+
+def test_resume_keeps_the_saved_values_under_tiny(expert_dir, tmp_path):
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--mode", "imitation_only",
+                   "--expert-dir", str(expert_dir), "--eval-every", "10"], tmp_path)
+    assert json.loads((run_dir / "config.json").read_text())["eval_every"] == 10
+    cfg, _, _, given = train.parse(["--resume", str(run_dir), "--episodes", "3"])
+    assert cfg.resolved(given).eval_every == 10
+
+
+def test_recording_the_demonstrations_leaves_the_run_generators_alone(expert_dir, monkeypatch):
+    import random
+
+    import numpy as np
+
+    import experts
+
+    def record(*args, **kwargs):  # as recording does: build a policy, act with noise
+        torch.nn.Linear(4, 4)
+        np.random.rand(3), random.random()
+        return expert_dir
+    monkeypatch.setattr(experts, "ensure_demonstrations", record)
+    cfg = train.config_lib.Config(tiny=True, obs="state", task="cheetah_run").resolved()
+    draws = []
+    for recording in (False, True):
+        train.seed_everything(0)
+        if recording:
+            train.expert_dataset(cfg, "state")
+        draws.append((torch.rand(2).tolist(), np.random.rand(2).tolist(), random.random()))
+    assert draws[0] == draws[1]
+
+
+def _rewrite(src, dst, change):
+    import replay
+    dst.mkdir()
+    for f in sorted(src.glob("*.npz")):
+        replay.save_episode(dst / f.name, change(replay.load_episode(f)))
+    return dst
+
+
+def test_expert_episodes_of_another_task_or_shape_fail_before_the_seed_episodes(
+        expert_dir, tmp_path, capsys):
+    import numpy as np
+    walker = record_random("walker_walk", tmp_path / "walker", episodes=1)
+    big = _rewrite(expert_dir, tmp_path / "big", lambda ep: {
+        **ep, "image": np.zeros((len(ep["action"]), 84, 84, 3), np.uint8)})
+    def unmark(ep):
+        return {k: v for k, v in ep.items() if k not in ("task", "action_repeat")}
+    unmarked = _rewrite(expert_dir, tmp_path / "unmarked", unmark)
+    walker_unmarked = _rewrite(walker, tmp_path / "walker_unmarked", unmark)
+    for obs, folder, message in (("pixels", walker, "expert episodes of walker_walk"),
+                                 ("state", walker, "expert episodes of walker_walk"),
+                                 ("pixels", big, "of shape (84, 84, 3)"),
+                                 ("state", walker_unmarked, "of shape (24,)")):
+        with pytest.raises(SystemExit, match=r"error: .*" + re.escape(message)):
+            run(["--task", "cheetah_run", "--obs", obs, "--expert-dir", str(folder)],
+                tmp_path / "runs")
+        assert not list((tmp_path / "runs").glob("*/episodes/*.npz"))  # no seed episodes yet
+    run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(unmarked)], tmp_path)
+    assert "do not record their task" in capsys.readouterr().err
