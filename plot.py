@@ -55,27 +55,61 @@ def label_of(cfg):
     return name + (f" ({', '.join(extras)})" if extras else "")
 
 
+# settings that never split runs into separate lines: seeds are averaged, the rest does not
+# change what a curve measures (a shorter run is a shorter curve)
+NOT_SPLIT = {"seed", "logdir", "device", "threads", "video", "checkpoint_every", "episodes",
+             "eval_every", "eval_episodes", "expert_dir"}
+
+
+def settings_that_differ(cfgs):
+    """Config keys, outside NOT_SPLIT and LABELLED, whose values differ among `cfgs`."""
+    keys = set().union(*cfgs) - NOT_SPLIT - set(LABELLED)
+    return sorted(k for k in keys if len({json.dumps(c.get(k)) for c in cfgs}) > 1)
+
+
 def group_runs(run_dirs, x="env_steps"):
-    """{task: {label: [(steps, mean, std), ...]}}, skipping directories without evaluations."""
-    groups = collections.defaultdict(lambda: collections.defaultdict(list))
+    """{task: {label: [(steps, mean, std), ...]}}, skipping directories without evaluations.
+    Runs share a line only if every setting but those in NOT_SPLIT is the same: a label names
+    the non-default settings of LABELLED, the expert folder, and any other setting that differs
+    among the runs given."""
+    runs = []
     for d in run_dirs:
         if not (Path(d) / "config.json").exists() or not (Path(d) / "metrics.jsonl").exists():
             print(f"skipping {d}: not a run directory", file=sys.stderr)
             continue
+        runs.append((d, json.loads((Path(d) / "config.json").read_text())))
+    differ = settings_that_differ([c for _, c in runs]) if runs else []
+    groups = collections.defaultdict(lambda: collections.defaultdict(list))
+    for d, cfg in runs:
+        extra = [f"{k.replace('_', ' ')} {cfg.get(k)}" for k in differ if k != "task"]
+        if cfg.get("expert_dir"):
+            extra.append(f"expert dir {Path(cfg['expert_dir']).name}")
+        label = label_of(cfg) + (f" [{', '.join(extra)}]" if extra else "")
         for prefix, suffix in POLICIES.items():
-            cfg, steps, mean, std = load_run(d, prefix, x)
+            _, steps, mean, std = load_run(d, prefix, x)
             if len(steps):
-                groups[cfg["task"]][label_of(cfg) + suffix].append((steps, mean, std))
+                groups[cfg["task"]][label + suffix].append((steps, mean, std))
     return groups
 
 
-def aggregate(runs):
-    """Mean line and std band of several runs, aligned on the evaluations all of them reached."""
-    n = min(len(r[0]) for r in runs)
-    steps = runs[0][0][:n]
-    means = np.stack([r[1][:n] for r in runs])
-    band = means.std(0) if len(runs) > 1 else runs[0][2][:n]
-    return steps, means.mean(0), band
+def aggregate(runs, label=""):
+    """Mean line and band of several runs at each x any of them reached, with the number of
+    runs behind each point; where some runs stop earlier, says so (stderr). The band: the std
+    across runs where there are several, else the std over that run's test episodes."""
+    steps = np.unique(np.concatenate([r[0] for r in runs]))
+    mean, band, count = [], [], []
+    for s in steps:
+        at = [(m[r == s][0], sd[r == s][0]) for r, m, sd in runs if (r == s).any()]
+        values = np.array([v for v, _ in at])
+        mean.append(values.mean())
+        band.append(values.std() if len(at) > 1 else at[0][1])
+        count.append(len(at))
+    count = np.array(count)
+    if (count < len(runs)).any():
+        print(f"note: {label}: {len(runs)} runs, but only {count.min()} reach some points (up to "
+              f"x={int(steps[count < len(runs)].max())}); those points average fewer runs",
+              file=sys.stderr)
+    return steps, np.array(mean), np.array(band), count
 
 
 def write_csv(run_dirs, out, x="env_steps"):
@@ -86,8 +120,8 @@ def write_csv(run_dirs, out, x="env_steps"):
         w.writerow(["task", "label", "runs", x, "test_return_mean", "test_return_std"])
         for task, labels in sorted(group_runs(run_dirs, x).items()):
             for label, runs in sorted(labels.items()):
-                for s, m, b in zip(*aggregate(runs)):
-                    w.writerow([task, label, len(runs), int(s), f"{m:.2f}", f"{b:.2f}"])
+                for s, m, b, n in zip(*aggregate(runs)):
+                    w.writerow([task, label, n, int(s), f"{m:.2f}", f"{b:.2f}"])
     return out
 
 
@@ -101,9 +135,12 @@ def plot(run_dirs, out, x="env_steps"):
     fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 3.8), squeeze=False)
     for ax, (task, labels) in zip(axes[0], sorted(groups.items())):
         for label, runs in sorted(labels.items()):
-            steps, mean, band = aggregate(runs)
-            line, = ax.plot(steps, mean, label=f"{label} (n={len(runs)})",
+            steps, mean, band, _ = aggregate(runs, f"{task}: {label}")
+            line, = ax.plot(steps, mean, label=f"{label} (n={len(runs)})", marker="o",
+                            markersize=2.5,
                             linestyle="--" if label.endswith(POLICIES["test/prior_"]) else "-")
+            if len(steps) == 1:  # a band of one point is invisible: an error bar instead
+                ax.errorbar(steps, mean, band, color=line.get_color(), capsize=3)
             ax.fill_between(steps, mean - band, mean + band, color=line.get_color(), alpha=0.2)
         ax.set(title=task, xlabel=X_AXES[x], ylabel="test return")
         ax.grid(alpha=0.3)

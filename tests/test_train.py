@@ -156,7 +156,8 @@ def test_plot_draws_png_from_runs(expert_dir, tmp_path):
     assert rows[0][:3] == ["task", "label", "runs"] and rows[1][0] == "cheetah_run"
     assert rows[1][2] == "2"  # two runs averaged
     groups = plot.group_runs(runs)["cheetah_run"]
-    label = "FENet imitation rl (obs state, expert episodes 2, tiny)"  # what differs, named
+    label = (f"FENet imitation rl (obs state, expert episodes 2, tiny) [expert dir "
+             f"{expert_dir.name}]")  # what differs from the defaults, named
     assert set(groups) == {label, label + " [policy prior]"}
     assert len(groups[label]) == len(groups[label + " [policy prior]"]) == 2
     steps = groups[label][0][0]
@@ -293,3 +294,18 @@ def test_expert_episodes_of_another_task_or_shape_fail_before_the_seed_episodes(
         assert not list((tmp_path / "runs").glob("*/episodes/*.npz"))  # no seed episodes yet
     run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(unmarked)], tmp_path)
     assert "do not record their task" in capsys.readouterr().err
+
+
+def test_plot_splits_unlike_runs_and_aligns_unequal_ones(expert_dir, tmp_path, capsys):
+    base = ["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)]
+    short = run(base, tmp_path)
+    longer = run(base + ["--seed", "1", "--episodes", "4"], tmp_path)
+    other = run(base + ["--free-nats", "2"], tmp_path)
+    groups = plot.group_runs([short, longer, other])["cheetah_run"]
+    posterior = sorted(k for k in groups if not k.endswith("[policy prior]"))
+    assert len(posterior) == 2 and ["free nats 2.0" in k for k in posterior].count(True) == 1
+    same = [k for k in posterior if "free nats 3.0" in k][0]
+    steps, mean, band, count = plot.aggregate(groups[same], "same")
+    assert list(count) == [2, 1] and len(steps) == 2  # the longer run's last point stands alone
+    assert "only 1 reach some points" in capsys.readouterr().err
+    assert plot.plot([other], tmp_path / "one.png").exists()  # a single evaluation draws
