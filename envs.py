@@ -32,6 +32,10 @@ HEADLESS_HELP = ("MuJoCo could not render offscreen. Headless rendering uses EGL
                  "with `apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0`.")
 
 
+class SetupError(RuntimeError):
+    """dm_control cannot be imported or cannot render; the message says how to fix it."""
+
+
 def use_headless_gl():
     """Set MUJOCO_GL=egl unless the user chose a backend. Call before dm_control is imported."""
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -41,9 +45,12 @@ def _suite():
     """dm_control.suite, imported on first use; a bad MUJOCO_GL gets the rendering advice."""
     try:
         from dm_control import suite
+    except ModuleNotFoundError as e:  # a package missing is not a rendering problem
+        raise SetupError(f"Python package {e.name!r} is not installed (needed by dm_control); "
+                           "run `pip install -r requirements.txt`") from e
     except (ImportError, RuntimeError) as e:
-        raise RuntimeError(f"{HEADLESS_HELP} (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}; "
-                           f"error: {e})") from e
+        raise SetupError(f"{HEADLESS_HELP} (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}; "
+                         f"error: {e})") from e
     return suite
 
 
@@ -162,8 +169,8 @@ class DMCEnv:
             try:
                 self._camera = engine.Camera(self._env.physics, self.size, self.size, self.camera)
             except Exception as e:  # noqa: BLE001 - any GL failure gets the same advice
-                raise RuntimeError(f"{HEADLESS_HELP} (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}; "
-                                   f"error: {e})") from e
+                raise SetupError(f"{HEADLESS_HELP} (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}; "
+                                 f"error: {e})") from e
         return self._camera.render().copy()
 
     def _row(self, ts, reward, dense, sparse, first):

@@ -16,6 +16,7 @@ a_{t-1}) consumes action[t], the reward likelihood p(r_{t-1}|u_t, h_t) predicts 
 policy prior p(a_t|u_t, h_t) is fitted to action[t+1].
 """
 import collections
+import contextlib
 import os
 import tempfile
 import zipfile
@@ -54,6 +55,10 @@ def save_episode(path, episode):
 def load_episode(path, keys=None):
     """Load (only `keys`, if given) from one .npz episode, validated. Raises EpisodeError."""
     path = Path(path)
+    with open(path, "rb") if path.is_file() else contextlib.nullcontext() as f:
+        magic = f.read(2) if f else b"PK"
+    if magic != b"PK":  # not a zip archive: np.load would report "pickled data"
+        raise EpisodeError(f"{path}: not an episode (not a .npz archive); delete or re-record it")
     try:
         with np.load(path, allow_pickle=False) as f:
             names = set(f.files)

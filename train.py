@@ -49,6 +49,20 @@ class Logger:
         self._tb = None
         self._tb_dir = Path(run_dir) / "tb"
 
+    def drop_after(self, step):
+        """Drop the rows logged after environment step `step`: a resumed run redoes that work,
+        so each episode keeps one row (TensorBoard's event files keep both)."""
+        if not self.path.exists():
+            return
+        lines = self.path.read_text().splitlines()
+        kept = [x for x in lines if json.loads(x).get("env_steps", 0) <= step]
+        if len(kept) < len(lines):
+            tmp = self.path.with_suffix(".tmp")
+            tmp.write_text("".join(x + "\n" for x in kept))
+            os.replace(tmp, self.path)
+            print(f"metrics.jsonl: dropped {len(lines) - len(kept)} rows logged after the "
+                  "checkpoint; that work is redone", file=sys.stderr)
+
     def write(self, step, scalars):
         with open(self.path, "a") as f:
             f.write(json.dumps({"env_steps": step, **scalars}) + "\n")
@@ -225,8 +239,21 @@ def save_checkpoint(path, agent, counters, rngs, cfg):
     os.replace(tmp, path)
 
 
+class CheckpointError(RuntimeError):
+    """checkpoint.pt cannot be resumed from; the message names the file and the fix."""
+
+
 def load_checkpoint(path, agent, rngs):
-    state = torch.load(path, map_location=agent.device, weights_only=False)
+    try:
+        state = torch.load(path, map_location=agent.device, weights_only=False)
+    except Exception as e:  # truncated, overwritten, not a torch file: all unreadable alike
+        raise CheckpointError(
+            f"{path} cannot be read ({type(e).__name__}: {str(e).splitlines()[0][:120]}); "
+            "train.py writes it atomically, so it was damaged from outside (a full disk, a "
+            "partial copy). Start a new run, or restore the file") from e
+    if "agent" not in state or "counters" not in state:
+        raise CheckpointError(f"{path} is not a checkpoint of train.py or baselines.py (keys "
+                              f"{sorted(state)[:6]}); start a new run")
     agent.load_state_dict(state["agent"])
     r = state["rng"]
     random.setstate(r["python"])
@@ -259,14 +286,26 @@ class Run:
         self.agent = agent_cls(cfg, shape, self.env.action_dim, self.device)
         self.rngs = {"numpy": self.rng, "env": self.env, "test_env": self.test_env}
         self.counters = {"episode": 0, "seed_episodes": 0, "update": 0, "c": 0, "env_steps": 0}
+        files = sorted(self.episode_dir.glob("*.npz")) if self.episode_dir.is_dir() else []
+        # episode files are numbered past every file there: a deleted one leaves a gap, and
+        # no new episode ever overwrites an old one
+        self.next_file = 1 + max((int(f.stem) for f in files if f.stem.isdigit()), default=-1)
         if self.ckpt.exists():  # --resume
             self.counters = load_checkpoint(self.ckpt, self.agent, self.rngs)
-            print(f"resumed {self.run_dir} at episode {self.counters['episode']}, update "
-                  f"{self.counters['update']}", file=sys.stderr)
+        elif files:  # --resume of a run stopped in its seed episodes, before any checkpoint
+            self.counters["seed_episodes"] = n = min(len(files), cfg.seed_episodes)
+            self.counters["env_steps"] = self.env.action_repeat * sum(
+                len(replay.load_episode(f, keys=("reward",))["reward"]) - 1 for f in files[:n])
         else:
             (self.run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg),
                                                                  indent=2))
+        if self.ckpt.exists() or files:
+            c = self.counters
+            print(f"resumed {self.run_dir}: {c['seed_episodes']} of {cfg.seed_episodes} seed "
+                  f"episodes, {c['episode']} collected episodes, {c['update']} updates",
+                  file=sys.stderr)
         self.logger = Logger(self.run_dir)
+        self.logger.drop_after(self.counters["env_steps"])  # rows of work about to be redone
 
     def save(self):
         save_checkpoint(self.ckpt, self.agent, self.counters, self.rngs, self.cfg)
@@ -294,7 +333,8 @@ class Run:
         self.agent.fit_standardizer(*replay.moments(data, self.key))
 
     def add_episode(self, episode):
-        self.data_a.add(episode, self.episode_dir / f"{len(self.data_a):06d}.npz")
+        self.data_a.add(episode, self.episode_dir / f"{self.next_file:06d}.npz")
+        self.next_file += 1
         self.counters["env_steps"] += (len(episode["action"]) - 1) * self.env.action_repeat
 
     def draw(self, data, datasets, name):
@@ -430,6 +470,16 @@ def parse(argv, cls=config_lib.Config, description=__doc__):
             p.error(f"--resume {run_dir}: no config.json there; give a run directory that "
                     "train.py created")
         saved = json.loads((run_dir / "config.json").read_text())
+        if "agent" in saved and "agent" not in {f.name for f in dataclasses.fields(cls)}:
+            p.error(f"--resume {run_dir}: a baselines.py run (--agent {saved['agent']}); resume "
+                    f"it with `python baselines.py --resume {run_dir}`")
+        if "agent" not in saved:
+            cls = config_lib.Config  # a FENet run, also when baselines.py is asked to resume it
+        ignored = sorted(config_lib.given_flags(p, argv) - {"resume", "episodes", "device"})
+        if ignored:
+            print(f"warning: --resume keeps the run's saved config; ignoring "
+                  f"{', '.join('--' + k.replace('_', '-') for k in ignored)} (only --episodes "
+                  "and --device change on resume)", file=sys.stderr)
         for name in ("episodes", "device"):
             if getattr(args, name) != p.get_default(name):
                 saved[name] = getattr(args, name)
@@ -453,6 +503,8 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
     envs.use_headless_gl()
     stop_on_sigterm()
     cfg, run_dir, parser, given = parse(argv, cls, description)
+    if type(cfg) is not cls:  # baselines.py --resume of a FENet run
+        agent_cls, datasets_of = FENet, None
     try:
         cfg = cfg.resolved(given)  # a resumed config was resolved when saved: all "given"
         envs.split_task(cfg.task)
@@ -465,7 +517,8 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
         train(cfg, run_dir, agent_cls, datasets_of and datasets_of(cfg))
     except KeyboardInterrupt:
         sys.exit(130)
-    except (NonFiniteLoss, FileNotFoundError, replay.EpisodeError) as e:
+    except (NonFiniteLoss, FileNotFoundError, replay.EpisodeError, CheckpointError,
+            envs.SetupError) as e:
         sys.exit(f"error: {e}")
     return run_dir
 

@@ -138,3 +138,9 @@ def test_simulate_replays_step_from_a_saved_physics_state():
     qpos = env.physics.data.qpos.copy()
     np.testing.assert_allclose(env.simulate(saved, actions).data.qpos, qpos, atol=1e-9)
     assert not np.allclose(env.simulate(saved, actions[:3]).data.qpos, qpos, atol=1e-6)
+
+
+def test_a_missing_package_is_reported_as_such_not_as_rendering(monkeypatch):
+    monkeypatch.setitem(sys.modules, "dm_control", None)
+    with pytest.raises(envs.SetupError, match="'dm_control' is not installed"):
+        envs._suite()

@@ -149,3 +149,10 @@ def test_chunks_without_before_stay_inside_episodes():
     b = data.sample(50, 6, np.random.default_rng(0))
     assert (b["reward"][:, 0] == np.arange(5)[:, None]).any(0).all()
     assert (b["is_first"][:, 1:] == False).all()  # noqa: E712
+
+
+def test_a_file_that_is_no_npz_archive_is_called_not_an_episode(tmp_path):
+    bad = tmp_path / "000000.npz"
+    bad.write_bytes(b"\x80\x04garbage")  # what numpy would take for pickled data
+    with pytest.raises(replay.EpisodeError, match="not an episode"):
+        replay.load_episode(bad)

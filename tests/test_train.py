@@ -309,3 +309,54 @@ def test_plot_splits_unlike_runs_and_aligns_unequal_ones(expert_dir, tmp_path, c
     assert list(count) == [2, 1] and len(steps) == 2  # the longer run's last point stands alone
     assert "only 1 reach some points" in capsys.readouterr().err
     assert plot.plot([other], tmp_path / "one.png").exists()  # a single evaluation draws
+
+
+def test_resume_after_a_kill_in_the_seed_episodes_continues_them(expert_dir, tmp_path):
+    # kill -9 leaves episodes and metrics but no checkpoint: simulate by removing it
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
+                   "--seed-episodes", "2", "--episodes", "1"], tmp_path)
+    for f in sorted((run_dir / "episodes").glob("*.npz"))[1:]:
+        f.unlink()  # one seed episode done
+    (run_dir / "checkpoint.pt").unlink()
+    rows = [r for r in metrics(run_dir) if "seed/return" in r][:1]
+    (run_dir / "metrics.jsonl").write_text(json.dumps(rows[0]) + "\n")
+    train.main(["--resume", str(run_dir)])
+    names = sorted(p.name for p in (run_dir / "episodes").iterdir())
+    assert names == ["000000.npz", "000001.npz", "000002.npz"]  # 1 kept + 1 seed + 1 collected
+    seeds = [r for r in metrics(run_dir) if "seed/return" in r]
+    assert len(seeds) == 2 and seeds[0] == rows[0]
+
+
+def test_resume_never_overwrites_an_episode_and_drops_rows_of_redone_work(expert_dir, tmp_path,
+                                                                          capsys):
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
+                   "--checkpoint-every", "5"], tmp_path)  # checkpoints: after seeds, at the end
+    (run_dir / "episodes" / "000000.npz").unlink()  # as for a corrupt episode
+    last = (run_dir / "episodes" / "000002.npz").read_bytes()
+    with open(run_dir / "metrics.jsonl", "a") as f:  # a row logged after the checkpoint
+        f.write(json.dumps({"env_steps": 10 ** 9, "train/return": 0.0, "episode": 3}) + "\n")
+    train.main(["--resume", str(run_dir), "--episodes", "3", "--batch-size", "7"])
+    err = capsys.readouterr().err
+    assert "dropped 1 rows" in err and "ignoring --batch-size" in err
+    assert (run_dir / "episodes" / "000002.npz").read_bytes() == last
+    assert (run_dir / "episodes" / "000003.npz").exists()
+    assert [r["episode"] for r in metrics(run_dir) if "train/return" in r] == [1, 2, 3]
+
+
+def test_a_damaged_checkpoint_or_the_other_entry_point_gives_one_line(expert_dir, tmp_path,
+                                                                      capsys):
+    import baselines
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+                  tmp_path / "fenet")
+    (run_dir / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(SystemExit, match="checkpoint.pt cannot be read .* Start a new run"):
+        train.main(["--resume", str(run_dir)])
+    planet = baselines.main(["--agent", "planet", "--tiny", "--no-video", "--obs", "state",
+                             "--task", "cheetah_run", "--logdir", str(tmp_path / "planet")])
+    with pytest.raises(SystemExit):
+        train.main(["--resume", str(planet)])
+    assert "python baselines.py --resume" in capsys.readouterr().err
+    fenet = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+                tmp_path / "fenet2")
+    baselines.main(["--resume", str(fenet), "--episodes", "3"])  # resumes it as FENet
+    assert torch.load(fenet / "checkpoint.pt", weights_only=False)["counters"]["episode"] == 3
