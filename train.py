@@ -365,6 +365,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
     datasets_of = datasets_of or (lambda ep: phase_of(cfg.mode, ep, cfg.pretrain_episodes))
     run = Run(cfg, run_dir, agent_cls, datasets_of)
     n, agent = run.counters, run.agent
+    estimate_cost(run)  # before the expensive work below, so a user can stop in time
     # Algorithm 1: "Initialize expert dataset D_E with N expert trajectories" and D_A
     run.init_datasets()
     bar = tqdm(total=cfg.seed_episodes, initial=n["seed_episodes"], unit="episode",
@@ -395,8 +396,6 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
                     sums[k] += v
                 n["c"], n["update"], n_updates = n["c"] + 1, n["update"] + 1, n_updates + 1
                 bar.update(1)
-                if n["update"] == 1:
-                    warn_if_slow(cfg, run.device, time.time() - t0)
             # Algorithm 1, "Environment interaction": u_t <- q_phi(u_t|h_t, o_t), a_t <- q_psi,
             # "Add exploration noise to actions", r_t, o_{t+1} <- env.step(a_t), t = 1..T
             episode, ret = run_episode(run.env, agent, True, run.rng)
@@ -439,14 +438,41 @@ def summary_line(counters, ret, line):
     return f"episode {counters['episode']} steps {counters['env_steps']} return {ret:.1f} {losses}"
 
 
-def warn_if_slow(cfg, device, seconds):
-    """On a CPU the full pixel run is slow: say so with the measured seconds per update."""
-    if device == "cpu" and cfg.obs == "pixels" and not cfg.tiny:
-        hours = seconds * cfg.collect_interval * cfg.episodes / 3600
-        print(f"note: the first pixel update took {seconds:.1f} s on this CPU, so "
-              f"{cfg.episodes} episodes x C={cfg.collect_interval} updates need about "
-              f"{hours:.1f} h. Use a GPU (--device cuda), or --obs state for CPU experiments, "
-              "or --tiny for a first look.", file=sys.stderr)
+def synthetic_batch(cfg, obs_shape, action_dim):
+    """B random chunks of L rows shaped as EpisodeDataset.sample returns them (numpy)."""
+    rng = np.random.default_rng(0)
+    B, L = cfg.batch_size, cfg.chunk_length
+    obs = (rng.integers(0, 256, (B, L, *obs_shape), dtype=np.uint8) if len(obs_shape) == 3
+           else rng.standard_normal((B, L, *obs_shape)).astype(np.float32))
+    return {obs_key(cfg): obs, "action": rng.uniform(-1, 1, (B, L, action_dim)).astype(np.float32),
+            "reward": rng.random((B, L), dtype=np.float32), "is_first": np.zeros((B, L), bool)}
+
+
+def estimate_cost(run):
+    """Time one update on a synthetic batch, then put the agent, its optimisers and the global
+    generators back as they were; print the whole run's cost, on its own line, before any
+    recording or seed episode. Returns seconds per update (a first one: an overestimate)."""
+    import copy
+    cfg, agent = run.cfg, run.agent
+    datasets = run.datasets_of(0)
+    batch = agent.batch_to_torch(synthetic_batch(cfg, run.obs_shape, run.env.action_dim),
+                                 run.key)
+    saved = copy.deepcopy(agent.state_dict())
+    with kept_global_rngs():
+        t = time.perf_counter()
+        agent.update(batch, batch, datasets)
+        if run.device == "cuda":
+            torch.cuda.synchronize()
+        seconds = time.perf_counter() - t
+    agent.load_state_dict(saved)
+    left = (cfg.episodes - run.counters["episode"]) * cfg.collect_interval
+    hours = seconds * left / 3600
+    advice = (" Use a GPU (--device cuda), or --obs state for CPU experiments, or --tiny for a "
+              "first look." if run.device == "cpu" and cfg.obs == "pixels" and hours > 24
+              else "")
+    print(f"estimate: {seconds:.2f} s per update on {run.device}, so {left} updates take about "
+          f"{hours:.1f} h (acting and evaluation come on top).{advice}", file=sys.stderr)
+    return seconds
 
 
 def run_name(cfg):

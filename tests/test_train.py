@@ -360,3 +360,18 @@ def test_a_damaged_checkpoint_or_the_other_entry_point_gives_one_line(expert_dir
                 tmp_path / "fenet2")
     baselines.main(["--resume", str(fenet), "--episodes", "3"])  # resumes it as FENet
     assert torch.load(fenet / "checkpoint.pt", weights_only=False)["counters"]["episode"] == 3
+
+
+def test_the_start_up_estimate_comes_first_and_changes_nothing(expert_dir, tmp_path, capsys,
+                                                              monkeypatch):
+    args = ["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)]
+    with_estimate = metrics(run(args, tmp_path / "a"))
+    err = capsys.readouterr().err
+    assert "estimate: " in err and " s per update on cpu" in err
+    assert err.index("estimate: ") < err.index("seed episodes")
+    monkeypatch.setattr(train, "estimate_cost", lambda run: None)
+    without = metrics(run(args, tmp_path / "b"))
+
+    def measured(rows):  # everything but the wall-clock rates
+        return [{k: v for k, v in r.items() if k != "updates_per_s"} for r in rows]
+    assert measured(with_estimate) == measured(without)
