@@ -459,12 +459,18 @@ def estimate_cost(run):
                                  run.key)
     saved = copy.deepcopy(agent.state_dict())
     with kept_global_rngs():
-        t = time.perf_counter()
-        agent.update(batch, batch, datasets)
-        if run.device == "cuda":
-            torch.cuda.synchronize()
-        seconds = time.perf_counter() - t
-    agent.load_state_dict(saved)
+        try:
+            t = time.perf_counter()
+            agent.update(batch, batch, datasets)
+            if run.device == "cuda":
+                torch.cuda.synchronize()
+            seconds = time.perf_counter() - t
+        except NonFiniteLoss:  # on random data: no estimate; real data will tell
+            print("estimate: skipped (a loss was not finite on a synthetic batch)",
+                  file=sys.stderr)
+            return None
+        finally:
+            agent.load_state_dict(saved)
     left = (cfg.episodes - run.counters["episode"]) * cfg.collect_interval
     hours = seconds * left / 3600
     advice = (" Use a GPU (--device cuda), or --obs state for CPU experiments, or --tiny for a "
