@@ -14,6 +14,7 @@ Headless rendering needs MUJOCO_GL=egl before dm_control is imported. A library 
 change the environment at import, so entry points call `use_headless_gl()` first; dm_control itself
 is imported lazily, inside `make()`.
 """
+import logging
 import os
 
 import numpy as np
@@ -51,7 +52,16 @@ def _suite():
     except (ImportError, RuntimeError) as e:
         raise SetupError(f"{HEADLESS_HELP} (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}; "
                          f"error: {e})") from e
+    absl = logging.getLogger("absl")
+    if _not_settotalmass not in absl.filters:
+        absl.addFilter(_not_settotalmass)
     return suite
+
+
+def _not_settotalmass(record):
+    """cheetah's model file uses a compiler attribute that MuJoCo calls deprecated, once per
+    environment made: a warning about dm_control's files, not about this project's."""
+    return "settotalmass" not in record.getMessage()
 
 
 def all_tasks():

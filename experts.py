@@ -28,6 +28,7 @@ from torch.nn import functional as F
 
 import envs
 import replay
+from runtime import stop_on_sigterm
 
 ROOT = Path(__file__).resolve().parent
 POLICY_DIR = ROOT / "experts"          # shipped actors: {task}_{optimal,suboptimal}.pt + json
@@ -557,7 +558,6 @@ def ensure_demonstrations(task, expert, episodes, out_dir=None, progress=True, m
 
 
 def main(argv=None):
-    from train import stop_on_sigterm
     envs.use_headless_gl()
     stop_on_sigterm()
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)

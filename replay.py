@@ -39,7 +39,10 @@ def save_episode(path, episode):
     validate(episode, path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    umask = os.umask(0)
+    os.umask(umask)
     try:
+        os.chmod(tmp, 0o666 & ~umask)  # as open() would; mkstemp's 0600 hides it from others
         with os.fdopen(fd, "wb") as f:
             np.savez_compressed(f, **episode)
             f.flush()

@@ -15,7 +15,7 @@ import dataclasses
 import json
 import os
 import random
-import signal
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -27,6 +27,7 @@ import config as config_lib
 import envs
 import replay
 from fenet import FENet, NonFiniteLoss, phase_of
+from runtime import stop_on_sigterm
 
 ROOT = Path(__file__).resolve().parent
 
@@ -129,9 +130,10 @@ def expert_dataset(cfg, key, obs_shape=None, action_repeat=None):
         path = Path(cfg.expert_dir)
         if not path.is_dir() or not any(path.glob("*.npz")):
             raise FileNotFoundError(
-                f"--expert-dir {path}: {'no such directory' if not path.is_dir() else 'no .npz'}"
-                f" episodes there. Record some with `python experts.py record --task {cfg.task} "
-                f"--expert {cfg.expert} --episodes {cfg.expert_episodes} --out {path}`")
+                f"--expert-dir {path}: "
+                f"{'no such directory' if not path.is_dir() else 'no .npz episodes there'}. "
+                f"Record some with `python experts.py record --task {cfg.task} --expert "
+                f"{cfg.expert} --episodes {cfg.expert_episodes} --out {path}`")
     else:
         import experts
         with kept_global_rngs():  # recording or not, the run's random streams are the same
@@ -521,14 +523,6 @@ def parse(argv, cls=config_lib.Config, description=__doc__):
             config_lib.given_flags(p, argv))  # flags the --tiny preset must not override
 
 
-def stop_on_sigterm():
-    """`kill PID` (SIGTERM) stops a run like Ctrl-C: checkpoint first. Background jobs of a
-    non-interactive shell ignore SIGINT, so SIGTERM is how they are stopped cleanly."""
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-    signal.signal(signal.SIGTERM, handler)
-
-
 def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
          description=__doc__):
     """The command line of train.py; baselines.py passes its config, agent and datasets."""
@@ -543,6 +537,7 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
         resolve_device(cfg.device)
     except ValueError as e:
         parser.error(str(e))
+    fresh = run_dir is None
     run_dir = run_dir or Path(cfg.logdir) / run_name(cfg)
     print(f"run directory: {run_dir}", file=sys.stderr)
     try:
@@ -551,6 +546,8 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
         sys.exit(130)
     except (NonFiniteLoss, FileNotFoundError, replay.EpisodeError, CheckpointError,
             envs.SetupError) as e:
+        if fresh and run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {"config.json"}:
+            shutil.rmtree(run_dir)  # a run that never started leaves no folder behind
         sys.exit(f"error: {e}")
     return run_dir
 

@@ -144,3 +144,11 @@ def test_a_missing_package_is_reported_as_such_not_as_rendering(monkeypatch):
     monkeypatch.setitem(sys.modules, "dm_control", None)
     with pytest.raises(envs.SetupError, match="'dm_control' is not installed"):
         envs._suite()
+
+
+def test_cheetah_makes_no_deprecation_noise():
+    code = "import envs; envs.make('cheetah_run', obs='state', render=False)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "settotalmass" not in out.stderr

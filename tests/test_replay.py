@@ -156,3 +156,11 @@ def test_a_file_that_is_no_npz_archive_is_called_not_an_episode(tmp_path):
     bad.write_bytes(b"\x80\x04garbage")  # what numpy would take for pickled data
     with pytest.raises(replay.EpisodeError, match="not an episode"):
         replay.load_episode(bad)
+
+
+def test_episode_files_get_the_usual_permissions(tmp_path):
+    import os
+    path = replay.save_episode(tmp_path / "000000.npz", fake_episode())
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask

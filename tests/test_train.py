@@ -291,7 +291,7 @@ def test_expert_episodes_of_another_task_or_shape_fail_before_the_seed_episodes(
         with pytest.raises(SystemExit, match=r"error: .*" + re.escape(message)):
             run(["--task", "cheetah_run", "--obs", obs, "--expert-dir", str(folder)],
                 tmp_path / "runs")
-        assert not list((tmp_path / "runs").glob("*/episodes/*.npz"))  # no seed episodes yet
+        assert not (tmp_path / "runs").exists() or not list((tmp_path / "runs").iterdir())
     run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(unmarked)], tmp_path)
     assert "do not record their task" in capsys.readouterr().err
 
