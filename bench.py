@@ -51,16 +51,21 @@ def timed(fn, repeats):
     return (time.perf_counter() - t) / repeats
 
 
-def batch(obs_shape, B, L, A, device, time_major=False):
-    """Random chunks shaped as replay.py samples them (images uint8), no episode starts."""
-    lead = (L, B) if time_major else (B, L)
-    if len(obs_shape) == 3:
-        obs = torch.randint(0, 256, (*lead, *obs_shape), dtype=torch.uint8, device=device)
-    else:
-        obs = torch.randn(*lead, *obs_shape, device=device)
-    return {"obs": obs, "action": torch.rand(*lead, A, device=device) * 2 - 1,
-            "reward": torch.rand(*lead, device=device),
-            "is_first": torch.zeros(lead, dtype=torch.bool, device=device)}
+def load_module(path, name):
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def batch(obs_shape, B, L, A, device):
+    """replay.random_chunks as tensors on the device, as Agent.batch_to_torch makes them. This
+    checkout's replay.py, also under --code (an older checkout may lack random_chunks)."""
+    replay = load_module(Path(__file__).with_name("replay.py"), "bench_replay")
+    chunks = replay.random_chunks(B, L, obs_shape, A)
+    obs = chunks.pop("image" if len(obs_shape) == 3 else "state")
+    return {"obs": torch.as_tensor(obs, device=device),
+            **{k: torch.as_tensor(v, device=device) for k, v in chunks.items()}}
 
 
 def fenet_agent(cfg, obs_shape, B, L, device, action_dim=6):
@@ -160,9 +165,7 @@ def load_kaixhin(directory):
         if not path.is_file():
             sys.exit(f"bench.py: --kaixhin {directory}: no {name}.py there; give the folder "
                      "holding Kaixhin/PlaNet's models.py and planner.py")
-        spec = importlib.util.spec_from_file_location(f"kaixhin_{name}", path)
-        mods[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mods[name])
+        mods[name] = load_module(path, f"kaixhin_{name}")
     return mods["models"], mods["planner"]
 
 

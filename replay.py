@@ -243,6 +243,19 @@ class EpisodeDataset:
             chunks["is_first"].append(first)
         return {k: np.stack(v) for k, v in chunks.items()}
 
+def random_chunks(batch, length, obs_shape, action_dim, seed=0):
+    """B chunks of L random rows in sample()'s format, no episode starts: for timing and tests.
+    obs_shape (H, W, 3) gives uint8 "image", (D,) float32 "state"."""
+    rng = np.random.default_rng(seed)
+    lead = (batch, length)
+    if len(obs_shape) == 3:
+        obs = {"image": rng.integers(0, 256, (*lead, *obs_shape), dtype=np.uint8)}
+    else:
+        obs = {"state": rng.standard_normal((*lead, *obs_shape), dtype=np.float32)}
+    return {**obs, "action": rng.uniform(-1, 1, (*lead, action_dim)).astype(np.float32),
+            "reward": rng.random(lead, dtype=np.float32), "is_first": np.zeros(lead, bool)}
+
+
 def moments(datasets, key):
     """Per-dimension mean and std of `key` over every row of every episode of `datasets`, pooled
     (float64 sums): the state standardisation of rssm.Standardize. Returns two (D,) arrays."""

@@ -440,16 +440,6 @@ def summary_line(counters, ret, line):
     return f"episode {counters['episode']} steps {counters['env_steps']} return {ret:.1f} {losses}"
 
 
-def synthetic_batch(cfg, obs_shape, action_dim):
-    """B random chunks of L rows shaped as EpisodeDataset.sample returns them (numpy)."""
-    rng = np.random.default_rng(0)
-    B, L = cfg.batch_size, cfg.chunk_length
-    obs = (rng.integers(0, 256, (B, L, *obs_shape), dtype=np.uint8) if len(obs_shape) == 3
-           else rng.standard_normal((B, L, *obs_shape)).astype(np.float32))
-    return {obs_key(cfg): obs, "action": rng.uniform(-1, 1, (B, L, action_dim)).astype(np.float32),
-            "reward": rng.random((B, L), dtype=np.float32), "is_first": np.zeros((B, L), bool)}
-
-
 def estimate_cost(run):
     """Time one update on a synthetic batch, then put the agent, its optimisers and the global
     generators back as they were; print the whole run's cost, on its own line, before any
@@ -457,8 +447,9 @@ def estimate_cost(run):
     import copy
     cfg, agent = run.cfg, run.agent
     datasets = run.datasets_of(0)
-    batch = agent.batch_to_torch(synthetic_batch(cfg, run.obs_shape, run.env.action_dim),
-                                 run.key)
+    chunks = replay.random_chunks(cfg.batch_size, cfg.chunk_length, run.obs_shape,
+                                  run.env.action_dim)
+    batch = agent.batch_to_torch(chunks, run.key)
     saved = copy.deepcopy(agent.state_dict())
     with kept_global_rngs():
         try:

@@ -1,6 +1,7 @@
 """Small shared builders for the tests."""
 import torch
 
+import replay
 from config import Config
 
 
@@ -9,10 +10,8 @@ def tiny_cfg(**kw):
 
 
 def random_batch(obs_shape, B=3, L=8, A=2, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    if len(obs_shape) == 3:
-        obs = torch.randint(0, 256, (B, L, *obs_shape), dtype=torch.uint8, generator=g)
-    else:
-        obs = torch.randn(B, L, *obs_shape, generator=g)
-    return {"obs": obs, "action": torch.rand(B, L, A, generator=g) * 2 - 1,
-            "reward": torch.rand(B, L, generator=g)}
+    """replay.random_chunks as tensors, without episode starts."""
+    chunks = replay.random_chunks(B, L, obs_shape, A, seed)
+    return {"obs": torch.as_tensor(chunks["image" if len(obs_shape) == 3 else "state"]),
+            "action": torch.as_tensor(chunks["action"]),
+            "reward": torch.as_tensor(chunks["reward"])}
