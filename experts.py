@@ -36,6 +36,10 @@ DATA_DIR = Path(os.environ.get("FENET_DATA", ROOT / "data"))
 SUBOPTIMAL_FRACTION = 0.4  # suboptimal expert: the snapshot nearest 40% of the optimal return
 
 
+class AlreadyTrained(ValueError):
+    """`experts.py train` has nothing to do; the message says what exists and how to go on."""
+
+
 class MissingPolicyError(FileNotFoundError):
     """No usable shipped policy; the message says which command produces it."""
 
@@ -343,6 +347,12 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
         step, curve = sd["step"], sd["curve"]
         print(f"resuming {task} at step {step} from {progress_path(task, policy_dir)} (the "
               "replay refills)", file=sys.stderr)
+    if step >= cfg.steps and not any((run_dir / "snapshots").glob("step_*.pt")):
+        raise AlreadyTrained(
+            f"{task}: training is already at step {step} of --steps {cfg.steps} "
+            f"({progress_path(task, policy_dir) if not ckpt.exists() else ckpt}), and the "
+            f"experts shipped in {policy_dir or POLICY_DIR} are its export. Give --steps above "
+            f"{step} to train further, or --policy-dir NEW_DIR --run-dir NEW_DIR to train anew")
     (run_dir / "config.json").write_text(json.dumps(asdict(cfg) | {"task": task}, indent=2))
     bar = tqdm(total=cfg.steps, initial=step, desc=f"SAC {task}", disable=not progress,
                dynamic_ncols=True, mininterval=1 if sys.stderr.isatty() else 60)

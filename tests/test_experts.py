@@ -209,6 +209,18 @@ def test_train_resumes_from_the_small_progress_file(trained, tmp_path):
     assert curve[-1]["step"] == progress["step"] + 60 and len(curve) == len(progress["curve"]) + 1
 
 
+def test_train_at_the_shipped_step_says_so_instead_of_a_circular_export_error(trained,
+                                                                                 tmp_path):
+    root, _, _ = trained
+    step = torch.load(experts.progress_path("cheetah_run", root / "policies"),
+                      weights_only=False)["step"]
+    cfg = experts.SACConfig(steps=step, start_steps=30, batch=16, hidden=16, eval_every=60,
+                            eval_episodes=1, checkpoint_every=60)
+    with pytest.raises(experts.AlreadyTrained, match=f"already at step {step}.*--steps above"):
+        experts.train("cheetah_run", tmp_path / "fresh_run", cfg, progress=False,
+                      policy_dir=root / "policies")
+
+
 def test_export_writes_policies_with_measured_returns(trained):
     root, _, summary = trained
     meta = json.loads((root / "policies" / "cheetah_run.json").read_text())
