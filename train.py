@@ -416,6 +416,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
                 run.save()
         run.save()
     except KeyboardInterrupt:
+        bar.close()  # before the message, or closing it later reprints the bar below it
         run.save()
         print(f"\ninterrupted: checkpoint saved; continue with `python "
               f"{Path(sys.argv[0]).name} --resume {run.run_dir}`", file=sys.stderr)
@@ -425,6 +426,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
         raise NonFiniteLoss(f"{e} at update {n['update']}; the checkpoint in {run.run_dir} "
                             "holds the parameters before this step") from e
     except Exception:
+        bar.close()
         run.save()  # a crash keeps what was learned; --resume continues from here
         print(f"crashed: checkpoint saved in {run.run_dir}", file=sys.stderr)
         raise
