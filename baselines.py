@@ -79,15 +79,15 @@ def cem(objective, horizon, action_dim, iters, candidates, top, device=None, gen
 
 
 def imagined_return(nets, state, actions):
-    """Sum of the reward likelihood's means along the prior rollout p_theta(u|h) of `actions`.
-    The reward head runs once on all H x J imagined states, after the serial rollout."""
+    """Sum of the reward likelihood's means along the prior rollout p_theta(u|h) of `actions`,
+    in float32 also under bfloat16 autocast (--amp), so near-equal returns still rank apart."""
     J, H, _ = actions.shape
     s = State(*(x.expand(J, -1) for x in state))
-    feats = []
+    total = torch.zeros(J, device=actions.device)
     for t in range(H):
         s = nets.rssm.img_step(s, actions[:, t])
-        feats.append(get_feat(s))
-    return nets.reward_mean(torch.stack(feats)).float().sum(0)  # (H, J) -> (J,), float32
+        total = total + nets.reward_mean(get_feat(s)).float()
+    return total
 
 
 class PlaNetAgent(Agent):

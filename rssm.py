@@ -149,10 +149,15 @@ class DenseEncoder(nn.Module):
     def project(self, obs, weight):
         """W e(o_t) for a linear map W (out, embed) that follows the encoder. The encoder ends in
         a linear layer, e = W_L x + b_L, so W e = (W W_L) x + W b_L: the same function of the
-        same parameters, without the embed-wide (1024) product on every row (a third of a state
-        update's FLOPs; tests/test_rssm.py checks values and gradients against the plain form)."""
-        last = self.net[-1]
-        return F.linear(self.net[:-1](obs), weight @ last.weight, weight @ last.bias)
+        same parameters. Folded, the embed-wide (1024) products leave every row (a third of a
+        state update's FLOPs) for one product of the weights, which pays from about 110 rows
+        on: fewer rows (acting, one at a time) take the plain order. tests/test_rssm.py checks
+        both orders' values and gradients against each other."""
+        last, x = self.net[-1], self.net[:-1](obs)
+        rows, (out, (embed, inp)) = x.numel() // x.shape[-1], (weight.shape[0], last.weight.shape)
+        if out * embed * inp + rows * inp * out < rows * embed * (inp + out):  # multiply-adds
+            return F.linear(x, weight @ last.weight, weight @ last.bias)
+        return F.linear(last(x), weight)
 
 
 class DenseDecoder(nn.Module):

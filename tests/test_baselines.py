@@ -8,7 +8,7 @@ import baselines
 from baselines import AGENTS, BaselineConfig, BCAgent, cem, imagined_return
 from data import record_random
 from helpers import random_batch
-from rssm import Networks, State, get_feat
+from rssm import Networks, State
 
 
 @pytest.fixture(scope="module")
@@ -99,36 +99,19 @@ def test_bc_memorises_a_tiny_dataset(agent):
         assert metrics["expert/BC/obs"] - float(const) < 0.05
 
 
-def test_batched_reward_head_plans_as_the_step_by_step_rollout():
-    # imagined_return runs the reward head once on all H x J states; the plain reference sums
-    # it step by step. Same returns, and CEM with one seed picks the same plan. Under bfloat16
-    # autocast (--amp) the returns stay close.
+def test_cem_rollout_under_bfloat16_autocast_stays_close_in_float32():
+    # --amp runs PlaNet's CEM rollout under bfloat16 autocast; the returns that rank the
+    # candidates stay float32 and close to the float32 rollout's
     torch.manual_seed(0)
     cfg = BaselineConfig(tiny=True, obs="state").resolved()
     nets = Networks(cfg, (5,), 2)
-    start = nets.rssm.initial(1)
-    start = State(*(x + 0.3 * torch.randn_like(x) for x in start))
-
-    def plain(actions):
-        s, total = State(*(x.expand(len(actions), -1) for x in start)), 0.0
-        for t in range(actions.shape[1]):
-            s = nets.rssm.img_step(s, actions[:, t])
-            total = total + nets.reward_mean(get_feat(s))
-        return total
+    start = State(*(x + 0.3 * torch.randn_like(x) for x in nets.rssm.initial(1)))
     with torch.no_grad():
         actions = torch.rand(64, 5, 2) * 2 - 1
         torch.manual_seed(1)
-        fast_r = imagined_return(nets, start, actions)
-        torch.manual_seed(1)
-        assert torch.allclose(fast_r, plain(actions), atol=1e-5)
-        plans = []
-        for objective in (lambda a: imagined_return(nets, start, a), plain):
-            torch.manual_seed(2)
-            plans.append(cem(objective, 5, 2, iters=4, candidates=64, top=8,
-                             generator=torch.Generator().manual_seed(3)))
-        assert torch.allclose(plans[0], plans[1], atol=1e-5)
+        fp32 = imagined_return(nets, start, actions)
         torch.manual_seed(1)
         with torch.autocast("cpu", dtype=torch.bfloat16):
-            amp_r = imagined_return(nets, start, actions)
-        assert amp_r.dtype == torch.float32
-        assert torch.allclose(amp_r, fast_r, rtol=0.05, atol=0.05 * fast_r.abs().mean())
+            amp = imagined_return(nets, start, actions)
+    assert amp.dtype == torch.float32
+    assert torch.allclose(amp, fp32, rtol=0.05, atol=0.05 * fp32.abs().mean())

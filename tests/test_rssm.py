@@ -164,3 +164,18 @@ def test_observe_equals_the_plain_posterior_layer_step_by_step(monkeypatch):
         for g_fast, g_plain in zip(fast, plain):
             assert (g_fast is None) == (g_plain is None)
             assert g_fast is None or torch.allclose(g_fast, g_plain, atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.parametrize("rows", [1, 400])  # below and above where folding W_e pays
+def test_state_encoder_projection_in_either_order_equals_the_plain_one(rows):
+    torch.manual_seed(0)
+    nets = Networks(Config(obs="state").resolved(), (5,), 2)  # paper sizes: embed 1024
+    x, w = torch.randn(rows, 5), nets.rssm.embed_weight()
+    params = [*nets.encoder.parameters(), nets.rssm.posterior_net[0].weight]
+    fast = nets.encoder.project(x, w)
+    plain = torch.nn.functional.linear(nets.encoder(x), w)
+    assert torch.allclose(fast, plain, atol=1e-5)
+    g_fast = torch.autograd.grad(fast.square().sum(), params)
+    g_plain = torch.autograd.grad(plain.square().sum(), params)
+    for a, b in zip(g_fast, g_plain):
+        assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
