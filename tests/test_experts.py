@@ -8,13 +8,14 @@ from torch.distributions.transforms import TanhTransform
 
 import experts
 import replay
+import sac
 
 TASKS = ("cheetah_run", "walker_walk", "quadruped_walk")
 
 
 def test_tanh_gaussian_log_prob_matches_torch_distributions():
     torch.manual_seed(0)
-    actor = experts.Actor(4, 3, hidden=8)
+    actor = sac.Actor(4, 3, hidden=8)
     s = torch.randn(5, 4)
     torch.manual_seed(1)
     a, logp = actor(s)
@@ -26,19 +27,19 @@ def test_tanh_gaussian_log_prob_matches_torch_distributions():
 
 
 def test_sac_update_changes_actor_and_critics():
-    cfg = experts.SACConfig(batch=16, hidden=16)
-    sac = experts.SAC(4, 2, cfg)
-    buf = experts.Buffer(4, 2, 100)
+    cfg = sac.SACConfig(batch=16, hidden=16)
+    agent = sac.SAC(4, 2, cfg)
+    buf = sac.Buffer(4, 2, 100)
     rng = np.random.default_rng(0)
     for _ in range(50):
         buf.add(rng.normal(size=4), rng.uniform(-1, 1, 2), rng.normal(), rng.normal(size=4), 0.0)
-    before = [p.clone() for p in (*sac.actor.parameters(), *sac.q1.parameters())]
-    targ_before = [p.clone() for p in sac.q1_targ.parameters()]
-    info = sac.update(*buf.sample(16, rng))
+    before = [p.clone() for p in (*agent.actor.parameters(), *agent.q1.parameters())]
+    targ_before = [p.clone() for p in agent.q1_targ.parameters()]
+    info = agent.update(*buf.sample(16, rng))
     assert all(np.isfinite(v) for v in info.values())
-    after = [*sac.actor.parameters(), *sac.q1.parameters()]
+    after = [*agent.actor.parameters(), *agent.q1.parameters()]
     assert all(not torch.equal(a, b) for a, b in zip(before, after))
-    for t0, t1, q in zip(targ_before, sac.q1_targ.parameters(), sac.q1.parameters()):
+    for t0, t1, q in zip(targ_before, agent.q1_targ.parameters(), agent.q1.parameters()):
         torch.testing.assert_close(t1, t0 + cfg.tau * (q - t0))  # Polyak step
 
 
@@ -47,13 +48,13 @@ def test_shaped_reward_hand_values_and_telescoping():
     s2 = torch.tensor([[5.0, 1.0], [5.0, 0.5]])
     r = torch.tensor([1.0, 0.0])
     # index 1, c = 2, gamma = 0.5: 1 + 2 * (0.5 * 1 - 0) = 2;  0 + 2 * (0.5 * 0.5 - 1) = -1.5
-    torch.testing.assert_close(experts.shaped_reward(r, s, s2, 1, 2.0, 0.5),
+    torch.testing.assert_close(sac.shaped_reward(r, s, s2, 1, 2.0, 0.5),
                                torch.tensor([2.0, -1.5]))
     # Potential-based: the discounted sum of the shaping terms along a trajectory telescopes to
     # gamma^T Phi(s_T) - Phi(s_0), whatever happens in between (Ng et al. 1999).
     g, c = 0.9, 3.0
     states = torch.randn(11, 1, 4)
-    terms = [experts.shaped_reward(torch.zeros(1), states[t], states[t + 1], 2, c, g)
+    terms = [sac.shaped_reward(torch.zeros(1), states[t], states[t + 1], 2, c, g)
              for t in range(10)]
     total = sum(g ** t * x for t, x in enumerate(terms))
     torch.testing.assert_close(total, c * (g ** 10 * states[10, :, 2] - states[0, :, 2]))
@@ -61,16 +62,16 @@ def test_shaped_reward_hand_values_and_telescoping():
 
 def test_train_applies_upright_shaping_to_the_sampled_rewards(tmp_path, monkeypatch):
     calls = []
-    real = experts.shaped_reward
+    real = sac.shaped_reward
 
     def spy(r, s, s2, index, c, gamma):
         calls.append((index, c, gamma))
         return real(r, s, s2, index, c, gamma)
 
-    monkeypatch.setattr(experts, "shaped_reward", spy)
-    cfg = experts.SACConfig(steps=30, start_steps=20, batch=8, hidden=8, eval_every=10**6,
+    monkeypatch.setattr(sac, "shaped_reward", spy)
+    cfg = sac.SACConfig(steps=30, start_steps=20, batch=8, hidden=8, eval_every=10**6,
                             checkpoint_every=10**6, upright_shaping=5.0)
-    experts.train("quadruped_walk", tmp_path / "run", cfg, progress=False,
+    sac.train("quadruped_walk", tmp_path / "run", cfg, progress=False,
                   policy_dir=tmp_path / "policies")
     assert calls == [(47, 5.0, cfg.gamma)] * 11  # one per update, from step 20 on; index 47:
     # egocentric_state (44) and torso_velocity (3) come before torso_upright
@@ -78,26 +79,26 @@ def test_train_applies_upright_shaping_to_the_sampled_rewards(tmp_path, monkeypa
 
 def test_getup_objective_rewards_torso_upright(tmp_path, monkeypatch):
     s2 = torch.tensor([[9.0, -0.5], [9.0, 1.0]])
-    torch.testing.assert_close(experts.getup_reward(s2, 1), torch.tensor([-0.5, 1.0]))
+    torch.testing.assert_close(sac.getup_reward(s2, 1), torch.tensor([-0.5, 1.0]))
     calls = []
-    real = experts.getup_reward
-    monkeypatch.setattr(experts, "getup_reward", lambda s2, i: calls.append(i) or real(s2, i))
-    cfg = experts.SACConfig(steps=30, start_steps=20, batch=8, hidden=8, eval_every=30,
+    real = sac.getup_reward
+    monkeypatch.setattr(sac, "getup_reward", lambda s2, i: calls.append(i) or real(s2, i))
+    cfg = sac.SACConfig(steps=30, start_steps=20, batch=8, hidden=8, eval_every=30,
                             eval_episodes=2, checkpoint_every=10**6, objective="getup",
                             episode_steps=5)
-    curve = experts.train("quadruped_walk", tmp_path / "run", cfg, progress=False,
+    curve = sac.train("quadruped_walk", tmp_path / "run", cfg, progress=False,
                           policy_dir=tmp_path / "policies")
     assert calls == [47] * 11
     # test episodes of 5 agent steps, each scoring torso_upright in [-1, 1]: |return| <= 5
     assert abs(curve[0]["return_mean"]) <= 5 and curve[0]["return_mean"] != 0
     with pytest.raises(ValueError, match="objective"):
-        experts.train("quadruped_walk", tmp_path / "bad", experts.SACConfig(objective="up"),
+        sac.train("quadruped_walk", tmp_path / "bad", sac.SACConfig(objective="up"),
                       progress=False, policy_dir=tmp_path / "policies")
 
 
 def _marked_actor(state_dim, action_dim, mark):
     """An actor whose deterministic action is tanh(mark) in every dimension."""
-    actor = experts.Actor(state_dim, action_dim, hidden=4)
+    actor = sac.Actor(state_dim, action_dim, hidden=4)
     torch.nn.init.zeros_(actor.net[-1].weight)
     torch.nn.init.constant_(actor.net[-1].bias, mark)
     return actor
@@ -120,7 +121,7 @@ def test_righted_plays_the_sequence_while_on_its_side():
 
 def test_find_righting_scores_its_sequence_with_the_simulator():
     torch.manual_seed(0)
-    actor = experts.Actor(78, 12, hidden=4)
+    actor = sac.Actor(78, 12, hidden=4)
     kw = dict(settle=3, band=2.0, seed=0)  # band 2: any state counts as lying on its side
     seq, score = experts.find_righting("quadruped_walk", actor, states=2, horizon=4, hold=2,
                                        population=4, elites=2, iterations=1, progress=False, **kw)
@@ -131,7 +132,7 @@ def test_find_righting_scores_its_sequence_with_the_simulator():
 
 
 def test_evaluate_resets_the_policy_every_episode():
-    actor = experts.Actor(17, 6, hidden=4)
+    actor = sac.Actor(17, 6, hidden=4)
     resets = []
     actor.reset = lambda: resets.append(1)
     assert len(experts.evaluate_policy(actor, "cheetah_run", 2, max_steps=3)) == 2
@@ -169,18 +170,18 @@ def test_export_ships_righted_experts_where_a_righting_sequence_exists(tmp_path,
 
 
 def test_target_entropy_scale():
-    assert experts.SAC(4, 6, experts.SACConfig(hidden=8)).target_entropy == -6.0
-    cfg = experts.SACConfig(hidden=8, target_entropy_scale=0.25)
-    assert experts.SAC(4, 6, cfg).target_entropy == -1.5
+    assert sac.SAC(4, 6, sac.SACConfig(hidden=8)).target_entropy == -6.0
+    cfg = sac.SACConfig(hidden=8, target_entropy_scale=0.25)
+    assert sac.SAC(4, 6, cfg).target_entropy == -1.5
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """SAC on a tiny budget, exported to a temporary policy directory."""
     root = tmp_path_factory.mktemp("sac")
-    cfg = experts.SACConfig(steps=120, start_steps=60, batch=16, hidden=16, eval_every=60,
+    cfg = sac.SACConfig(steps=120, start_steps=60, batch=16, hidden=16, eval_every=60,
                             eval_episodes=1, checkpoint_every=60)
-    curve = experts.train("cheetah_run", root / "run", cfg, progress=False,
+    curve = sac.train("cheetah_run", root / "run", cfg, progress=False,
                           policy_dir=root / "policies")
     summary = experts.export("cheetah_run", root / "run", episodes=1, out_dir=root / "policies")
     return root, curve, summary
@@ -190,21 +191,21 @@ def test_train_keeps_snapshots_curve_and_resumes(trained):
     root, curve, _ = trained
     assert [c["step"] for c in curve] == [60, 120]
     assert len(list((root / "run" / "snapshots").glob("*.pt"))) == 2
-    cfg = experts.SACConfig(steps=180, start_steps=60, batch=16, hidden=16, eval_every=60,
+    cfg = sac.SACConfig(steps=180, start_steps=60, batch=16, hidden=16, eval_every=60,
                             eval_episodes=1, checkpoint_every=60)
-    curve = experts.train("cheetah_run", root / "run", cfg, progress=False,
+    curve = sac.train("cheetah_run", root / "run", cfg, progress=False,
                           policy_dir=root / "policies")  # resumes at 120
     assert [c["step"] for c in curve] == [60, 120, 180]
 
 
 def test_train_resumes_from_the_small_progress_file(trained, tmp_path):
     root, _, _ = trained
-    progress = torch.load(experts.progress_path("cheetah_run", root / "policies"),
+    progress = torch.load(sac.progress_path("cheetah_run", root / "policies"),
                           weights_only=False)
     assert "buffer" not in progress and progress["step"] >= 120
-    cfg = experts.SACConfig(steps=progress["step"] + 60, start_steps=30, batch=16, hidden=16,
+    cfg = sac.SACConfig(steps=progress["step"] + 60, start_steps=30, batch=16, hidden=16,
                             eval_every=60, eval_episodes=1, checkpoint_every=60)
-    curve = experts.train("cheetah_run", tmp_path / "fresh_run", cfg, progress=False,
+    curve = sac.train("cheetah_run", tmp_path / "fresh_run", cfg, progress=False,
                           policy_dir=root / "policies")  # no checkpoint.pt in the new run dir
     assert curve[-1]["step"] == progress["step"] + 60 and len(curve) == len(progress["curve"]) + 1
 
@@ -212,12 +213,12 @@ def test_train_resumes_from_the_small_progress_file(trained, tmp_path):
 def test_train_at_the_shipped_step_says_so_instead_of_a_circular_export_error(trained,
                                                                                  tmp_path):
     root, _, _ = trained
-    step = torch.load(experts.progress_path("cheetah_run", root / "policies"),
+    step = torch.load(sac.progress_path("cheetah_run", root / "policies"),
                       weights_only=False)["step"]
-    cfg = experts.SACConfig(steps=step, start_steps=30, batch=16, hidden=16, eval_every=60,
+    cfg = sac.SACConfig(steps=step, start_steps=30, batch=16, hidden=16, eval_every=60,
                             eval_episodes=1, checkpoint_every=60)
-    with pytest.raises(experts.AlreadyTrained, match=f"already at step {step}.*--steps above"):
-        experts.train("cheetah_run", tmp_path / "fresh_run", cfg, progress=False,
+    with pytest.raises(sac.AlreadyTrained, match=f"already at step {step}.*--steps above"):
+        sac.train("cheetah_run", tmp_path / "fresh_run", cfg, progress=False,
                       policy_dir=root / "policies")
 
 
@@ -238,7 +239,7 @@ def test_export_ships_the_best_measured_of_the_top_snapshots(tmp_path, monkeypat
     measured = {38: 20.0, 10: 4.0, 45: 41.0, 50: 60.0, 90: 100.0, 95: 80.0}  # curve -> measured
     (tmp_path / "run" / "snapshots").mkdir(parents=True)
     for step, curve_return in enumerate(measured, 1):
-        actor = experts.Actor(3, 1, hidden=4)
+        actor = sac.Actor(3, 1, hidden=4)
         torch.nn.init.constant_(actor.net[-1].bias, curve_return)  # marks the snapshot
         torch.save({"actor": actor.state_dict(), "dims": actor.dims, "step": step,
                     "return_mean": curve_return},
