@@ -335,6 +335,9 @@ def main(argv=None):
     except (ValueError, MissingPolicyError, replay.EpisodeError) as e:
         sys.exit(f"error: {e}")
     except KeyboardInterrupt:
+        done = {"train": "the checkpoint is saved; run the same command again to continue",
+                "record": "the episodes recorded are kept; run it again to record the rest"}
+        print(f"\ninterrupted: {done.get(args.command, 'nothing was saved')}", file=sys.stderr)
         sys.exit(130)
 
 

@@ -443,9 +443,10 @@ def summary_line(counters, ret, line):
 
 
 def estimate_cost(run):
-    """Time one update on a synthetic batch, then put the agent, its optimisers and the global
+    """Time an update on a synthetic batch, then put the agent, its optimisers and the global
     generators back as they were; print the whole run's cost, on its own line, before any
-    recording or seed episode. Returns seconds per update (a first one: an overestimate)."""
+    recording or seed episode. A first update carries one-time costs, so one under 10 s is
+    followed by a second, the one timed. Returns seconds per update."""
     import copy
     cfg, agent = run.cfg, run.agent
     datasets = run.datasets_of(0)
@@ -455,11 +456,14 @@ def estimate_cost(run):
     saved = copy.deepcopy(agent.state_dict())
     with kept_global_rngs():
         try:
-            t = time.perf_counter()
-            agent.update(batch, batch, datasets)
-            if run.device == "cuda":
-                torch.cuda.synchronize()
-            seconds = time.perf_counter() - t
+            for _ in range(2):
+                t = time.perf_counter()
+                agent.update(batch, batch, datasets)
+                if run.device == "cuda":
+                    torch.cuda.synchronize()
+                seconds = time.perf_counter() - t
+                if seconds >= 10:  # a long update: the first is close enough
+                    break
         except NonFiniteLoss:  # on random data: no estimate; real data will tell
             print("estimate: skipped (a loss was not finite on a synthetic batch)",
                   file=sys.stderr)

@@ -329,3 +329,16 @@ def test_shipped_quadruped_experts_carry_their_righting_sequence(tmp_path):
     out = experts.record("quadruped_walk", "optimal", 1, tmp_path, progress=False, max_steps=4)
     ep = replay.load_episode(out / "000000.npz")
     assert ep["action"].shape == (5, 12) and np.abs(ep["action"]).max() <= 1  # 4 steps + first
+
+
+def test_ctrl_c_or_sigterm_in_any_command_says_what_was_kept(monkeypatch, capsys):
+    def stop(*args, **kwargs):
+        raise KeyboardInterrupt  # what SIGTERM becomes (runtime.stop_on_sigterm)
+    monkeypatch.setattr(experts, "make_righting", stop)
+    with pytest.raises(SystemExit) as e:
+        experts.main(["righting", "--task", "quadruped_walk"])
+    assert e.value.code == 130 and "interrupted: nothing was saved" in capsys.readouterr().err
+    monkeypatch.setattr(experts, "record", stop)
+    with pytest.raises(SystemExit):
+        experts.main(["record", "--task", "cheetah_run", "--episodes", "1"])
+    assert "recorded are kept" in capsys.readouterr().err

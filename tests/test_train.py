@@ -85,7 +85,7 @@ def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monk
 
     def update(self, *a):
         calls["n"] += 1
-        if calls["n"] == 4:  # the start-up estimate's, then two of the run's
+        if calls["n"] == 5:  # the start-up estimate's two, then two of the run's
             raise KeyboardInterrupt
         return real(self, *a)
 
