@@ -172,6 +172,13 @@ class DMCEnv:
         self._env.task.random.set_state(state)
 
     # -- observations --------------------------------------------------------------------------
+    def close(self):
+        """Free the rendering contexts now, while the interpreter is whole: left to garbage
+        collection at exit (after Ctrl-C or SIGTERM, say), dm_control's MjrContext finaliser
+        can fail noisily on half-torn-down modules. The environment is unusable afterwards."""
+        self._camera = None
+        self._env.physics.free()
+
     def render(self):
         """uint8 (size, size, 3) from one reused camera."""
         if self._camera is None:

@@ -433,6 +433,8 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
     finally:
         bar.close()
         run.logger.close()
+        run.env.close()
+        run.test_env.close()
     return n
 
 

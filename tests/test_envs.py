@@ -152,3 +152,12 @@ def test_cheetah_makes_no_deprecation_noise():
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "settotalmass" not in out.stderr
+
+
+def test_close_frees_the_rendering_contexts():
+    env = envs.make("cheetah_run", max_steps=3)
+    env.reset()
+    assert env.step(np.zeros(env.action_dim))["image"].shape == (64, 64, 3)
+    assert env._env.physics._contexts  # the camera made them
+    env.close()
+    assert env._camera is None and not env._env.physics._contexts
