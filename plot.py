@@ -1,6 +1,7 @@
 """Learning curves like the paper's figures: test return against environment steps.
 
     python plot.py runs/* --out curves.png
+    python plot.py runs/A runs/B --terms --out terms.png   # every logged term, by family
 
 One panel per task; one line per agent (FENet mode or baseline), the mean over its runs, with a
 band of one standard deviation: across runs when there are several, else across the test
@@ -150,6 +151,78 @@ def plot(run_dirs, out, x="env_steps"):
     return out
 
 
+# plot.py --terms: one panel per family of logged terms (NOTES.md section 7), y unit, keys
+TERM_FAMILIES = (
+    ("F_t (Eq. proposed_fe)", "nats", ("F/obs", "F/reward", "F/policy_prior", "F/kl",
+                                       "F/kl_unfloored", "F")),
+    ("G^IL (Eq. imitationG)", "nats", ("G_IL/policy_kl", "G_IL/policy_kl_unfloored",
+                                       "G_IL/entropy")),
+    ("G^RL (Eq. rlG)", "nats", ("G_RL/epistemic", "G_RL/reward", "G_RL/policy_kl",
+                                "G_RL/policy_kl_unfloored", "G_RL/gamma_V_targ")),
+    ("policy KL below its floor", "share of (batch, time)", ("G_IL/policy_kl_below_floor",
+                                                             "G_RL/policy_kl_below_floor")),
+    ("value (Eq. value_loss)", "nats", ("L", "V")),
+    ("teacher-forced action error", "squared error per dimension", ("mse/prior",
+                                                                     "mse/posterior")),
+    ("gradient norms", "L2 norm before clipping", ("grad_norm/theta", "grad_norm/phi",
+                                                   "grad_norm/psi", "grad_norm/omega",
+                                                   "grad_norm/model")),
+    ("speed", "updates per second", ("updates_per_s",)),
+    ("test return", "return", ("test/return_mean", "test/prior_return_mean")),
+)
+
+
+def load_terms(run_dir):
+    """{key: (env_steps (n,), values (n,))} of every logged scalar of one run."""
+    series = collections.defaultdict(lambda: ([], []))
+    with open(Path(run_dir) / "metrics.jsonl") as f:
+        for line in f:
+            row = json.loads(line)
+            for k, v in row.items():
+                if k != "env_steps" and isinstance(v, (int, float)):
+                    series[k][0].append(row["env_steps"])
+                    series[k][1].append(v)
+    return {k: (np.array(x), np.array(y)) for k, (x, y) in series.items()}
+
+
+def plot_terms(run_dirs, out):
+    """Every logged term by family, expert data solid, agent data dashed, runs overlaid; one
+    PNG with one panel per family that has data. Returns (out, titles of the panels drawn)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    runs = [(Path(d).name, load_terms(d)) for d in run_dirs
+            if (Path(d) / "metrics.jsonl").exists()]
+    if not runs:
+        raise SystemExit("error: no metrics.jsonl in the given run directories")
+    drawn = []
+    for title, unit, keys in TERM_FAMILIES:
+        lines = []
+        for name, terms in runs:
+            for key in keys:
+                for data in ("expert/", "agent/", ""):
+                    if data + key in terms:
+                        lines.append((name, data, key, *terms[data + key]))
+        if lines:
+            drawn.append((title, unit, lines))
+    cols = 3
+    rows = -(-len(drawn) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(15, 3.6 * rows), squeeze=False)
+    for ax, (title, unit, lines) in zip(axes.flat, drawn):
+        for name, data, key, x, y in lines:
+            label = (f"{name}: " if len(runs) > 1 else "") + f"{data}{key}"
+            ax.plot(x, y, linestyle="--" if data == "agent/" else "-", marker="." if len(x) < 3
+                    else None, label=label)
+        ax.set(title=title, xlabel="environment steps", ylabel=unit)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    for ax in list(axes.flat)[len(drawn):]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    return out, [t for t, _, _ in drawn]
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -159,7 +232,12 @@ def main(argv=None):
     p.add_argument("--x", choices=tuple(X_AXES), default="env_steps",
                    help="horizontal axis: environment steps (seed episodes included) or "
                         "collected episodes (C updates each)")
+    p.add_argument("--terms", action="store_true",
+                   help="draw every logged free-energy term, by family, over training instead")
     args = p.parse_args(argv)
+    if args.terms:
+        print(plot_terms(args.runs, args.out)[0])
+        return
     print(plot(args.runs, args.out, args.x))
     if args.csv:
         print(write_csv(args.runs, args.csv, args.x))

@@ -375,3 +375,19 @@ def test_the_start_up_estimate_comes_first_and_changes_nothing(expert_dir, tmp_p
     def measured(rows):  # everything but the wall-clock rates
         return [{k: v for k, v in r.items() if k != "updates_per_s"} for r in rows]
     assert measured(with_estimate) == measured(without)
+
+
+def test_plot_terms_draws_every_logged_family(expert_dir, tmp_path):
+    fenet = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+                tmp_path)
+    out, panels = plot.plot_terms([fenet], tmp_path / "terms.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert panels == [title for title, _, _ in plot.TERM_FAMILIES]  # imitation RL logs all
+    only = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
+                "--mode", "imitation_only"], tmp_path)
+    _, panels = plot.plot_terms([fenet, only], tmp_path / "both.png")
+    assert "G^RL (Eq. rlG)" in panels  # overlaid: a family drawn if any run logged it
+    _, panels = plot.plot_terms([only], tmp_path / "only.png")
+    assert "G^RL (Eq. rlG)" not in panels and "G^IL (Eq. imitationG)" in panels
+    plot.main([str(fenet), "--terms", "--out", str(tmp_path / "cli.png")])
+    assert (tmp_path / "cli.png").exists()
