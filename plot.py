@@ -72,17 +72,21 @@ def group_runs(run_dirs, x="env_steps"):
     """{task: {label: [(steps, mean, std), ...]}}, skipping directories without evaluations.
     Runs share a line only if every setting but those in NOT_SPLIT is the same: a label names
     the non-default settings of LABELLED, the expert folder, and any other setting that differs
-    among the runs given."""
+    among the runs the rest of the label would merge."""
     runs = []
     for d in run_dirs:
         if not (Path(d) / "config.json").exists() or not (Path(d) / "metrics.jsonl").exists():
             print(f"skipping {d}: not a run directory", file=sys.stderr)
             continue
         runs.append((d, json.loads((Path(d) / "config.json").read_text())))
-    differ = settings_that_differ([c for _, c in runs]) if runs else []
+    alike = collections.defaultdict(list)  # runs that the named settings alone would merge
+    for _, cfg in runs:
+        alike[(cfg["task"], label_of(cfg))].append(cfg)
+    differ = {key: settings_that_differ(cfgs) for key, cfgs in alike.items()}
     groups = collections.defaultdict(lambda: collections.defaultdict(list))
     for d, cfg in runs:
-        extra = [f"{k.replace('_', ' ')} {cfg.get(k)}" for k in differ if k != "task"]
+        extra = [f"{k.replace('_', ' ')} {cfg.get(k)}"
+                 for k in differ[(cfg["task"], label_of(cfg))]]
         if cfg.get("expert_dir"):
             extra.append(f"expert dir {Path(cfg['expert_dir']).name}")
         label = label_of(cfg) + (f" [{', '.join(extra)}]" if extra else "")
