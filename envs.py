@@ -151,6 +151,15 @@ class DMCEnv:
                 physics.step(self._env._n_sub_steps)  # one simulator (control) step
         return physics
 
+    def state_names(self):
+        """A name per entry of the flat state vector, from the task's observation spec:
+        'height', 'orientations[3]', ..."""
+        names = []
+        for k, v in self._env.observation_spec().items():
+            size = int(np.prod(v.shape))
+            names += [k] if size == 1 else [f"{k}[{i}]" for i in range(size)]
+        return names
+
     def state_index(self, key):
         """Position of the scalar observation `key` (e.g. 'torso_upright') in the flat state."""
         start = 0

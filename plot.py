@@ -2,6 +2,7 @@
 
     python plot.py runs/* --out curves.png
     python plot.py runs/A runs/B --terms --out terms.png   # every logged term, by family
+    python plot.py runs/A --beliefs --out beliefs.png      # what its world model believes
 
 One panel per task; one line per agent (FENet mode or baseline), the mean over its runs, with a
 band of one standard deviation: across runs when there are several, else across the test
@@ -227,6 +228,29 @@ def plot_terms(run_dirs, out):
     return out, [t for t, _, _ in drawn]
 
 
+def plot_beliefs(run_dir, out, episode=0):
+    """beliefs.py for a FENet state run's checkpoint, on the first L rows of expert episode
+    `episode` (D_E as the run had it): what train.py writes at each evaluation with --video."""
+    import torch
+
+    import beliefs
+    import train
+    from config import Config
+    from fenet import FENet
+    run_dir = Path(run_dir)
+    saved = json.loads((run_dir / "config.json").read_text())
+    if "agent" in saved or saved.get("obs") != "state":
+        raise SystemExit(f"error: {run_dir}: --beliefs draws FENet runs from states")
+    cfg = Config(**{k: v for k, v in saved.items() if k in Config.__dataclass_fields__})
+    env = train.make_env(cfg, cfg.seed)
+    agent = FENet(cfg, (env.state_dim,), env.action_dim)
+    agent.load_state_dict(torch.load(run_dir / "checkpoint.pt", weights_only=False)["agent"])
+    ep = train.expert_dataset(cfg, "state").episode(episode)
+    chunk = {k: v[None, :cfg.chunk_length] for k, v in ep.items()}
+    belief = beliefs.believe(agent.nets, agent.batch_to_torch(chunk, "state"))
+    return beliefs.plot_state_beliefs(belief, env.state_names(), out)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -238,9 +262,15 @@ def main(argv=None):
                         "collected episodes (C updates each)")
     p.add_argument("--terms", action="store_true",
                    help="draw every logged free-energy term, by family, over training instead")
+    p.add_argument("--beliefs", action="store_true",
+                   help="draw what one FENet state run's world model believes on an expert "
+                        "chunk instead (beliefs.py)")
     args = p.parse_args(argv)
     if args.terms:
         print(plot_terms(args.runs, args.out)[0])
+        return
+    if args.beliefs:
+        print(plot_beliefs(args.runs[0], args.out))
         return
     print(plot(args.runs, args.out, args.x))
     if args.csv:

@@ -347,12 +347,33 @@ class Run:
         chunks = data.sample(self.cfg.batch_size, self.cfg.chunk_length, self.rng, before)
         return self.agent.batch_to_torch(chunks, self.key)
 
+    def draw_beliefs(self, episode):
+        """beliefs.py on the first L rows of one episode (of D_E if the run has it, else D_A),
+        for state runs of an agent with an RSSM: beliefs/episode_N.png. Draws on its own
+        generators, so the run's random streams stay as they were."""
+        nets = self.agent.nets
+        if self.cfg.obs != "state" or not hasattr(nets, "rssm"):
+            return
+        import beliefs
+        data = self.data_e if self.data_e is not None else self.data_a
+        ep = data.episode(int(np.random.default_rng(episode).integers(len(data))))
+        rows = min(self.cfg.chunk_length, len(ep["action"]))
+        chunk = {k: v[None, :rows] for k, v in ep.items()}
+        with kept_global_rngs():
+            belief = beliefs.believe(nets, self.agent.batch_to_torch(chunk, self.key),
+                                     context=min(5, rows - 1))
+        out = self.run_dir / "beliefs" / f"episode_{episode:05d}.png"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        beliefs.plot_state_beliefs(belief, self.env.state_names(), out)
+
     def evaluate(self, bar):
         episode = self.counters["episode"]
         video = (self.run_dir / "videos" / f"episode_{episode:05d}.gif" if self.cfg.video
                  else None)
         test = evaluate(self.cfg, self.agent, self.test_env, self.rng, video)
         self.log({**test, "episode": episode})
+        if self.cfg.video:
+            self.draw_beliefs(episode)
         prior = ("" if "test/prior_return_mean" not in test else
                  f"; policy prior {test['test/prior_return_mean']:.1f} +- "
                  f"{test['test/prior_return_std']:.1f}")

@@ -391,3 +391,26 @@ def test_plot_terms_draws_every_logged_family(expert_dir, tmp_path):
     assert "G^RL (Eq. rlG)" not in panels and "G^IL (Eq. imitationG)" in panels
     plot.main([str(fenet), "--terms", "--out", str(tmp_path / "cli.png")])
     assert (tmp_path / "cli.png").exists()
+
+
+def test_state_runs_draw_what_the_model_believes(expert_dir, tmp_path):
+    import beliefs
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
+                   "--video"], tmp_path)
+    assert (run_dir / "beliefs" / "episode_00002.png").read_bytes()[:4] == b"\x89PNG"
+    nets = train.FENet(train.config_lib.Config(tiny=True, obs="state").resolved(), (5,), 2).nets
+    b = {"obs": torch.randn(1, 8, 5), "action": torch.rand(1, 8, 2) * 2 - 1}
+    belief = beliefs.believe(nets, b, context=3)
+    assert belief["real"].shape == belief["recon"].shape == belief["open_loop"].shape == (8, 5)
+    assert belief["action"].shape == belief["prior_action"].shape == (7, 2)
+    import numpy as np
+    np.testing.assert_allclose(belief["real"], b["obs"][0].numpy(), atol=1e-5)  # own units
+    np.testing.assert_allclose(belief["open_loop"][:3], belief["recon"][:3])  # the context
+    assert not np.allclose(belief["open_loop"][3:], belief["recon"][3:])  # then imagined
+
+
+def test_plot_beliefs_of_a_run(expert_dir, tmp_path):
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+                  tmp_path)
+    out = plot.plot_beliefs(run_dir, tmp_path / "beliefs.png")
+    assert out.read_bytes()[:4] == b"\x89PNG"

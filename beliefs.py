@@ -1,0 +1,79 @@
+"""What the world model believes (issue 14): on one recorded chunk, the real observations, the
+posterior's reconstructions (the decoder's mean at the filtered state u_t, h_t) and open-loop
+imagination (filter the first `context` rows, then roll the state prior p_theta(u_t|h_t) forward
+under the recorded actions, decoding each step), with the policy prior's and posterior's action
+means at the filtered states against the recorded actions. A PNG for state runs, written at
+each evaluation beside the test-episode GIF (train.py; --no-video turns both off).
+"""
+import numpy as np
+import torch
+
+from rssm import get_feat
+
+
+@torch.no_grad()
+def believe(nets, batch, context=5):
+    """batch: one chunk, tensors (1, L, ...) as Agent.batch_to_torch makes them (row t holds
+    o_t, a_{t-1}). Returns numpy arrays over the L rows: real o_t, posterior reconstruction,
+    open-loop prediction (equal to the reconstruction for the first `context` rows), in the
+    observation's own units; recorded a_t (L-1 rows) and the prior's and posterior's means."""
+    obs, act = batch["obs"], batch["action"]
+    L = act.shape[1]
+    assert obs.shape[0] == 1 and 0 < context < L, (obs.shape, context)
+    posts, _ = nets.rssm.observe(nets.posterior_input(nets.standardize(obs)), act)
+    recon = nets.decoder(get_feat(posts))                                  # (1, L, ...)
+    state = type(posts)(*(x[:, context - 1] for x in posts))
+    imagined = [recon[:, t] for t in range(context)]
+    for t in range(context, L):  # p_theta(u_t | h_t), h_t = f(h_{t-1}, u_{t-1}, a_{t-1})
+        state = nets.rssm.img_step(state, act[:, t])
+        imagined.append(nets.decoder(get_feat(state)))
+    feat = get_feat(posts)[:, :-1]  # a_t sits in row t+1
+    return {"real": _units(nets, nets.standardize(obs))[0], "recon": _units(nets, recon)[0],
+            "open_loop": _units(nets, torch.stack(imagined, 1))[0],
+            "action": act[0, 1:].cpu().numpy(),
+            "prior_action": nets.prior_action(feat)[0].cpu().numpy(),
+            "posterior_action": nets.posterior_action(feat)[0].cpu().numpy(),
+            "context": context}
+
+
+def _units(nets, x):
+    """The networks' space back to the observation's: states un-standardised, images [0, 1]."""
+    if nets.pixels:
+        return (x + 0.5).clamp(0, 1).cpu().numpy()
+    return (x * nets.standardize.std + nets.standardize.mean).cpu().numpy()
+
+
+def plot_state_beliefs(belief, names, out, dims=8):
+    """PNG: top row, the `dims` state dimensions that vary most in the chunk, real against
+    reconstructed against open-loop predicted, a line where imagination starts; bottom row, the
+    actions, recorded against the policy prior's and posterior's means."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    real = belief["real"]
+    shown = np.argsort(-real.std(0))[:dims]
+    A = belief["action"].shape[1]
+    cols = max(len(shown), A)
+    fig, axes = plt.subplots(2, cols, figsize=(2.4 * cols, 5.0), squeeze=False)
+    t = np.arange(len(real))
+    for ax, d in zip(axes[0], shown):
+        ax.plot(t, real[:, d], "k-", lw=1, label="real o_t")
+        ax.plot(t, belief["recon"][:, d], "C0--", lw=1, label="posterior reconstruction")
+        ax.plot(t, belief["open_loop"][:, d], "C3:", lw=1.2, label="open loop (prior)")
+        ax.axvline(belief["context"] - 0.5, color="0.6", lw=0.8)
+        ax.set_title(names[d], fontsize=8)
+    for i, ax in enumerate(axes[1][:A]):
+        ax.plot(t[:-1], belief["action"][:, i], "k-", lw=1, label="recorded a_t")
+        ax.plot(t[:-1], belief["prior_action"][:, i], "C2--", lw=1, label="policy prior mean")
+        ax.plot(t[:-1], belief["posterior_action"][:, i], "C1:", lw=1.2,
+                label="policy posterior mean")
+        ax.set_title(f"action[{i}]", fontsize=8)
+        ax.set_xlabel("step in chunk", fontsize=8)
+    for ax in [*axes[0][len(shown):], *axes[1][A:]]:
+        ax.set_visible(False)
+    axes[0][0].legend(fontsize=6)
+    axes[1][0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
