@@ -77,3 +77,43 @@ def plot_state_beliefs(belief, names, out, dims=8):
     fig.savefig(out, dpi=90)
     plt.close(fig)
     return out
+
+
+def plot_actions(belief, out):
+    """Small PNG: each action dimension over the chunk, recorded against the policy prior's and
+    posterior's means at the filtered states (for pixel runs, beside the belief video)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    A = belief["action"].shape[1]
+    fig, axes = plt.subplots(1, A, figsize=(2.2 * A, 2.2), squeeze=False)
+    t = np.arange(len(belief["action"]))
+    for i, ax in enumerate(axes[0]):
+        ax.plot(t, belief["action"][:, i], "k-", lw=1, label="recorded a_t")
+        ax.plot(t, belief["prior_action"][:, i], "C2--", lw=1, label="policy prior mean")
+        ax.plot(t, belief["posterior_action"][:, i], "C1:", lw=1.2, label="policy posterior mean")
+        ax.set_title(f"action[{i}]", fontsize=8)
+    axes[0][0].legend(fontsize=5)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return out
+
+
+def belief_frames(chunks):
+    """Frames (L, 3 * 64 + 4, n * 66, 3) uint8 of pixel beliefs side by side: one column per
+    chunk, rows real, posterior reconstruction, open loop; from the first imagined step on, a
+    red bar under the open-loop row marks imagination."""
+    L = min(len(b["real"]) for b in chunks)
+    frames = []
+    for t in range(L):
+        columns = []
+        for b in chunks:
+            rows = [b[k][t] for k in ("real", "recon", "open_loop")]
+            bar = np.zeros((4, 64, 3))
+            if t >= b["context"]:
+                bar[1:3, :, 0] = 1.0
+            columns.append(np.concatenate([*rows, bar], 0))
+            columns.append(np.ones((columns[-1].shape[0], 2, 3)))  # a white gap between chunks
+        frames.append((np.concatenate(columns[:-1], 1) * 255).astype(np.uint8))
+    return np.stack(frames)

@@ -348,23 +348,35 @@ class Run:
         return self.agent.batch_to_torch(chunks, self.key)
 
     def draw_beliefs(self, episode):
-        """beliefs.py on the first L rows of one episode (of D_E if the run has it, else D_A),
-        for state runs of an agent with an RSSM: beliefs/episode_N.png. Draws on its own
-        generators, so the run's random streams stay as they were."""
+        """beliefs.py on the first L rows of episodes of D_E and D_A, for agents with an RSSM:
+        a PNG for state runs (one D_E episode, or D_A's without expert data); for pixel runs a
+        GIF of two chunks of each side by side and a PNG of the first one's actions. Files
+        beliefs/episode_N.*. Draws on its own generators: the run's random streams stay."""
         nets = self.agent.nets
-        if self.cfg.obs != "state" or not hasattr(nets, "rssm"):
+        if not hasattr(nets, "rssm"):
             return
         import beliefs
-        data = self.data_e if self.data_e is not None else self.data_a
-        ep = data.episode(int(np.random.default_rng(episode).integers(len(data))))
-        rows = min(self.cfg.chunk_length, len(ep["action"]))
-        chunk = {k: v[None, :rows] for k, v in ep.items()}
-        with kept_global_rngs():
-            belief = beliefs.believe(nets, self.agent.batch_to_torch(chunk, self.key),
-                                     context=min(5, rows - 1))
-        out = self.run_dir / "beliefs" / f"episode_{episode:05d}.png"
+        rng = np.random.default_rng(episode)
+        sources = [d for d in (self.data_e, self.data_a) if d is not None and len(d)]
+        picks = [(d, int(i)) for d in sources for i in rng.integers(len(d), size=2)]
+        if self.key == "state":
+            picks = picks[:1]
+        drawn = []
+        for data, i in picks:
+            ep = data.episode(i)
+            rows = min(self.cfg.chunk_length, len(ep["action"]))
+            chunk = self.agent.batch_to_torch({k: v[None, :rows] for k, v in ep.items()},
+                                              self.key)
+            with kept_global_rngs():
+                drawn.append(beliefs.believe(nets, chunk, context=min(5, rows - 1)))
+        out = self.run_dir / "beliefs" / f"episode_{episode:05d}"
         out.parent.mkdir(parents=True, exist_ok=True)
-        beliefs.plot_state_beliefs(belief, self.env.state_names(), out)
+        if self.key == "state":
+            beliefs.plot_state_beliefs(drawn[0], self.env.state_names(), out.with_suffix(".png"))
+            return
+        import imageio.v3 as iio
+        iio.imwrite(out.with_suffix(".gif"), beliefs.belief_frames(drawn), duration=80, loop=0)
+        beliefs.plot_actions(drawn[0], f"{out}_actions.png")
 
     def evaluate(self, bar):
         episode = self.counters["episode"]

@@ -414,3 +414,15 @@ def test_plot_beliefs_of_a_run(expert_dir, tmp_path):
                   tmp_path)
     out = plot.plot_beliefs(run_dir, tmp_path / "beliefs.png")
     assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_pixel_runs_write_a_belief_video_and_the_actions(expert_dir, tmp_path):
+    import imageio.v3 as iio
+    run_dir = run(["--task", "cheetah_run", "--expert-dir", str(expert_dir), "--video"],
+                  tmp_path)
+    frames = iio.imread(run_dir / "beliefs" / "episode_00002.gif")
+    # 8 rows a chunk (--tiny), 2 expert + 2 agent chunks: rows real/recon/open loop + marker
+    assert frames.shape[:3] == (8, 3 * 64 + 4, 4 * 64 + 3 * 2)
+    assert (run_dir / "beliefs" / "episode_00002_actions.png").exists()
+    quiet = run(["--task", "cheetah_run", "--expert-dir", str(expert_dir)], tmp_path / "q")
+    assert not (quiet / "beliefs").exists()  # --no-video (run's default here): none of it
