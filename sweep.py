@@ -1,0 +1,279 @@
+"""The paper's comparisons as sweeps: many train.py / baselines.py runs, one command, on Ray.
+
+    python sweep.py sparse                          # local Ray, one run per core, --threads 1
+    python sweep.py sparse --seeds 1 --episodes 10  # a smaller budget than experiments.toml's
+    python sweep.py dense --address HEAD_IP:6379 --obs pixels --device cuda --gpus 1
+    python sweep.py ablation --tiny                 # seconds: checks the machinery
+
+experiments.toml names each experiment's agents, tasks, flags, episodes and seeds (one entry per
+paper figure). Runs live in sweeps/NAME/AGENT_TASK_sSEED/ with their output in log.txt; a
+finished run holds DONE and is skipped, an interrupted one continues with --resume, so a sweep
+stopped by Ctrl-C, SIGTERM or a crash restarts where it stopped. A failed run is reported with
+its log and the sweep goes on. When every run is done: results/NAME.{csv,png} (plot.py) and
+results/NAME.md, a verdict line per claim.
+"""
+import argparse
+import ctypes
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from runtime import stop_on_sigterm
+
+ROOT = Path(__file__).resolve().parent
+SPEC = ROOT / "experiments.toml"
+AGENTS = {  # agent name -> (script, its flags)
+    "fenet": ("train.py", ["--mode", "imitation_rl"]),
+    "fenet_imitation_only": ("train.py", ["--mode", "imitation_only"]),
+    "fenet_rl_only": ("train.py", ["--mode", "rl_only"]),
+    "fenet_imitation_pretrained_rl": ("train.py", ["--mode", "imitation_pretrained_rl"]),
+    "planet": ("baselines.py", ["--agent", "planet"]),
+    "planet_demos": ("baselines.py", ["--agent", "planet_demos"]),
+    "bc_rnn": ("baselines.py", ["--agent", "bc_rnn"]),
+    "bc_rnn_decoder": ("baselines.py", ["--agent", "bc_rnn_decoder"]),
+}
+
+
+@dataclass
+class Run:
+    name: str        # AGENT_TASK_sSEED
+    agent: str
+    task: str
+    script: str
+    args: list       # the run's flags, without --logdir / --resume
+    episodes: int
+    folder: Path     # sweeps/NAME/RUN: log.txt, DONE, and train.py's run directory inside
+
+    @property
+    def done(self):
+        return (self.folder / "DONE").exists()
+
+    def run_dir(self):
+        """train.py's run directory inside the folder, once it has written its config."""
+        found = sorted(p.parent for p in self.folder.glob("*/config.json"))
+        return found[-1] if found else None
+
+    def argv(self):
+        started = self.run_dir()
+        if started is not None:  # interrupted: continue it
+            return [self.script, "--resume", str(started), "--episodes", str(self.episodes)]
+        return [self.script, *self.args, "--logdir", str(self.folder)]
+
+
+def load_spec(name, path=SPEC):
+    experiments = tomllib.loads(Path(path).read_text())
+    if name not in experiments:
+        raise SystemExit(f"sweep.py: no experiment {name!r} in {path}; it has "
+                         f"{', '.join(experiments)}")
+    spec = experiments[name]
+    unknown = [a for a in spec["agents"] if a not in AGENTS]
+    if unknown:
+        raise SystemExit(f"sweep.py: {path} [{name}]: unknown agents {unknown}; known: "
+                         f"{', '.join(AGENTS)}")
+    return spec
+
+
+def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
+           device="auto"):
+    """agents x tasks x seeds -> Runs, each one CPU thread (--threads 1)."""
+    episodes = episodes or spec["episodes"]
+    runs = []
+    for task in spec["tasks"]:
+        for agent in spec["agents"]:
+            script, flags = AGENTS[agent]
+            for seed in range(seeds or spec["seeds"]):
+                args = [*flags, "--task", task, "--obs", obs, "--seed", str(seed),
+                        "--episodes", str(episodes), "--threads", "1", "--no-video",
+                        "--device", device, *spec.get("flags", [])]
+                args += ["--tiny"] if tiny else []
+                run = f"{agent}_{task}_s{seed}"
+                runs.append(Run(run, agent, task, script, args, episodes,
+                                Path(root) / name / run))
+    return runs
+
+
+def _die_with_parent():
+    """In the child: SIGTERM when the Ray worker that started it dies (Linux), so a stopped
+    sweep never leaves runs behind; train.py checkpoints on SIGTERM."""
+    try:
+        ctypes.CDLL("libc.so.6").prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def execute(argv, log, cwd):
+    """Run one command, its output to `log`; returns its exit status."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "a") as f:
+        f.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(argv)}\n")
+        f.flush()
+        proc = subprocess.Popen([sys.executable, *argv], cwd=cwd, stdout=f,
+                                stderr=subprocess.STDOUT, preexec_fn=_die_with_parent)
+        try:
+            return proc.wait()
+        finally:
+            if proc.poll() is None:
+                proc.terminate()
+                proc.wait()
+
+
+def run_all(runs, address=None, gpus=0.0, progress=True):
+    """Every run not DONE as a Ray task (one CPU each). Returns the runs that failed."""
+    import ray
+    from tqdm import tqdm
+    todo = [r for r in runs if not r.done]
+    failed = []
+    if not todo:
+        return failed
+    quiet = {"log_to_driver": False, "logging_level": logging.WARNING}
+    if address:
+        ray.init(address=address, **quiet)
+    else:  # a local Ray in this process, on this machine's cores
+        ray.init(num_cpus=os.cpu_count(), include_dashboard=False, **quiet)
+    task = ray.remote(execute).options(num_cpus=1, num_gpus=gpus)
+    pending = {task.remote(r.argv(), r.folder / "log.txt", str(ROOT)): r for r in todo}
+    bar = tqdm(total=len(runs), initial=len(runs) - len(todo), unit="run", desc="sweep",
+               disable=not progress, dynamic_ncols=True)
+    try:
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            run = pending.pop(ready[0])
+            try:
+                status = ray.get(ready[0])
+            except Exception as e:  # noqa: BLE001 - a lost worker is a failed run
+                status = f"{type(e).__name__}: {e}"
+            if status == 0:
+                (run.folder / "DONE").write_text(time.strftime("%Y-%m-%d %H:%M:%S\n"))
+            else:
+                failed.append(run)
+                bar.write(f"failed: {run.name} (exit {status}); see {run.folder / 'log.txt'}")
+            bar.update(1)
+    except KeyboardInterrupt:
+        bar.close()
+        for ref in pending:
+            ray.cancel(ref, force=True)  # the runs get SIGTERM and checkpoint (_die_with_parent)
+        print("\ninterrupted: run the same command again to continue where it stopped",
+              file=sys.stderr)
+        raise
+    finally:
+        bar.close()
+        ray.shutdown()
+    return failed
+
+
+# -- results --------------------------------------------------------------------------------------
+def final_returns(runs):
+    """{task: {agent: [last test return of each seed]}} of the finished runs."""
+    out = {}
+    for r in runs:
+        rows = [json.loads(x) for x in (r.run_dir() / "metrics.jsonl").read_text().splitlines()]
+        tests = [x["test/return_mean"] for x in rows if "test/return_mean" in x]
+        if tests:
+            out.setdefault(r.task, {}).setdefault(r.agent, []).append(tests[-1])
+    return out
+
+
+def verdicts(name, final):
+    """One line per claim of Sec. 4.1-4.4: supported or not, with the numbers."""
+    mean = {t: {a: float(np.mean(v)) for a, v in agents.items()} for t, agents in final.items()}
+
+    def best(task, *agents):
+        return max(agents, key=lambda a: mean[task].get(a, -np.inf))
+    checks = []
+    for task, m in sorted(mean.items()):
+        if name == "dense":
+            checks.append((f"{task}: PlaNet with demonstrations above PlaNet",
+                           m.get("planet_demos", -1) > m.get("planet", np.inf)))
+            if task == "quadruped_walk":
+                checks.append((f"{task}: FENet best", best(task, *m) == "fenet"))
+            if task == "cheetah_run":
+                checks.append((f"{task}: FENet within 10% of the best",
+                               m.get("fenet", -1) >= 0.9 * max(m.values())))
+        elif name == "sparse":
+            checks.append((f"{task}: FENet above PlaNet and PlaNet with demonstrations",
+                           best(task, *m) == "fenet"))
+            if task == "cheetah_run":
+                checks.append((f"{task}: PlaNet gets no reward (< 1)", m.get("planet", 1) < 1))
+        elif name == "suboptimal":
+            expert = _suboptimal_return(task)
+            checks.append((f"{task}: FENet above the suboptimal expert's {expert:.0f}",
+                           m.get("fenet", -1) > expert))
+            for bc in ("bc_rnn", "bc_rnn_decoder"):
+                checks.append((f"{task}: {bc} not above the expert", m.get(bc, 0) <= expert))
+        elif name == "ablation":
+            order = sorted(m, key=m.get, reverse=True)
+            if task == "walker_walk":
+                checks.append((f"{task}: imitation RL best", order[0] == "fenet"))
+            if task == "cheetah_run":
+                checks.append((f"{task}: imitation only best, imitation RL second",
+                               order[:2] == ["fenet_imitation_only", "fenet"]))
+    numbers = "; ".join(f"{t}: " + ", ".join(f"{a} {v:.0f}" for a, v in sorted(m.items()))
+                        for t, m in sorted(mean.items()))
+    return [f"- {'supported' if ok else 'not supported'}: {text}" for text, ok in checks], numbers
+
+
+def _suboptimal_return(task):
+    meta = json.loads((ROOT / "experts" / f"{task}.json").read_text())
+    return float(meta["suboptimal"]["return_mean"])
+
+
+def summarise(name, spec, runs, results=ROOT / "results"):
+    """results/NAME.{csv,png} and NAME.md once every run is done."""
+    import plot
+    results.mkdir(parents=True, exist_ok=True)
+    dirs = [r.run_dir() for r in runs]
+    plot.plot(dirs, results / f"{name}.png", x="episode")
+    plot.write_csv(dirs, results / f"{name}.csv", x="episode")
+    lines, numbers = verdicts(name, final_returns(runs))
+    text = [f"# {name}: Sec. {spec['section']}", "", f"Claim: {spec['claim']}.", "",
+            f"Runs: {len(runs)} ({', '.join(spec['agents'])} on {', '.join(spec['tasks'])}); "
+            f"final test return, mean over seeds: {numbers}.", "", *lines, "",
+            f"Written by `python sweep.py {name}` on {time.strftime('%Y-%m-%d')}."]
+    (results / f"{name}.md").write_text("\n".join(text) + "\n")
+    return results / f"{name}.md"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("experiment", help="an entry of experiments.toml: dense, sparse, suboptimal, "
+                                      "ablation")
+    p.add_argument("--obs", choices=("state", "pixels"), default="state")
+    p.add_argument("--episodes", type=int, help="collected episodes per run (default: spec)")
+    p.add_argument("--seeds", type=int, help="seeds per agent and task (default: spec)")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--gpus", type=float, default=0.0, help="GPUs per run (Ray num_gpus)")
+    p.add_argument("--address", help="join this Ray cluster (`ray start --head` on a node)")
+    p.add_argument("--root", default=str(ROOT / "sweeps"), help="where the runs live")
+    p.add_argument("--results", default=str(ROOT / "results"))
+    p.add_argument("--spec", default=str(SPEC))
+    p.add_argument("--tiny", action="store_true", help="--tiny runs: checks the machinery")
+    args = p.parse_args(argv)
+    stop_on_sigterm()
+    spec = load_spec(args.experiment, args.spec)
+    runs = expand(args.experiment, spec, args.root, args.obs, args.episodes, args.seeds,
+                  args.tiny, args.device)
+    print(f"{args.experiment}: {len(runs)} runs, {sum(not r.done for r in runs)} to run, in "
+          f"{Path(args.root) / args.experiment}", file=sys.stderr)
+    try:
+        failed = run_all(runs, args.address, args.gpus)
+    except KeyboardInterrupt:
+        sys.exit(130)
+    if failed:
+        print(f"{len(failed)} of {len(runs)} runs failed: " + ", ".join(
+            f"{r.name} ({r.folder / 'log.txt'})" for r in failed), file=sys.stderr)
+        sys.exit(1)
+    print(summarise(args.experiment, spec, runs, Path(args.results)))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,74 @@
+"""sweep.py on a local Ray: tiny runs finish, a resumed sweep runs only what is missing, a
+failing run is reported and the others go on."""
+import pytest
+
+import sweep
+
+SPEC = """
+[two]
+section = "test"
+claim = "a test"
+agents = ["fenet_rl_only", "planet"]
+tasks = TASKS
+flags = []
+episodes = 2
+seeds = 1
+"""
+
+
+def make_spec(tmp_path, tasks='["cheetah_run"]'):
+    path = tmp_path / "spec.toml"
+    path.write_text(SPEC.replace("TASKS", tasks))
+    return path
+
+
+def args(tmp_path, spec):
+    return ["two", "--spec", str(spec), "--tiny", "--root", str(tmp_path / "sweeps"),
+            "--results", str(tmp_path / "results")]
+
+
+def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_path):
+    spec = make_spec(tmp_path)
+    sweep.main(args(tmp_path, spec))
+    folders = {r.agent: r.folder for r in sweep.expand("two", sweep.load_spec("two", spec),
+                                                       tmp_path / "sweeps")}
+    assert all((f / "DONE").exists() for f in folders.values())
+    for suffix in (".csv", ".png", ".md"):
+        assert (tmp_path / "results" / f"two{suffix}").exists()
+    assert "Claim: a test." in (tmp_path / "results" / "two.md").read_text()
+    # as if the sweep had been stopped during the PlaNet run: it alone runs again, resumed
+    (folders["planet"] / "DONE").unlink()
+    sweep.main(args(tmp_path, spec))
+    planet_log = (folders["planet"] / "log.txt").read_text()
+    fenet_log = (folders["fenet_rl_only"] / "log.txt").read_text()
+    assert planet_log.count("\n# ") == 2 and "--resume" in planet_log.split("\n# ")[-1]
+    assert fenet_log.count("\n# ") == 1
+
+
+def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, capsys):
+    spec = make_spec(tmp_path, '["cheetah_run", "walker_fly"]')
+    with pytest.raises(SystemExit) as e:
+        sweep.main(args(tmp_path, spec))
+    assert e.value.code == 1
+    err = capsys.readouterr().err
+    assert "2 of 4 runs failed" in err and "walker_fly" in err and "log.txt" in err
+    done = sorted(p.parent.name for p in (tmp_path / "sweeps" / "two").glob("*/DONE"))
+    assert done == ["fenet_rl_only_cheetah_run_s0", "planet_cheetah_run_s0"]
+
+
+def test_an_unknown_experiment_or_agent_names_the_choices(tmp_path):
+    with pytest.raises(SystemExit, match="no experiment 'x'.*dense, sparse"):
+        sweep.load_spec("x")
+    bad = tmp_path / "spec.toml"
+    bad.write_text(SPEC.replace("TASKS", '["cheetah_run"]').replace("planet", "plant"))
+    with pytest.raises(SystemExit, match="unknown agents"):
+        sweep.load_spec("two", bad)
+
+
+def test_the_committed_experiments_expand_to_the_paper_comparisons():
+    runs = {name: sweep.expand(name, sweep.load_spec(name), "/tmp/x")
+            for name in ("dense", "sparse", "suboptimal", "ablation")}
+    assert len(runs["dense"]) == 3 * 3 * 3 and len(runs["ablation"]) == 4 * 2 * 3
+    assert all("--sparse" in r.args for r in runs["sparse"])
+    assert all(r.args[r.args.index("--expert") + 1] == "suboptimal"
+               for r in runs["suboptimal"])
