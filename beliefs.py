@@ -63,10 +63,7 @@ def plot_state_beliefs(belief, names, out, dims=8):
         ax.axvline(belief["context"] - 0.5, color="0.6", lw=0.8)
         ax.set_title(names[d], fontsize=8)
     for i, ax in enumerate(axes[1][:A]):
-        ax.plot(t[:-1], belief["action"][:, i], "k-", lw=1, label="recorded a_t")
-        ax.plot(t[:-1], belief["prior_action"][:, i], "C2--", lw=1, label="policy prior mean")
-        ax.plot(t[:-1], belief["posterior_action"][:, i], "C1:", lw=1.2,
-                label="policy posterior mean")
+        _actions(ax, t[:-1], belief, i)
         ax.set_title(f"action[{i}]", fontsize=8)
         ax.set_xlabel("step in chunk", fontsize=8)
     for ax in [*axes[0][len(shown):], *axes[1][A:]]:
@@ -79,6 +76,15 @@ def plot_state_beliefs(belief, names, out, dims=8):
     return out
 
 
+def _actions(ax, t, belief, i):
+    """Action dimension i: recorded, and the policies' means where the agent trains them."""
+    ax.plot(t, belief["action"][:, i], "k-", lw=1, label="recorded a_t")
+    for key, style, label in (("prior_action", "C2--", "policy prior mean"),
+                              ("posterior_action", "C1:", "policy posterior mean")):
+        if belief.get(key) is not None:
+            ax.plot(t, belief[key][:, i], style, lw=1.1, label=label)
+
+
 def plot_actions(belief, out):
     """Small PNG: each action dimension over the chunk, recorded against the policy prior's and
     posterior's means at the filtered states (for pixel runs, beside the belief video)."""
@@ -89,9 +95,7 @@ def plot_actions(belief, out):
     fig, axes = plt.subplots(1, A, figsize=(2.2 * A, 2.2), squeeze=False)
     t = np.arange(len(belief["action"]))
     for i, ax in enumerate(axes[0]):
-        ax.plot(t, belief["action"][:, i], "k-", lw=1, label="recorded a_t")
-        ax.plot(t, belief["prior_action"][:, i], "C2--", lw=1, label="policy prior mean")
-        ax.plot(t, belief["posterior_action"][:, i], "C1:", lw=1.2, label="policy posterior mean")
+        _actions(ax, t, belief, i)
         ax.set_title(f"action[{i}]", fontsize=8)
     axes[0][0].legend(fontsize=5)
     fig.tight_layout()

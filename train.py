@@ -369,6 +369,8 @@ class Run:
                                               self.key)
             with kept_global_rngs():
                 drawn.append(beliefs.believe(nets, chunk, context=min(5, rows - 1)))
+            if not isinstance(self.agent, FENet):  # PlaNet's policy heads are never trained
+                drawn[-1].update(prior_action=None, posterior_action=None)
         out = self.run_dir / "beliefs" / f"episode_{episode:05d}"
         out.parent.mkdir(parents=True, exist_ok=True)
         if self.key == "state":

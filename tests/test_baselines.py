@@ -19,8 +19,10 @@ def expert_dir(tmp_path_factory):
 @pytest.mark.parametrize("agent", AGENTS)
 def test_each_baseline_runs_tiny_on_states(agent, expert_dir, tmp_path):
     run_dir = baselines.main(["--agent", agent, "--task", "cheetah_run", "--obs", "state",
-                              "--tiny", "--no-video", "--expert-dir", str(expert_dir),
+                              "--tiny", "--video", "--expert-dir", str(expert_dir),
                               "--logdir", str(tmp_path)])
+    # beliefs for agents with a world model (PlaNet's untrained policy heads left out)
+    assert (Path(run_dir) / "beliefs").exists() == agent.startswith("planet")
     rows = [json.loads(x) for x in (Path(run_dir) / "metrics.jsonl").read_text().splitlines()]
     trained = [r for r in rows if "train/return" in r]
     assert len(trained) == 2 and all("loss" in r for r in trained)
