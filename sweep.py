@@ -110,16 +110,28 @@ def _die_with_parent():
         pass
 
 
-def execute(argv, log, cwd):
-    """Run one command, its output to `log`; returns its exit status."""
+def execute(argv, log, cwd, stop):
+    """Run one command, its output to `log`; returns its exit status. If the file `stop`
+    appears (the sweep was interrupted; a shared file system on a cluster), the run gets
+    SIGTERM, saves its checkpoint and stops."""
     log.parent.mkdir(parents=True, exist_ok=True)
+    stop.unlink(missing_ok=True)
     with open(log, "a") as f:
         f.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(argv)}\n")
         f.flush()
+        # its own session: whatever Ray does to the worker's process group, the run is only
+        # ever stopped by SIGTERM (a cancelled task below, or its parent's death)
         proc = subprocess.Popen([sys.executable, *argv], cwd=cwd, stdout=f,
-                                stderr=subprocess.STDOUT, preexec_fn=_die_with_parent)
+                                stderr=subprocess.STDOUT, start_new_session=True,
+                                preexec_fn=_die_with_parent)
         try:
-            return proc.wait()
+            while proc.poll() is None:
+                if stop.exists():
+                    proc.terminate()
+                    proc.wait()
+                    break
+                time.sleep(0.5)
+            return proc.returncode
         finally:
             if proc.poll() is None:
                 proc.terminate()
@@ -139,8 +151,10 @@ def run_all(runs, address=None, gpus=0.0, progress=True):
         ray.init(address=address, **quiet)
     else:  # a local Ray in this process, on this machine's cores
         ray.init(num_cpus=os.cpu_count(), include_dashboard=False, **quiet)
+    stop_on_sigterm()  # again: ray.init installs its own handler
     task = ray.remote(execute).options(num_cpus=1, num_gpus=gpus)
-    pending = {task.remote(r.argv(), r.folder / "log.txt", str(ROOT)): r for r in todo}
+    pending = {task.remote(r.argv(), r.folder / "log.txt", str(ROOT), r.folder / "STOP"): r
+               for r in todo}
     bar = tqdm(total=len(runs), initial=len(runs) - len(todo), unit="run", desc="sweep",
                disable=not progress, dynamic_ncols=True)
     try:
@@ -159,9 +173,13 @@ def run_all(runs, address=None, gpus=0.0, progress=True):
             bar.update(1)
     except KeyboardInterrupt:
         bar.close()
-        for ref in pending:
-            ray.cancel(ref, force=True)  # the runs get SIGTERM and checkpoint (_die_with_parent)
-        print("\ninterrupted: run the same command again to continue where it stopped",
+        print("\ninterrupted: stopping the runs (each saves a checkpoint)...", file=sys.stderr)
+        for run in pending.values():
+            (run.folder / "STOP").touch()  # execute() sends its run SIGTERM
+        ray.wait(list(pending), num_returns=len(pending), timeout=300)
+        for run in pending.values():
+            (run.folder / "STOP").unlink(missing_ok=True)
+        print("stopped: run the same command again to continue where it stopped",
               file=sys.stderr)
         raise
     finally:

@@ -72,3 +72,21 @@ def test_the_committed_experiments_expand_to_the_paper_comparisons():
     assert all("--sparse" in r.args for r in runs["sparse"])
     assert all(r.args[r.args.index("--expert") + 1] == "suboptimal"
                for r in runs["suboptimal"])
+
+
+def test_a_stopped_sweep_sends_each_run_sigterm_so_it_checkpoints(tmp_path):
+    import threading
+    script = tmp_path / "run.py"
+    script.write_text("import signal, sys, time\n"
+                      "signal.signal(signal.SIGTERM, lambda *a: (print('saved'), sys.exit(130)))\n"
+                      "print('started', flush=True)\n"
+                      "time.sleep(60)\n")
+    log, stop, out = tmp_path / "log.txt", tmp_path / "STOP", {}
+    worker = threading.Thread(target=lambda: out.update(
+        status=sweep.execute([str(script)], log, str(tmp_path), stop)))
+    worker.start()
+    while "started" not in (log.read_text() if log.exists() else ""):
+        worker.join(0.1)
+    stop.touch()  # what run_all does on Ctrl-C or SIGTERM
+    worker.join(10)
+    assert not worker.is_alive() and out["status"] == 130 and "saved" in log.read_text()
