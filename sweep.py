@@ -149,8 +149,8 @@ def run_all(runs, address=None, gpus=0.0, progress=True):
     quiet = {"log_to_driver": False, "logging_level": logging.WARNING}
     if address:
         ray.init(address=address, **quiet)
-    else:  # a local Ray in this process, on this machine's cores
-        ray.init(num_cpus=os.cpu_count(), include_dashboard=False, **quiet)
+    else:  # a new local Ray in this process, on this machine's cores, never another's
+        ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, **quiet)
     stop_on_sigterm()  # again: ray.init installs its own handler
     task = ray.remote(execute).options(num_cpus=1, num_gpus=gpus)
     pending = {task.remote(r.argv(), r.folder / "log.txt", str(ROOT), r.folder / "STOP"): r
