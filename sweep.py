@@ -55,7 +55,18 @@ class Run:
 
     @property
     def done(self):
-        return (self.folder / "DONE").exists()
+        """Finished with at least the episodes asked for now (DONE records how many)."""
+        marker = self.folder / "DONE"
+        if not marker.exists():
+            return False
+        try:
+            return json.loads(marker.read_text())["episodes"] >= self.episodes
+        except (ValueError, KeyError, TypeError):  # a marker of before it recorded episodes
+            return True
+
+    def mark_done(self):
+        record = {"episodes": self.episodes, "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+        (self.folder / "DONE").write_text(json.dumps(record) + "\n")
 
     def run_dir(self):
         """train.py's run directory inside the folder, once it has written its config."""
@@ -84,8 +95,11 @@ def load_spec(name, path=SPEC):
 
 def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
            device="auto"):
-    """agents x tasks x seeds -> Runs, each one CPU thread (--threads 1)."""
+    """agents x tasks x seeds -> Runs, each one CPU thread (--threads 1). --tiny runs live
+    apart (NAME_tiny), and so do pixel runs (AGENT_TASK_pixels_sSEED): neither is ever taken
+    for a finished run of the real budget. More --episodes than a finished run had resume it."""
     episodes = episodes or spec["episodes"]
+    folder = Path(root) / (name + ("_tiny" if tiny else ""))
     runs = []
     for task in spec["tasks"]:
         for agent in spec["agents"]:
@@ -95,9 +109,8 @@ def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
                         "--episodes", str(episodes), "--threads", "1", "--no-video",
                         "--device", device, *spec.get("flags", [])]
                 args += ["--tiny"] if tiny else []
-                run = f"{agent}_{task}_s{seed}"
-                runs.append(Run(run, agent, task, script, args, episodes,
-                                Path(root) / name / run))
+                run = f"{agent}_{task}{'_pixels' if obs == 'pixels' else ''}_s{seed}"
+                runs.append(Run(run, agent, task, script, args, episodes, folder / run))
     return runs
 
 
@@ -166,7 +179,7 @@ def run_all(runs, address=None, gpus=0.0, progress=True):
             except Exception as e:  # noqa: BLE001 - a lost worker is a failed run
                 status = f"{type(e).__name__}: {e}"
             if status == 0:
-                (run.folder / "DONE").write_text(time.strftime("%Y-%m-%d %H:%M:%S\n"))
+                run.mark_done()
             else:
                 failed.append(run)
                 bar.write(f"failed: {run.name} (exit {status}); see {run.folder / 'log.txt'}")
@@ -281,7 +294,7 @@ def main(argv=None):
     runs = expand(args.experiment, spec, args.root, args.obs, args.episodes, args.seeds,
                   args.tiny, args.device)
     print(f"{args.experiment}: {len(runs)} runs, {sum(not r.done for r in runs)} to run, in "
-          f"{Path(args.root) / args.experiment}", file=sys.stderr)
+          f"{runs[0].folder.parent}", file=sys.stderr)
     try:
         failed = run_all(runs, args.address, args.gpus)
     except KeyboardInterrupt:

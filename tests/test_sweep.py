@@ -31,7 +31,7 @@ def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_p
     spec = make_spec(tmp_path)
     sweep.main(args(tmp_path, spec))
     folders = {r.agent: r.folder for r in sweep.expand("two", sweep.load_spec("two", spec),
-                                                       tmp_path / "sweeps")}
+                                                       tmp_path / "sweeps", tiny=True)}
     assert all((f / "DONE").exists() for f in folders.values())
     for suffix in (".csv", ".png", ".md"):
         assert (tmp_path / "results" / f"two{suffix}").exists()
@@ -52,7 +52,7 @@ def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, capsys):
     assert e.value.code == 1
     err = capsys.readouterr().err
     assert "2 of 4 runs failed" in err and "walker_fly" in err and "log.txt" in err
-    done = sorted(p.parent.name for p in (tmp_path / "sweeps" / "two").glob("*/DONE"))
+    done = sorted(p.parent.name for p in (tmp_path / "sweeps" / "two_tiny").glob("*/DONE"))
     assert done == ["fenet_rl_only_cheetah_run_s0", "planet_cheetah_run_s0"]
 
 
@@ -90,3 +90,17 @@ def test_a_stopped_sweep_sends_each_run_sigterm_so_it_checkpoints(tmp_path):
     stop.touch()  # what run_all does on Ctrl-C or SIGTERM
     worker.join(10)
     assert not worker.is_alive() and out["status"] == 130 and "saved" in log.read_text()
+
+
+def test_tiny_pixel_and_longer_sweeps_never_take_a_run_for_done(tmp_path):
+    spec = sweep.load_spec("sparse")
+    real = sweep.expand("sparse", spec, tmp_path)
+    tiny = sweep.expand("sparse", spec, tmp_path, tiny=True)
+    pixels = sweep.expand("sparse", spec, tmp_path, obs="pixels")
+    assert not {r.folder for r in real} & ({r.folder for r in tiny} | {r.folder for r in pixels})
+    run = real[0]
+    run.folder.mkdir(parents=True)
+    run.mark_done()
+    assert run.done
+    longer = sweep.expand("sparse", spec, tmp_path, episodes=run.episodes + 10)[0]
+    assert longer.folder == run.folder and not longer.done  # resumed to the new budget
