@@ -104,3 +104,22 @@ def test_tiny_pixel_and_longer_sweeps_never_take_a_run_for_done(tmp_path):
     assert run.done
     longer = sweep.expand("sparse", spec, tmp_path, episodes=run.episodes + 10)[0]
     assert longer.folder == run.folder and not longer.done  # resumed to the new budget
+
+
+def test_verdicts_follow_the_papers_claims():
+    lines, numbers = sweep.verdicts("sparse", {
+        "cheetah_run": {"fenet": [400, 420], "planet": [0, 0.5], "planet_demos": [100]},
+        "walker_walk": {"fenet": [700], "planet": [20], "planet_demos": [800]}})
+    assert lines == ["- supported: cheetah_run: FENet above PlaNet and PlaNet with demonstrations",
+                     "- supported: cheetah_run: PlaNet gets no reward (< 1)",
+                     "- not supported: walker_walk: FENet above PlaNet and PlaNet with "
+                     "demonstrations"]
+    assert "cheetah_run: fenet 410, planet 0, planet_demos 100" in numbers
+    lines, _ = sweep.verdicts("ablation", {
+        "cheetah_run": {"fenet": [500], "fenet_imitation_only": [600], "fenet_rl_only": [10]},
+        "walker_walk": {"fenet": [900], "fenet_imitation_only": [950]}})
+    assert lines == ["- supported: cheetah_run: imitation only best, imitation RL second",
+                     "- not supported: walker_walk: imitation RL best"]
+    lines, _ = sweep.verdicts("suboptimal", {"cheetah_run": {"fenet": [10 ** 4],
+                                                             "bc_rnn": [0], "bc_rnn_decoder": [0]}})
+    assert all(x.startswith("- supported") for x in lines) and len(lines) == 3
