@@ -300,9 +300,10 @@ def main(argv=None):
                       f"{ours:.3f} s, Kaixhin/PlaNet {theirs:.3f} s (fp32): x{ours / theirs:.2f}"
                       f"{note}")
         theirs = timed(kaixhin_planner(models, planner, device, tiny), args.repeats)
-        ours = timed(planet_act(tiny, (64, 64, 3), device), args.repeats)
-        print(f"CEM action: fenet {1000 * ours:.0f} ms, Kaixhin/PlaNet {1000 * theirs:.0f} ms: "
-              f"x{ours / theirs:.2f}{note}")
+        for amp in (False, True):
+            ours = timed(planet_act(tiny, (64, 64, 3), device, amp), args.repeats)
+            print(f"CEM action{' --amp' if amp else ''}: fenet {1000 * ours:.0f} ms, "
+                  f"Kaixhin/PlaNet {1000 * theirs:.0f} ms (fp32): x{ours / theirs:.2f}{note}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     cuda = (f", CUDA {torch.cuda.max_memory_allocated() / 2**20:.0f} MiB"
             if torch.cuda.is_available() else "")

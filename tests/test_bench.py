@@ -28,4 +28,4 @@ def test_bench_times_kaixhin_planet_beside_ours(capsys):
     bench.main(["--tiny", "--repeats", "1", "--parts", "kaixhin", "--kaixhin", str(KAIXHIN)])
     out = capsys.readouterr().out
     assert "Kaixhin/PlaNet" in out and "world-model update state" in out
-    assert "CEM action: fenet" in out
+    assert "CEM action: fenet" in out and "CEM action --amp: fenet" in out
