@@ -3,7 +3,7 @@
     python sweep.py sparse                          # local Ray, one run per core, --threads 1
     python sweep.py sparse --seeds 1 --episodes 10  # a smaller budget than experiments.toml's
     python sweep.py dense --address HEAD_IP:6379 --obs pixels --device cuda --gpus 1
-    python sweep.py ablation --tiny --seeds 1       # minutes: checks the machinery
+    python sweep.py ablation --tiny --seeds 1       # tiny runs: checks the machinery
 
 experiments.toml names each experiment's agents, tasks, flags, episodes and seeds (one entry per
 paper figure). Runs live in sweeps/NAME/AGENT_TASK_sSEED/ with their output in log.txt; a
