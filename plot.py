@@ -126,7 +126,7 @@ def write_csv(run_dirs, out, x="env_steps"):
         w.writerow(["task", "label", "runs", x, "test_return_mean", "test_return_std"])
         for task, labels in sorted(group_runs(run_dirs, x).items()):
             for label, runs in sorted(labels.items()):
-                for s, m, b, n in zip(*aggregate(runs)):
+                for s, m, b, n in zip(*aggregate(runs, f"{task}: {label}")):
                     w.writerow([task, label, n, int(s), f"{m:.2f}", f"{b:.2f}"])
     return out
 
