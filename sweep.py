@@ -127,8 +127,9 @@ def execute(argv, log, cwd, stop):
     """Run one command, its output to `log`; returns its exit status. If the file `stop`
     appears (the sweep was interrupted; a shared file system on a cluster), the run gets
     SIGTERM, saves its checkpoint and stops."""
+    if stop.exists():  # the sweep was stopped while this task waited in Ray's queue
+        return 130
     log.parent.mkdir(parents=True, exist_ok=True)
-    stop.unlink(missing_ok=True)
     with open(log, "a") as f:
         f.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(argv)}\n")
         f.flush()
@@ -165,6 +166,8 @@ def run_all(runs, address=None, gpus=0.0, progress=True):
     else:  # a new local Ray in this process, on this machine's cores, never another's
         ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, **quiet)
     stop_on_sigterm()  # again: ray.init installs its own handler
+    for run in todo:  # a STOP left by an earlier, stopped sweep
+        (run.folder / "STOP").unlink(missing_ok=True)
     task = ray.remote(execute).options(num_cpus=1, num_gpus=gpus)
     pending = {task.remote(r.argv(), r.folder / "log.txt", str(ROOT), r.folder / "STOP"): r
                for r in todo}
@@ -187,11 +190,11 @@ def run_all(runs, address=None, gpus=0.0, progress=True):
     except KeyboardInterrupt:
         bar.close()
         print("\ninterrupted: stopping the runs (each saves a checkpoint)...", file=sys.stderr)
-        for run in pending.values():
-            (run.folder / "STOP").touch()  # execute() sends its run SIGTERM
+        for ref, run in pending.items():  # also those still queued, whose folder may not exist
+            run.folder.mkdir(parents=True, exist_ok=True)
+            (run.folder / "STOP").touch()  # a running task sends its run SIGTERM
+            ray.cancel(ref)  # a queued one never starts
         ray.wait(list(pending), num_returns=len(pending), timeout=300)
-        for run in pending.values():
-            (run.folder / "STOP").unlink(missing_ok=True)
         print("stopped: run the same command again to continue where it stopped",
               file=sys.stderr)
         raise

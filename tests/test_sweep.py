@@ -90,6 +90,9 @@ def test_a_stopped_sweep_sends_each_run_sigterm_so_it_checkpoints(tmp_path):
     stop.touch()  # what run_all does on Ctrl-C or SIGTERM
     worker.join(10)
     assert not worker.is_alive() and out["status"] == 130 and "saved" in log.read_text()
+    # a task that Ray starts after the sweep was stopped does not start its run
+    assert sweep.execute([str(script)], tmp_path / "late.txt", str(tmp_path), stop) == 130
+    assert not (tmp_path / "late.txt").exists()
 
 
 def test_tiny_pixel_and_longer_sweeps_never_take_a_run_for_done(tmp_path):
