@@ -36,6 +36,14 @@ def believe(nets, batch, context=5):
             "context": context}
 
 
+def believe_episode(agent, episode, rows, key):
+    """believe() on the first `rows` rows of one episode (numpy, replay.py's format), from its
+    true start, as `agent` (Agent.batch_to_torch) sees observations under `key`."""
+    rows = min(rows, len(episode["action"]))
+    chunk = agent.batch_to_torch({k: v[None, :rows] for k, v in episode.items()}, key)
+    return believe(agent.nets, chunk, context=min(5, rows - 1))
+
+
 def _units(nets, x):
     """The networks' space back to the observation's: states un-standardised, images [0, 1]."""
     if nets.pixels:

@@ -246,8 +246,7 @@ def plot_beliefs(run_dir, out, episode=0):
     agent = FENet(cfg, (env.state_dim,), env.action_dim)
     agent.load_state_dict(torch.load(run_dir / "checkpoint.pt", weights_only=False)["agent"])
     ep = train.expert_dataset(cfg, "state").episode(episode)
-    chunk = {k: v[None, :cfg.chunk_length] for k, v in ep.items()}
-    belief = beliefs.believe(agent.nets, agent.batch_to_torch(chunk, "state"))
+    belief = beliefs.believe_episode(agent, ep, cfg.chunk_length, "state")
     return beliefs.plot_state_beliefs(belief, env.state_names(), out)
 
 

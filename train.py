@@ -96,20 +96,31 @@ def seed_everything(seed):
     return np.random.default_rng(seed)
 
 
+def global_rng_states():
+    """Python's, numpy's and torch's (CUDA's too) global generator states, as checkpoints hold
+    them."""
+    return {"python": random.getstate(), "numpy_global": np.random.get_state(),
+            "torch": torch.get_rng_state(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
+
+
+def set_global_rng_states(states):
+    random.setstate(states["python"])
+    np.random.set_state(states["numpy_global"])
+    torch.set_rng_state(states["torch"])
+    if states["cuda"] is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(states["cuda"])
+
+
 @contextlib.contextmanager
 def kept_global_rngs():
-    """Restore Python's, numpy's and torch's global generators on exit: work inside (building
-    and running an expert policy) draws from them without changing what the run draws after."""
-    states = (random.getstate(), np.random.get_state(), torch.get_rng_state(),
-              torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None)
+    """Restore the global generators on exit: work inside (building and running an expert
+    policy) draws from them without changing what the run draws after."""
+    states = global_rng_states()
     try:
         yield
     finally:
-        random.setstate(states[0])
-        np.random.set_state(states[1])
-        torch.set_rng_state(states[2])
-        if states[3] is not None:
-            torch.cuda.set_rng_state_all(states[3])
+        set_global_rng_states(states)
 
 
 def obs_key(cfg):
@@ -232,9 +243,7 @@ def save_checkpoint(path, agent, counters, rngs, cfg):
     """One file: networks, target network, optimisers, counters, RNG states, config; atomic."""
     state = {"agent": agent.state_dict(), "counters": dict(counters), "config":
              dataclasses.asdict(cfg), "rng": {
-                 "python": random.getstate(), "numpy_global": np.random.get_state(),
-                 "numpy": rngs["numpy"].bit_generator.state, "torch": torch.get_rng_state(),
-                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+                 **global_rng_states(), "numpy": rngs["numpy"].bit_generator.state,
                  "env": rngs["env"].rng_state(), "test_env": rngs["test_env"].rng_state()}}
     tmp = Path(str(path) + ".tmp")
     torch.save(state, tmp)
@@ -258,12 +267,8 @@ def load_checkpoint(path, agent, rngs):
                               f"{sorted(state)[:6]}); start a new run")
     agent.load_state_dict(state["agent"])
     r = state["rng"]
-    random.setstate(r["python"])
-    np.random.set_state(r["numpy_global"])
+    set_global_rng_states(r)
     rngs["numpy"].bit_generator.state = r["numpy"]
-    torch.set_rng_state(r["torch"])
-    if r["cuda"] is not None and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(r["cuda"])
     rngs["env"].set_rng_state(r["env"])
     rngs["test_env"].set_rng_state(r["test_env"])
     return state["counters"]
@@ -352,8 +357,7 @@ class Run:
         a PNG for state runs (one D_E episode, or D_A's without expert data); for pixel runs a
         GIF of two chunks of each side by side and a PNG of the first one's actions. Files
         beliefs/episode_N.*. Draws on its own generators: the run's random streams stay."""
-        nets = self.agent.nets
-        if not hasattr(nets, "rssm"):
+        if not hasattr(self.agent.nets, "rssm"):
             return
         import beliefs
         rng = np.random.default_rng(episode)
@@ -363,12 +367,9 @@ class Run:
             picks = picks[:1]
         drawn = []
         for data, i in picks:
-            ep = data.episode(i)
-            rows = min(self.cfg.chunk_length, len(ep["action"]))
-            chunk = self.agent.batch_to_torch({k: v[None, :rows] for k, v in ep.items()},
-                                              self.key)
             with kept_global_rngs():
-                drawn.append(beliefs.believe(nets, chunk, context=min(5, rows - 1)))
+                drawn.append(beliefs.believe_episode(self.agent, data.episode(i),
+                                                     self.cfg.chunk_length, self.key))
             if not isinstance(self.agent, FENet):  # PlaNet's policy heads are never trained
                 drawn[-1].update(prior_action=None, posterior_action=None)
         out = self.run_dir / "beliefs" / f"episode_{episode:05d}"
