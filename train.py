@@ -525,6 +525,20 @@ def run_name(cfg):
     return "_".join(parts)
 
 
+def new_run_dir(logdir, name):
+    """Create a run folder that no other run has: a second run of the same name started in the
+    same second gets NAME-2 (it must never resume the first one)."""
+    Path(logdir).mkdir(parents=True, exist_ok=True)
+    for i in range(1, 10_000):
+        run_dir = Path(logdir) / (name if i == 1 else f"{name}-{i}")
+        try:
+            run_dir.mkdir()  # atomic: two processes cannot both create it
+            return run_dir
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{logdir}: 10,000 runs named {name}; choose another --logdir")
+
+
 def parse(argv, cls=config_lib.Config, description=__doc__):
     p = argparse.ArgumentParser(description=description,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -573,7 +587,7 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
     except ValueError as e:
         parser.error(str(e))
     fresh = run_dir is None
-    run_dir = run_dir or Path(cfg.logdir) / run_name(cfg)
+    run_dir = run_dir or new_run_dir(cfg.logdir, run_name(cfg))
     print(f"run directory: {run_dir}", file=sys.stderr)
     try:
         train(cfg, run_dir, agent_cls, datasets_of and datasets_of(cfg))

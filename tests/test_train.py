@@ -426,3 +426,14 @@ def test_pixel_runs_write_a_belief_video_and_the_actions(expert_dir, tmp_path):
     assert (run_dir / "beliefs" / "episode_00002_actions.png").exists()
     quiet = run(["--task", "cheetah_run", "--expert-dir", str(expert_dir)], tmp_path / "q")
     assert not (quiet / "beliefs").exists()  # --no-video (run's default here): none of it
+
+
+def test_two_fresh_runs_started_in_the_same_second_get_their_own_folders(
+        expert_dir, tmp_path, monkeypatch):
+    monkeypatch.setattr(train.time, "strftime", lambda fmt: "20261214-000000")
+    base = ["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)]
+    first, second = run(base, tmp_path), run(base + ["--free-nats", "2"], tmp_path)
+    assert first != second and second.name == first.name + "-2"
+    assert json.loads((first / "config.json").read_text())["free_nats"] == 3.0
+    assert json.loads((second / "config.json").read_text())["free_nats"] == 2.0
+    assert len(metrics(second)) == len(metrics(first))  # the second started afresh
