@@ -41,6 +41,7 @@ AGENTS = {  # agent name -> (script, its flags)
     "bc_rnn": ("baselines.py", ["--agent", "bc_rnn"]),
     "bc_rnn_decoder": ("baselines.py", ["--agent", "bc_rnn_decoder"]),
 }
+PLANNING = {"planet", "planet_demos"}  # agents that plan with CEM: `planner` flags reach them
 
 
 @dataclass
@@ -81,7 +82,10 @@ class Run:
 
 
 def load_spec(name, path=SPEC):
+    """The experiment `name` of the spec, its `planner` (a preset name or a list of them)
+    resolved to {preset: flags} from the spec's [planners] table ("paper" when it names none)."""
     experiments = tomllib.loads(Path(path).read_text())
+    presets = {"paper": [], **experiments.pop("planners", {})}
     if name not in experiments:
         raise SystemExit(f"sweep.py: no experiment {name!r} in {path}; it has "
                          f"{', '.join(experiments)}")
@@ -90,7 +94,25 @@ def load_spec(name, path=SPEC):
     if unknown:
         raise SystemExit(f"sweep.py: {path} [{name}]: unknown agents {unknown}; known: "
                          f"{', '.join(AGENTS)}")
-    return spec
+    planner = spec.get("planner", "paper")
+    planner = [planner] if isinstance(planner, str) else list(planner)
+    missing = [p for p in planner if p not in presets]
+    if missing:
+        raise SystemExit(f"sweep.py: {path} [{name}]: planner {missing} is not in [planners]; "
+                         f"it has {', '.join(presets)}")
+    return {**spec, "planner": {p: presets[p] for p in planner}}
+
+
+def variants(agent, spec, tiny=False):
+    """(name, flags) of each way `agent` runs in the experiment: a planning agent once per
+    planner preset (named AGENT_PRESET when there are several; --tiny keeps its own tiny
+    planner), any other agent once."""
+    script, flags = AGENTS[agent]
+    planner = spec.get("planner", {"paper": []})
+    if agent not in PLANNING:
+        return [(agent, flags)]
+    return [(agent if len(planner) == 1 else f"{agent}_{p}", [*flags, *([] if tiny else extra)])
+            for p, extra in planner.items()]
 
 
 def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
@@ -103,14 +125,15 @@ def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
     runs = []
     for task in spec["tasks"]:
         for agent in spec["agents"]:
-            script, flags = AGENTS[agent]
-            for seed in range(seeds or spec["seeds"]):
-                args = [*flags, "--task", task, "--obs", obs, "--seed", str(seed),
-                        "--episodes", str(episodes), "--threads", "1", "--no-video",
-                        "--device", device, *spec.get("flags", [])]
-                args += ["--tiny"] if tiny else []
-                run = f"{agent}_{task}{'_pixels' if obs == 'pixels' else ''}_s{seed}"
-                runs.append(Run(run, agent, task, script, args, episodes, folder / run))
+            script = AGENTS[agent][0]
+            for variant, flags in variants(agent, spec, tiny):
+                for seed in range(seeds or spec["seeds"]):
+                    args = [*flags, "--task", task, "--obs", obs, "--seed", str(seed),
+                            "--episodes", str(episodes), "--threads", "1", "--no-video",
+                            "--device", device, *spec.get("flags", [])]
+                    args += ["--tiny"] if tiny else []
+                    run = f"{variant}_{task}{'_pixels' if obs == 'pixels' else ''}_s{seed}"
+                    runs.append(Run(run, variant, task, script, args, episodes, folder / run))
     return runs
 
 
@@ -243,6 +266,12 @@ def verdicts(name, final):
                            m.get("fenet", -1) > expert))
             for bc in ("bc_rnn", "bc_rnn_decoder"):
                 checks.append((f"{task}: {bc} not above the expert", m.get(bc, 0) <= expert))
+        elif name == "planner":
+            for preset in sorted(a for a in m if a.startswith("planet_") and a != "planet_paper"):
+                checks.append((f"{task}: PlaNet with the {preset[len('planet_'):]} planner "
+                               "within 20% of the paper's planner",
+                               abs(m[preset] - m.get("planet_paper", np.inf))
+                               <= 0.2 * abs(m.get("planet_paper", 0))))
         elif name == "ablation":
             order = sorted(m, key=m.get, reverse=True)
             if task == "walker_walk":

@@ -74,6 +74,25 @@ def test_the_committed_experiments_expand_to_the_paper_comparisons():
                for r in runs["suboptimal"])
 
 
+def test_planet_plans_with_the_experiments_planner_preset(tmp_path):
+    cpu = ["--candidates", "300", "--top-candidates", "30", "--optimisation-iters", "5"]
+    sparse = sweep.expand("sparse", sweep.load_spec("sparse"), tmp_path)
+    planned = [r for r in sparse if r.agent in ("planet", "planet_demos")]
+    assert planned and all(r.args[2:8] == cpu for r in planned)
+    assert not any("--candidates" in r.args for r in sparse if r.agent == "fenet")
+    assert not any("--candidates" in r.args  # --tiny keeps the tiny planner of baselines.py
+                   for r in sweep.expand("sparse", sweep.load_spec("sparse"), tmp_path, tiny=True))
+    both = sweep.expand("planner", sweep.load_spec("planner"), tmp_path)
+    names = {r.name: r for r in both}
+    assert {"planet_cpu_walker_walk_s0", "planet_paper_walker_walk_s0"} <= set(names)
+    assert "--candidates" not in names["planet_paper_walker_walk_s0"].args
+    assert names["planet_cpu_walker_walk_s0"].args[2:8] == cpu
+    spec = make_spec(tmp_path)
+    spec.write_text(spec.read_text() + 'planner = "fast"\n')
+    with pytest.raises(SystemExit, match=r"planner \['fast'\] is not in \[planners\]; it has paper"):
+        sweep.load_spec("two", spec)
+
+
 def test_a_stopped_sweep_sends_each_run_sigterm_so_it_checkpoints(tmp_path):
     import threading
     script = tmp_path / "run.py"
@@ -123,6 +142,12 @@ def test_verdicts_follow_the_papers_claims():
         "walker_walk": {"fenet": [900], "fenet_imitation_only": [950]}})
     assert lines == ["- supported: cheetah_run: imitation only best, imitation RL second",
                      "- not supported: walker_walk: imitation RL best"]
+    lines, _ = sweep.verdicts("planner", {"cheetah_run": {"planet_cpu": [90], "planet_paper": [100]},
+                                          "walker_walk": {"planet_cpu": [50], "planet_paper": [100]}})
+    assert lines == ["- supported: cheetah_run: PlaNet with the cpu planner within 20% of the "
+                     "paper's planner",
+                     "- not supported: walker_walk: PlaNet with the cpu planner within 20% of "
+                     "the paper's planner"]
     lines, _ = sweep.verdicts("suboptimal", {"cheetah_run": {"fenet": [10 ** 4],
                                                              "bc_rnn": [0], "bc_rnn_decoder": [0]}})
     assert all(x.startswith("- supported") for x in lines) and len(lines) == 3
