@@ -81,6 +81,27 @@ class Run:
         return [self.script, *self.args, "--logdir", str(self.folder)]
 
 
+def contradictions(run):
+    """{field: (saved, now)} for each field that the run's flags set and that the config saved
+    by its started run holds otherwise: the spec changed after the run began, and --resume
+    would quietly go on with the old value. {} for a run not started."""
+    started = run.run_dir()
+    if started is None:
+        return {}
+    import config as config_lib
+    import train
+    if run.script == "baselines.py":
+        from baselines import BaselineConfig as cls
+    else:
+        cls = config_lib.Config
+    cfg, _, _, given = train.parse(run.args, cls)
+    cfg = cfg.resolved(given)
+    saved = json.loads((started / "config.json").read_text())
+    free = {"episodes", "device", "threads", "video"}  # --resume changes or ignores these
+    return {k: (saved.get(k), getattr(cfg, k)) for k in sorted(given - free)
+            if saved.get(k) != getattr(cfg, k)}
+
+
 def load_spec(name, path=SPEC):
     """The experiment `name` of the spec, its `planner` (a preset name or a list of them)
     resolved to {preset: flags} from the spec's [planners] table ("paper" when it names none)."""
@@ -325,6 +346,11 @@ def main(argv=None):
     spec = load_spec(args.experiment, args.spec)
     runs = expand(args.experiment, spec, args.root, args.obs, args.episodes, args.seeds,
                   args.tiny, args.device)
+    for run in runs:
+        for field, (saved, now) in contradictions(run).items():
+            raise SystemExit(
+                f"sweep.py: {run.folder} started with {field}={saved!r} but the spec now gives "
+                f"{field}={now!r}; delete that folder to run it afresh, or pass another --root")
     print(f"{args.experiment}: {len(runs)} runs, {sum(not r.done for r in runs)} to run, in "
           f"{runs[0].folder.parent}", file=sys.stderr)
     try:

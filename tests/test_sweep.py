@@ -151,3 +151,24 @@ def test_verdicts_follow_the_papers_claims():
     lines, _ = sweep.verdicts("suboptimal", {"cheetah_run": {"fenet": [10 ** 4],
                                                              "bc_rnn": [0], "bc_rnn_decoder": [0]}})
     assert all(x.startswith("- supported") for x in lines) and len(lines) == 3
+
+
+def test_a_run_started_under_other_flags_stops_the_sweep_before_ray(tmp_path):
+    import dataclasses, json
+    import train
+    from baselines import BaselineConfig
+    spec = make_spec(tmp_path)
+    spec.write_text(spec.read_text().replace("flags = []", 'flags = ["--free-nats", "2"]'))
+    run = [r for r in sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps",
+                                   tiny=True) if r.agent == "planet"][0]
+    assert sweep.contradictions(run) == {}  # not started
+    i = run.args.index("--free-nats")
+    old = run.args[:i] + run.args[i + 2:]  # as the spec read before
+    cfg, _, _, given = train.parse(old, BaselineConfig)
+    started = run.folder / "planet_run"
+    started.mkdir(parents=True)
+    (started / "config.json").write_text(json.dumps(dataclasses.asdict(cfg.resolved(given))))
+    assert sweep.contradictions(run) == {"free_nats": (3.0, 2.0)}
+    with pytest.raises(SystemExit, match=r"planet_cheetah_run_s0 started with free_nats=3.0 but "
+                                         r"the spec now gives free_nats=2.0; delete that folder"):
+        sweep.main(args(tmp_path, spec))
