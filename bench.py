@@ -12,7 +12,8 @@ Parts (--parts, comma-separated; default all):
     cycle    one episode cycle of a state run: C imitation-RL updates (B=25+25, L=50) plus one
              500-step walker_walk episode of acting, and one test episode apart
     cem      one CEM action of the PlaNet baseline (H=12, I=10, J=1000, K=100): its FLOPs, this
-             machine's matmul rate and the fraction of that limit reached
+             machine's matmul rate and the fraction of that limit reached; and a state-model
+             CEM action at the paper's planner against experiments.toml's cpu preset
     env      agent steps/s against the raw simulator-plus-render rate
     kaixhin  with --kaixhin DIR: Kaixhin/PlaNet's world-model update (as its main.py computes
              it) and its planner, imported from DIR at run time, beside ours, with the ratio
@@ -145,10 +146,13 @@ def cem_flops(act):
     return counter.get_total_flops()
 
 
-def planet_act(tiny, obs_shape, device, amp=False):
-    """act() of the PlaNet baseline (pixels model) at the paper's planner settings."""
+def planet_act(tiny, obs_shape, device, amp=False, planner=()):
+    """act() of the PlaNet baseline at the paper's planner settings, or with the flags of a
+    planner preset (experiments.toml's [planners], e.g. ["--candidates", "300", ...])."""
     from baselines import BaselineConfig, PlaNetAgent
-    cfg = BaselineConfig(tiny=tiny, amp=amp).resolved()
+    fields = {planner[i][2:].replace("-", "_"): int(planner[i + 1])
+              for i in range(0, len(planner), 2)}
+    cfg = BaselineConfig(tiny=tiny, amp=amp, **fields).resolved(set(fields))
     agent = PlaNetAgent(cfg, obs_shape, 6, device)
     agent.reset()
     obs = np.zeros(obs_shape, np.uint8 if len(obs_shape) == 3 else np.float32)
@@ -282,6 +286,13 @@ def main(argv=None):
               f"{1000 * limit:.0f} ms: {100 * limit / seconds:.0f}% of it reached")
         amp_s = timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)
         print(f"CEM action --amp: {1000 * amp_s:.0f} ms")
+        import sweep
+        cpu = sweep.load_spec("sparse")["planner"]["cpu"]
+        state = {name: timed(planet_act(tiny, (24,), device, planner=flags), args.repeats)
+                 for name, flags in (("paper", []), ("cpu", cpu))}
+        print(f"CEM action (walker state model): paper planner {1000 * state['paper']:.0f} ms, "
+              f"experiments.toml's cpu preset ({' '.join(cpu)}) {1000 * state['cpu']:.0f} ms: "
+              f"x{state['paper'] / state['cpu']:.1f} less")
     if "env" in parts:
         ours, raw, R = bench_env(args.task, 20 if tiny else 300)
         print(f"env {args.task} R={R}: {ours:.1f} agent steps/s with fast 64x64 pixels; raw "
