@@ -2,8 +2,10 @@
 posterior's reconstructions (the decoder's mean at the filtered state u_t, h_t) and open-loop
 imagination (filter the first `context` rows, then roll the state prior p_theta(u_t|h_t) forward
 under the recorded actions, decoding each step), with the policy prior's and posterior's action
-means at the filtered states against the recorded actions. A PNG for state runs, written at
-each evaluation beside the test-episode GIF (train.py; --no-video turns both off).
+means at the filtered states against the recorded actions. A PNG for state runs, a GIF (and a
+PNG of the actions) for pixel runs, written at each evaluation beside the test-episode GIF
+(train.py; --no-video turns both off); plot.py --beliefs draws one from a checkpoint, for pixel
+runs as a still strip of frames (pixel_strip).
 """
 import numpy as np
 import torch
@@ -129,3 +131,36 @@ def belief_frames(chunks):
             columns.append(np.ones((columns[-1].shape[0], 2, 3)))  # a white gap between chunks
         frames.append((np.concatenate(columns[:-1], 1) * 255).astype(np.uint8))
     return np.stack(frames)
+
+
+def strip_image(belief, every=5, columns=10):
+    """(3 * 64, n * 64, 3) floats: real, reconstruction and open-loop frames in rows, at the
+    steps 0, every, 2 * every, ... (n of them, at most `columns`); returns (image, steps)."""
+    steps = list(range(0, len(belief["real"]), every))[:columns]
+    rows = ("real", "recon", "open_loop")
+    image = np.concatenate([np.concatenate([belief[k][t] for t in steps], 1) for k in rows], 0)
+    return image, steps
+
+
+def pixel_strip(belief, out, every=5, columns=10):
+    """Still PNG of one pixel chunk: rows real, posterior reconstruction, open loop; one column
+    every `every` steps, `columns` of them; a red line before the first imagined column."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    image, steps = strip_image(belief, every, columns)
+    size = belief["real"].shape[1]
+    fig, ax = plt.subplots(figsize=(1.0 * len(steps), 3.3))
+    ax.imshow(image)
+    first = next((i for i, t in enumerate(steps) if t >= belief["context"]), None)
+    if first is not None:
+        ax.axvline(first * size - 0.5, color="red", lw=2)
+    ax.set_xticks([(i + 0.5) * size for i in range(len(steps))], [f"t={t}" for t in steps],
+                  fontsize=7)
+    ax.set_yticks([(i + 0.5) * size for i in range(3)],
+                  ["real", "posterior\nreconstruction", f"open loop\n(from t={belief['context']})"],
+                  fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

@@ -229,8 +229,10 @@ def plot_terms(run_dirs, out):
 
 
 def plot_beliefs(run_dir, out, episode=0):
-    """beliefs.py for a FENet state run's checkpoint, on the first L rows of expert episode
-    `episode` (D_E as the run had it): what train.py writes at each evaluation with --video."""
+    """beliefs.py for a FENet run's checkpoint, on the first L rows of expert episode `episode`
+    (D_E as the run had it): for a state run the PNG train.py writes at each evaluation with
+    --video; for a pixel run a still strip of frames (beliefs.pixel_strip) at `out` and the
+    actions beside it (OUT_actions.png). Returns the paths written."""
     import torch
 
     import beliefs
@@ -239,15 +241,22 @@ def plot_beliefs(run_dir, out, episode=0):
     from fenet import FENet
     run_dir = Path(run_dir)
     saved = json.loads((run_dir / "config.json").read_text())
-    if "agent" in saved or saved.get("obs") != "state":
-        raise SystemExit(f"error: {run_dir}: --beliefs draws FENet runs from states")
+    if "agent" in saved:
+        raise SystemExit(f"error: {run_dir}: --beliefs draws FENet runs (train.py), not "
+                         f"baselines.py's {saved['agent']}")
     cfg = Config(**{k: v for k, v in saved.items() if k in Config.__dataclass_fields__})
     env = train.make_env(cfg, cfg.seed)
-    agent = FENet(cfg, (env.state_dim,), env.action_dim)
+    key = train.obs_key(cfg)
+    shape = (env.size, env.size, 3) if key == "image" else (env.state_dim,)
+    agent = FENet(cfg, shape, env.action_dim)
     agent.load_state_dict(torch.load(run_dir / "checkpoint.pt", weights_only=False)["agent"])
-    ep = train.expert_dataset(cfg, "state").episode(episode)
-    belief = beliefs.believe_episode(agent, ep, cfg.chunk_length, "state")
-    return beliefs.plot_state_beliefs(belief, env.state_names(), out)
+    ep = train.expert_dataset(cfg, key).episode(episode)
+    belief = beliefs.believe_episode(agent, ep, cfg.chunk_length, key)
+    if key == "state":
+        return [beliefs.plot_state_beliefs(belief, env.state_names(), out)]
+    out = Path(out)
+    actions = out.with_name(out.stem + "_actions.png")
+    return [beliefs.pixel_strip(belief, out), beliefs.plot_actions(belief, actions)]
 
 
 def main(argv=None):
@@ -269,7 +278,7 @@ def main(argv=None):
         print(plot_terms(args.runs, args.out)[0])
         return
     if args.beliefs:
-        print(plot_beliefs(args.runs[0], args.out))
+        print(*plot_beliefs(args.runs[0], args.out), sep="\n")
         return
     print(plot(args.runs, args.out, args.x))
     if args.csv:

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import losses
+import beliefs
 import plot
 import train
 from config import MODES
@@ -412,8 +413,24 @@ def test_state_runs_draw_what_the_model_believes(expert_dir, tmp_path):
 def test_plot_beliefs_of_a_run(expert_dir, tmp_path):
     run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
                   tmp_path)
-    out = plot.plot_beliefs(run_dir, tmp_path / "beliefs.png")
+    [out] = plot.plot_beliefs(run_dir, tmp_path / "beliefs.png")
     assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_plot_beliefs_of_a_pixel_run_is_a_strip_of_frames_and_the_actions(expert_dir, tmp_path):
+    import imageio.v3 as iio
+    run_dir = run(["--task", "cheetah_run", "--expert-dir", str(expert_dir)], tmp_path)
+    strip, actions = plot.plot_beliefs(run_dir, tmp_path / "pixels.png")
+    assert actions == tmp_path / "pixels_actions.png" and actions.read_bytes()[:4] == b"\x89PNG"
+    assert iio.imread(strip).ndim == 3
+    import numpy as np
+    belief = {k: np.random.rand(8, 64, 64, 3) for k in ("real", "recon", "open_loop")}
+    image, steps = beliefs.strip_image(belief, every=5)
+    assert steps == [0, 5] and image.shape == (3 * 64, 2 * 64, 3)  # 8 rows a chunk (--tiny)
+    np.testing.assert_array_equal(image[64:128, 64:], belief["recon"][5])
+    np.testing.assert_array_equal(image[128:, :64], belief["open_loop"][0])
+    plot.main(["--beliefs", str(run_dir), "--out", str(tmp_path / "cli.png")])
+    assert (tmp_path / "cli.png").exists() and (tmp_path / "cli_actions.png").exists()
 
 
 def test_pixel_runs_write_a_belief_video_and_the_actions(expert_dir, tmp_path):
