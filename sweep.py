@@ -196,8 +196,9 @@ def execute(argv, log, cwd, stop):
                 proc.wait()
 
 
-def run_all(runs, address=None, gpus=0.0, progress=True):
-    """Every run not DONE as a Ray task (one CPU each). Returns the runs that failed."""
+def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None):
+    """Every run not DONE as a Ray task (one CPU each; a local Ray gets `cpus` of this
+    machine's cores, all by default). Returns the runs that failed."""
     import ray
     from tqdm import tqdm
     todo = [r for r in runs if not r.done]
@@ -208,7 +209,8 @@ def run_all(runs, address=None, gpus=0.0, progress=True):
     if address:
         ray.init(address=address, **quiet)
     else:  # a new local Ray in this process, on this machine's cores, never another's
-        ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, **quiet)
+        ray.init(address="local", num_cpus=cpus or os.cpu_count(), include_dashboard=False,
+                 **quiet)
     stop_on_sigterm()  # again: ray.init installs its own handler
     for run in todo:  # a STOP left by an earlier, stopped sweep
         (run.folder / "STOP").unlink(missing_ok=True)
@@ -337,11 +339,16 @@ def main(argv=None):
     p.add_argument("--device", default="auto")
     p.add_argument("--gpus", type=float, default=0.0, help="GPUs per run (Ray num_gpus)")
     p.add_argument("--address", help="join this Ray cluster (`ray start --head` on a node)")
+    p.add_argument("--cpus", type=int, help="cores of this machine for a local Ray, one run "
+                                            "each (default: all)")
     p.add_argument("--root", default=str(ROOT / "sweeps"), help="where the runs live")
     p.add_argument("--results", default=str(ROOT / "results"))
     p.add_argument("--spec", default=str(SPEC))
     p.add_argument("--tiny", action="store_true", help="--tiny runs: checks the machinery")
     args = p.parse_args(argv)
+    if args.cpus is not None and not 1 <= args.cpus <= (os.cpu_count() or 1):
+        p.error(f"--cpus {args.cpus}: this machine has {os.cpu_count()} cores; give 1 to "
+                f"{os.cpu_count()}")
     stop_on_sigterm()
     spec = load_spec(args.experiment, args.spec)
     runs = expand(args.experiment, spec, args.root, args.obs, args.episodes, args.seeds,
@@ -354,7 +361,7 @@ def main(argv=None):
     print(f"{args.experiment}: {len(runs)} runs, {sum(not r.done for r in runs)} to run, in "
           f"{runs[0].folder.parent}", file=sys.stderr)
     try:
-        failed = run_all(runs, args.address, args.gpus)
+        failed = run_all(runs, args.address, args.gpus, cpus=args.cpus)
     except KeyboardInterrupt:
         sys.exit(130)
     if failed:

@@ -56,6 +56,14 @@ def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, capsys):
     assert done == ["fenet_rl_only_cheetah_run_s0", "planet_cheetah_run_s0"]
 
 
+def test_more_cpus_than_the_machine_has_is_refused_before_anything_runs(tmp_path, capsys):
+    import os
+    with pytest.raises(SystemExit):
+        sweep.main(["sparse", "--cpus", str((os.cpu_count() or 1) + 1),
+                    "--root", str(tmp_path / "sweeps")])
+    assert "this machine has" in capsys.readouterr().err and not (tmp_path / "sweeps").exists()
+
+
 def test_an_unknown_experiment_or_agent_names_the_choices(tmp_path):
     with pytest.raises(SystemExit, match="no experiment 'x'.*dense, sparse"):
         sweep.load_spec("x")
