@@ -84,6 +84,10 @@ class Config:
     epistemic_weight: float = doc("weight of -KL(q_phi(u|h,o^)||q(u)) in G^RL", default=1.0)
     g_reward_weight: float = doc("weight of -r^ in G^RL", default=1.0)
     policy_kl_weight: float = doc("weight of KL(q_psi||p_theta) in G^IL and G^RL", default=1.0)
+    policy_kl_at_filtered: bool = doc(
+        "also take G^IL's policy KL at the filtered expert states, where q_psi acts (a "
+        "candidate for issue 11, NOTES section 8; the paper takes it at the imagined u_{t+1} only)",
+        default=False)
     # -- networks, Sec. 3.3 and Appendix A ---------------------------------------------------
     deter_size: int = doc("size of h_t, the GRU state (PlaNet 200)", default=200)
     stoch_size: int = doc("size of u_t (PlaNet 30)", default=30)

@@ -230,6 +230,24 @@ def expected_free_energy_il(nets, start, cfg):
     return g, metrics
 
 
+def policy_kl_at_filtered(nets, start, cfg):
+    """A candidate for issue 11 (`--policy-kl-at-filtered`, off by default; NOTES section 8):
+    G^IL's policy term also at the filtered expert states, where q_psi acts,
+
+        KL(q_psi(a|u_t,h_t) || p_theta(a|u_t,h_t)),  u_t ~ q_phi(u_t|h_t,o_t),
+
+    floored and weighted like G's policy KL. Eq. (imitationG) takes it only at the imagined
+    u_{t+1}, so at the states where it acts q_psi is shaped only through the action's effect on
+    the imagined next state. Moves psi only. start: filtered States (N, ...), detached.
+    Returns ((N,), metrics)."""
+    assert not start.deter.requires_grad, "the filtered states enter detached"
+    with frozen(*world_model(nets)):
+        kl, raw_kl, below, _ = _policy_kl_term(nets, get_feat(start), cfg)
+        g = g_weights(cfg)["policy_kl"] * kl
+    return g, {"G_IL/policy_kl_filtered": raw_kl.mean().detach(),
+               "G_IL/policy_kl_filtered_below_floor": below}
+
+
 def expected_free_energy_rl(nets, start, cfg):
     """Eq. (rlG), Sec. 3.1, in its Sec. 3.3 form:
 
@@ -275,7 +293,11 @@ def value_loss(nets, g, v_next, s1):
 def f_il(nets, batch, cfg, filtered=None):
     """Eq. (fil), Sec. 3.3: F_IL = F_t + G^IL_{t+1}, on expert data (no reward term)."""
     f, metrics, posts = free_energy(nets, batch, cfg, with_reward=False, filtered=filtered)
-    g, m = expected_free_energy_il(nets, flatten_state(_detach(posts)), cfg)
+    start = flatten_state(_detach(posts))
+    g, m = expected_free_energy_il(nets, start, cfg)
+    if cfg.policy_kl_at_filtered:
+        g_filtered, m_filtered = policy_kl_at_filtered(nets, start, cfg)
+        g, m = g + g_filtered, {**m, **m_filtered}
     loss = f + g.mean()
     return loss, {**metrics, **m, **action_errors(nets, posts, batch, cfg), "F_IL": loss.detach()}
 

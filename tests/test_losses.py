@@ -322,3 +322,37 @@ def test_one_unroll_of_both_batches_equals_filtering_each_alone(agent_cls, monke
         assert (g_joint is None) == (g_sep is None)
         if g_joint is not None:
             assert torch.allclose(g_joint, g_sep, atol=1e-5)
+
+
+def test_policy_kl_at_filtered_states_by_hand_and_it_moves_psi_only():
+    # mock at the filtered (u, h) = (1, 2): mu_q = h/2 = 1, mu_p = 0, sigma_a = 1: KL = 1/2
+    g, m = losses.policy_kl_at_filtered(MockNets(), mock_start(), mock_cfg(policy_kl_floor=0.0))
+    assert float(g) == pytest.approx(0.5) and float(m["G_IL/policy_kl_filtered"]) == 0.5
+    g, m = losses.policy_kl_at_filtered(MockNets(), mock_start(), mock_cfg(policy_kl_floor=0.6))
+    assert float(g) == pytest.approx(0.6) and float(m["G_IL/policy_kl_filtered_below_floor"]) == 1
+    g, _ = losses.policy_kl_at_filtered(MockNets(), mock_start(),
+                                        mock_cfg(policy_kl_floor=0.0, policy_kl_weight=3.0))
+    assert float(g) == pytest.approx(1.5)
+    cfg = tiny_cfg(policy_kl_floor=0.0)
+    torch.manual_seed(0)
+    nets = Networks(cfg, (5,), 2)
+    _, _, posts = losses.free_energy(nets, random_batch((5,)), cfg, with_reward=False)
+    start = losses.flatten_state(losses._detach(posts))
+    g, _ = losses.policy_kl_at_filtered(nets, start, cfg)
+    assert g.shape == (start.deter.shape[0],)
+    got = grads(nets, g.mean())
+    assert got["psi"] > 0 and got["theta"] == got["phi"] == got["omega"] == 0
+
+
+def test_f_il_adds_the_filtered_policy_kl_only_when_asked():
+    torch.manual_seed(0)
+    nets = Networks(tiny_cfg(), (5,), 2)
+    batch = random_batch((5,))
+    out = {}
+    for on in (False, True):
+        torch.manual_seed(1)
+        out[on] = losses.f_il(nets, batch, tiny_cfg(policy_kl_floor=0.0,
+                                                    policy_kl_at_filtered=on))
+    assert "G_IL/policy_kl_filtered" not in out[False][1]
+    added = float((out[True][0] - out[False][0]).detach())
+    assert added == pytest.approx(float(out[True][1]["G_IL/policy_kl_filtered"]), rel=1e-5)
