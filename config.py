@@ -48,6 +48,9 @@ class Config:
                                     "the other modes (paper)", default=None)
     chunk_length: int = doc("L, rows per chunk (paper 50)", default=50)
     burn_in: int = doc("burn-in rows per chunk that only recover h_t (paper 20)", default=20)
+    start_chunk_weight: float = doc(
+        "how many times more likely the chunk whose first loss row is an episode's first row "
+        "is than any other chunk (1: uniform; a probe of issue 11)", default=1.0)
     episode_starts: bool = doc("chunks may begin up to burn_in rows before an episode, the state "
                                "reset to its initial value at the first row, so the losses also "
                                "cover an episode's first burn_in rows from the state acting starts "

@@ -212,7 +212,7 @@ class EpisodeDataset:
             self._cached_bytes -= sum(v.nbytes for v in old.values())
         return ep
 
-    def sample(self, batch, length, rng, before=0):
+    def sample(self, batch, length, rng, before=0, start_weight=1.0):
         """B chunks of L rows, batch-major: {key: (B, L, ...)} plus "is_first" (B, L) bool.
 
         A chunk lies inside one episode, or begins up to `before` rows ahead of its first row:
@@ -220,18 +220,26 @@ class EpisodeDataset:
         where the model resets its state (train.py passes the burn-in, so the padding stays in
         the burn-in and the losses reach the episode's first rows from its true initial state).
         An episode is drawn with probability proportional to its number of chunk starts, so
-        every chunk start is equally likely (uniform over chunks).
+        every chunk start is equally likely (uniform over chunks). start_weight > 1 makes the
+        earliest start (-before, the chunk whose first loss row is the episode's row 0) that many
+        times as likely as any other (issue 11: rows near an episode's start reach few chunks).
         """
         lengths = np.asarray(self._lengths)
         starts = np.where(lengths >= length, lengths - length + 1 + before, 0)
         if starts.sum() == 0:
             raise ValueError(f"no episode has {length} rows to sample a chunk of length {length} "
                              f"(longest has {lengths.max() if len(lengths) else 0})")
-        idx = rng.choice(len(lengths), size=batch, p=starts / starts.sum())
+        mass = np.where(starts > 0, starts + start_weight - 1.0, 0.0)
+        idx = rng.choice(len(lengths), size=batch, p=mass / mass.sum())
         chunks = collections.defaultdict(list)
         for i in idx:
             ep = self.episode(i)
-            s = int(rng.integers(0, starts[i])) - before  # s < 0: starts before the episode
+            if start_weight == 1.0:
+                s = int(rng.integers(0, starts[i])) - before  # s < 0: starts before the episode
+            else:
+                u = rng.random() * mass[i]  # [0, w): the earliest start, then one per start
+                s = (0 if u < start_weight else int(u - start_weight) + 1) - before
+                s = min(s, starts[i] - 1 - before)
             pad = max(-s, 0)
             for k in self.keys:
                 rows = ep[k][max(s, 0):s + length]

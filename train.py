@@ -349,7 +349,8 @@ class Run:
         if name not in datasets:
             return None
         before = self.cfg.burn_in if self.cfg.episode_starts else 0  # NOTES decision 19
-        chunks = data.sample(self.cfg.batch_size, self.cfg.chunk_length, self.rng, before)
+        chunks = data.sample(self.cfg.batch_size, self.cfg.chunk_length, self.rng, before,
+                             self.cfg.start_chunk_weight)
         return self.agent.batch_to_torch(chunks, self.key)
 
     def draw_beliefs(self, episode):

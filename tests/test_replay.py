@@ -164,3 +164,14 @@ def test_episode_files_get_the_usual_permissions(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert path.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_start_weight_makes_the_earliest_chunk_that_many_times_as_likely():
+    data = replay.EpisodeDataset(keys=("reward",))
+    data.add(fake_episode(T=9))  # 10 rows; L = 6, before = 3: starts -3 ... 4, eight of them
+    rng = np.random.default_rng(0)
+    starts = [int(data.sample(1, 6, rng, before=3, start_weight=5.0)["reward"][0, -1]) - 5
+              for _ in range(6000)]
+    counts = np.bincount(np.array(starts) + 3, minlength=8) / len(starts)
+    # weights 5, 1, 1, ..., 1 over the 8 starts: 5/12 for -3, 1/12 for each other
+    np.testing.assert_allclose(counts, [5 / 12] + [1 / 12] * 7, atol=0.015)
