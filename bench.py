@@ -149,10 +149,11 @@ def cem_flops(act):
 def planet_act(tiny, obs_shape, device, amp=False, planner=()):
     """act() of the PlaNet baseline at the paper's planner settings, or with the flags of a
     planner preset (experiments.toml's [planners], e.g. ["--candidates", "300", ...])."""
+    import train
     from baselines import BaselineConfig, PlaNetAgent
-    fields = {planner[i][2:].replace("-", "_"): int(planner[i + 1])
-              for i in range(0, len(planner), 2)}
-    cfg = BaselineConfig(tiny=tiny, amp=amp, **fields).resolved(set(fields))
+    argv = [*planner, *(["--tiny"] if tiny else []), *(["--amp"] if amp else [])]
+    cfg, _, _, given = train.parse(argv, BaselineConfig)  # the planner's flags, as a run reads them
+    cfg = cfg.resolved(given)
     agent = PlaNetAgent(cfg, obs_shape, 6, device)
     agent.reset()
     obs = np.zeros(obs_shape, np.uint8 if len(obs_shape) == 3 else np.float32)

@@ -234,7 +234,7 @@ class EpisodeDataset:
         chunks = collections.defaultdict(list)
         for i in idx:
             ep = self.episode(i)
-            if start_weight == 1.0:
+            if start_weight == 1.0:  # uniform: the same draws as before the weight existed
                 s = int(rng.integers(0, starts[i])) - before  # s < 0: starts before the episode
             else:
                 u = rng.random() * mass[i]  # [0, w): the earliest start, then one per start

@@ -128,7 +128,7 @@ def variants(agent, spec, tiny=False):
     """(name, flags) of each way `agent` runs in the experiment: a planning agent once per
     planner preset (named AGENT_PRESET when there are several; --tiny keeps its own tiny
     planner), any other agent once."""
-    script, flags = AGENTS[agent]
+    flags = AGENTS[agent][1]
     planner = spec.get("planner", {"paper": []})
     if agent not in PLANNING:
         return [(agent, flags)]

@@ -127,6 +127,11 @@ def obs_key(cfg):
     return "image" if cfg.obs == "pixels" else "state"
 
 
+def observation_shape(env, key):
+    """The shape of one observation the agent gets: (size, size, 3) images or (state_dim,)."""
+    return (env.size, env.size, 3) if key == "image" else (env.state_dim,)
+
+
 def make_env(cfg, seed, render=None):
     return envs.make(cfg.task, obs=cfg.obs, sparse=cfg.sparse, seed=seed,
                      action_repeat=cfg.action_repeat, fast_render=cfg.fast_render,
@@ -288,9 +293,8 @@ class Run:
         self.env = make_env(cfg, cfg.seed)
         self.test_env = make_env(cfg, cfg.seed + 10_000, render=cfg.obs == "pixels" or cfg.video)
         self.key = obs_key(cfg)
-        shape = (self.env.size, self.env.size, 3) if self.key == "image" else (self.env.state_dim,)
-        self.obs_shape = shape
-        self.agent = agent_cls(cfg, shape, self.env.action_dim, self.device)
+        self.obs_shape = observation_shape(self.env, self.key)
+        self.agent = agent_cls(cfg, self.obs_shape, self.env.action_dim, self.device)
         self.rngs = {"numpy": self.rng, "env": self.env, "test_env": self.test_env}
         self.counters = {"episode": 0, "seed_episodes": 0, "update": 0, "c": 0, "env_steps": 0}
         files = sorted(self.episode_dir.glob("*.npz")) if self.episode_dir.is_dir() else []
