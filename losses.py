@@ -236,15 +236,17 @@ def policy_kl_at_filtered(nets, start, cfg):
 
         KL(q_psi(a|u_t,h_t) || p_theta(a|u_t,h_t)),  u_t ~ q_phi(u_t|h_t,o_t),
 
-    floored and weighted like G's policy KL. Eq. (imitationG) takes it only at the imagined
+    weighted like G's policy KL but *not floored*: Appendix A's 0.6 floor belongs to the paper's
+    own policy KLs (at the imagined u_{t+1}); floored, this term sits at the floor from the first
+    update and never acts (runs FC0, FC1). Eq. (imitationG) takes the KL only at the imagined
     u_{t+1}, so at the states where it acts q_psi is shaped only through the action's effect on
     the imagined next state. Moves psi only. start: filtered States (N, ...), detached.
     Returns ((N,), metrics)."""
     assert not start.deter.requires_grad, "the filtered states enter detached"
     with frozen(*world_model(nets)):
-        kl, raw_kl, below, _ = _policy_kl_term(nets, get_feat(start), cfg)
+        _, kl, below, _ = _policy_kl_term(nets, get_feat(start), cfg)
         g = g_weights(cfg)["policy_kl"] * kl
-    return g, {"G_IL/policy_kl_filtered": raw_kl.mean().detach(),
+    return g, {"G_IL/policy_kl_filtered": kl.mean().detach(),
                "G_IL/policy_kl_filtered_below_floor": below}
 
 

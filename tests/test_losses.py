@@ -328,8 +328,9 @@ def test_policy_kl_at_filtered_states_by_hand_and_it_moves_psi_only():
     # mock at the filtered (u, h) = (1, 2): mu_q = h/2 = 1, mu_p = 0, sigma_a = 1: KL = 1/2
     g, m = losses.policy_kl_at_filtered(MockNets(), mock_start(), mock_cfg(policy_kl_floor=0.0))
     assert float(g) == pytest.approx(0.5) and float(m["G_IL/policy_kl_filtered"]) == 0.5
+    # not floored: Appendix A's floor is for the paper's policy KLs; the share below it is logged
     g, m = losses.policy_kl_at_filtered(MockNets(), mock_start(), mock_cfg(policy_kl_floor=0.6))
-    assert float(g) == pytest.approx(0.6) and float(m["G_IL/policy_kl_filtered_below_floor"]) == 1
+    assert float(g) == pytest.approx(0.5) and float(m["G_IL/policy_kl_filtered_below_floor"]) == 1
     g, _ = losses.policy_kl_at_filtered(MockNets(), mock_start(),
                                         mock_cfg(policy_kl_floor=0.0, policy_kl_weight=3.0))
     assert float(g) == pytest.approx(1.5)
