@@ -48,9 +48,11 @@ class Config:
                                     "the other modes (paper)", default=None)
     chunk_length: int = doc("L, rows per chunk (paper 50)", default=50)
     burn_in: int = doc("burn-in rows per chunk that only recover h_t (paper 20)", default=20)
-    start_chunk_weight: float = doc(
-        "how many times more likely the chunk whose first loss row is an episode's first row "
-        "is than any other chunk (1: uniform; a probe of issue 11)", default=1.0)
+    start_chunk_weight: Optional[float] = doc(
+        "how many times as likely the chunk whose first loss row is an episode's first row is "
+        "as any other chunk; default L - burn_in (30), so that row 0 enters the losses as often "
+        "as a mid-episode row (NOTES decision 21); 1: every chunk start equally likely",
+        default=None)
     episode_starts: bool = doc("chunks may begin up to burn_in rows before an episode, the state "
                                "reset to its initial value at the first row, so the losses also "
                                "cover an episode's first burn_in rows from the state acting starts "
@@ -88,9 +90,9 @@ class Config:
     g_reward_weight: float = doc("weight of -r^ in G^RL", default=1.0)
     policy_kl_weight: float = doc("weight of KL(q_psi||p_theta) in G^IL and G^RL", default=1.0)
     policy_kl_at_filtered: bool = doc(
-        "also take G^IL's policy KL at the filtered expert states, where q_psi acts (a "
-        "candidate for issue 11, NOTES section 8; the paper takes it at the imagined u_{t+1} only)",
-        default=False)
+        "also take G^IL's policy KL, unfloored, at the filtered expert states where q_psi acts "
+        "(NOTES decision 22); --no-policy-kl-at-filtered: only at the imagined u_{t+1}, as eq. "
+        "(imitationG) writes it", default=True)
     # -- networks, Sec. 3.3 and Appendix A ---------------------------------------------------
     deter_size: int = doc("size of h_t, the GRU state (PlaNet 200)", default=200)
     stoch_size: int = doc("size of u_t (PlaNet 30)", default=30)
@@ -141,6 +143,9 @@ class Config:
                 default = getattr(type(cfg), k, None)
                 if k not in given and (getattr(cfg, k) == default or getattr(cfg, k) is None):
                     setattr(cfg, k, v)
+        if cfg.start_chunk_weight is None:  # NOTES decision 21
+            cfg.start_chunk_weight = (float(cfg.chunk_length - cfg.burn_in)
+                                      if cfg.episode_starts else 1.0)
         if cfg.batch_size is None:
             cfg.batch_size = 25 if cfg.mode == "imitation_rl" else 50  # Appendix A
         cfg.check()
@@ -160,6 +165,9 @@ class Config:
         if not 0 <= self.burn_in < self.chunk_length - 2:
             raise ValueError(f"--burn-in {self.burn_in} must be >= 0 and leave at least 3 rows of "
                              f"the --chunk-length {self.chunk_length} for the losses")
+        if self.start_chunk_weight is not None and not self.start_chunk_weight > 0:
+            raise ValueError(f"--start-chunk-weight {self.start_chunk_weight} must be > 0 "
+                             "(1: every chunk start equally likely)")
         for name in ("episodes", "collect_interval", "batch_size", "eval_every",
                      "checkpoint_every"):
             if getattr(self, name) < 1:
@@ -182,7 +190,8 @@ def add_arguments(parser, cls=Config):
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
                                 help=helptext)
         else:
-            kind = {Optional[int]: int, Optional[str]: str}.get(f.type, f.type)
+            kind = {Optional[int]: int, Optional[float]: float,
+                    Optional[str]: str}.get(f.type, f.type)
             parser.add_argument(flag, type=kind, default=f.default, help=helptext)
     return parser
 

@@ -231,16 +231,16 @@ def expected_free_energy_il(nets, start, cfg):
 
 
 def policy_kl_at_filtered(nets, start, cfg):
-    """A candidate for issue 11 (`--policy-kl-at-filtered`, off by default; NOTES section 8):
-    G^IL's policy term also at the filtered expert states, where q_psi acts,
+    """G^IL's policy term also at the filtered expert states, where q_psi acts (NOTES decision
+    22; `--no-policy-kl-at-filtered` leaves it out, as eq. (imitationG), Sec. 3.3, does):
 
         KL(q_psi(a|u_t,h_t) || p_theta(a|u_t,h_t)),  u_t ~ q_phi(u_t|h_t,o_t),
 
     weighted like G's policy KL but *not floored*: Appendix A's 0.6 floor belongs to the paper's
     own policy KLs (at the imagined u_{t+1}); floored, this term sits at the floor from the first
-    update and never acts (runs FC0, FC1). Eq. (imitationG) takes the KL only at the imagined
-    u_{t+1}, so at the states where it acts q_psi is shaped only through the action's effect on
-    the imagined next state. Moves psi only. start: filtered States (N, ...), detached.
+    update and never acts (runs FC0, FC1, NOTES section 8). Eq. (imitationG) takes the KL only at
+    the imagined u_{t+1}, so at the states where it acts q_psi is shaped only through the action's
+    effect on the imagined next state. Moves psi only. start: filtered States (N, ...), detached.
     Returns ((N,), metrics)."""
     assert not start.deter.requires_grad, "the filtered states enter detached"
     with frozen(*world_model(nets)):

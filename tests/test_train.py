@@ -124,6 +124,7 @@ def test_nan_loss_stops_naming_the_term(expert_dir, tmp_path, monkeypatch):
     (["--task", "walker_fly"], "unknown task 'walker_fly'"),
     (["--burn-in", "50"], "--burn-in 50"),
     (["--chunk-length", "x"], "invalid int value"),
+    (["--start-chunk-weight", "0"], "--start-chunk-weight 0.0 must be > 0"),
 ])
 def test_bad_flags_give_clear_errors(args, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
@@ -235,6 +236,16 @@ def test_a_flag_given_with_tiny_wins_even_at_its_default():
         assert (cfg.eval_every, cfg.checkpoint_every) == (10, 5)  # the defaults, as given
         assert cfg.episodes == 2 and cfg.hidden_size == 16       # the rest from the preset
         assert cfg.batch_size == 3 and not cfg.fast_render
+
+
+def test_start_chunk_weight_defaults_to_the_loss_rows_of_a_chunk():
+    # NOTES decision 21: the earliest chunk of an episode weighs L - burn_in, so row 0 enters as
+    # many losses as a mid-episode row; without episode starts there is no such chunk: uniform
+    Config = train.config_lib.Config
+    assert Config().resolved().start_chunk_weight == 50 - 20
+    assert Config(chunk_length=40, burn_in=10).resolved().start_chunk_weight == 30
+    assert Config(episode_starts=False).resolved().start_chunk_weight == 1
+    assert Config(start_chunk_weight=1.0).resolved().start_chunk_weight == 1
 
 
 def test_resume_keeps_the_saved_values_under_tiny(expert_dir, tmp_path):
