@@ -174,6 +174,17 @@ class Config:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
 
 
+# What a run whose saved config.json predates a field did: --resume reads a missing field as
+# this, not as today's default, so an old run goes on as it began (sweep.py compares with it).
+BEFORE = {"episode_starts": False, "start_chunk_weight": 1.0, "policy_kl_at_filtered": False}
+
+
+def saved_config(saved, cls=Config):
+    """The fields of `cls` in a saved config.json dict, fields it predates filled from BEFORE."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    return {k: v for k, v in {**BEFORE, **saved}.items() if k in known}
+
+
 # --tiny: overrides of fields still at their defaults.
 TINY = dict(episodes=2, seed_episodes=1, expert_episodes=2, collect_interval=2, chunk_length=8,
             burn_in=2, deter_size=16, stoch_size=4, hidden_size=16, cnn_depth=4, embed_size=16,

@@ -22,6 +22,7 @@ import subprocess
 import sys
 import time
 import tomllib
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,9 +83,10 @@ class Run:
 
 
 def contradictions(run):
-    """{field: (saved, now)} for each field that the run's flags set and that the config saved
-    by its started run holds otherwise: the spec changed after the run began, and --resume
-    would quietly go on with the old value. {} for a run not started."""
+    """{field: (saved, now)} for each field that the config saved by the run's started run holds
+    otherwise than its flags resolve to now: the spec, or this code's defaults, changed after the
+    run began, and --resume would quietly go on with the old value (or a finished run would be
+    summarised beside runs of other settings). {} for a run not started."""
     started = run.run_dir()
     if started is None:
         return {}
@@ -95,11 +97,11 @@ def contradictions(run):
     else:
         cls = config_lib.Config
     cfg, _, _, given = train.parse(run.args, cls)
-    cfg = cfg.resolved(given)
-    saved = json.loads((started / "config.json").read_text())
-    free = {"episodes", "device", "threads", "video"}  # --resume changes or ignores these
-    return {k: (saved.get(k), getattr(cfg, k)) for k in sorted(given - free)
-            if saved.get(k) != getattr(cfg, k)}
+    now = dataclasses.asdict(cfg.resolved(given))
+    saved = config_lib.saved_config(json.loads((started / "config.json").read_text()), cls)
+    free = {"episodes", "device", "threads", "video", "logdir"}  # --resume changes or ignores
+    return {k: (saved.get(k), v) for k, v in sorted(now.items())
+            if k not in free and saved.get(k) != v}
 
 
 def load_spec(name, path=SPEC):
@@ -356,8 +358,9 @@ def main(argv=None):
     for run in runs:
         for field, (saved, now) in contradictions(run).items():
             raise SystemExit(
-                f"sweep.py: {run.folder} started with {field}={saved!r} but the spec now gives "
-                f"{field}={now!r}; delete that folder to run it afresh, or pass another --root")
+                f"sweep.py: {run.folder} started with {field}={saved!r} but the spec and this "
+                f"code now give {field}={now!r}; delete that folder to run it afresh, or pass "
+                "another --root")
     print(f"{args.experiment}: {len(runs)} runs, {sum(not r.done for r in runs)} to run, in "
           f"{runs[0].folder.parent}", file=sys.stderr)
     try:

@@ -178,5 +178,11 @@ def test_a_run_started_under_other_flags_stops_the_sweep_before_ray(tmp_path):
     (started / "config.json").write_text(json.dumps(dataclasses.asdict(cfg.resolved(given))))
     assert sweep.contradictions(run) == {"free_nats": (3.0, 2.0)}
     with pytest.raises(SystemExit, match=r"planet_cheetah_run_s0 started with free_nats=3.0 but "
-                                         r"the spec now gives free_nats=2.0; delete that folder"):
+                                         r"the spec and this code now give free_nats=2.0; delete"):
         sweep.main(args(tmp_path, spec))
+    # a run begun before a field existed ran as config.BEFORE says, whatever today's default
+    saved = json.loads((started / "config.json").read_text())
+    saved["free_nats"] = 2.0
+    del saved["start_chunk_weight"]
+    (started / "config.json").write_text(json.dumps(saved))
+    assert sweep.contradictions(run) == {"start_chunk_weight": (1.0, 6.0)}  # tiny: L 8 - burn-in 2

@@ -248,6 +248,20 @@ def test_start_chunk_weight_defaults_to_the_loss_rows_of_a_chunk():
     assert Config(start_chunk_weight=1.0).resolved().start_chunk_weight == 1
 
 
+def test_resume_reads_a_field_the_saved_config_predates_as_the_run_began(expert_dir, tmp_path):
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--mode", "imitation_only",
+                   "--expert-dir", str(expert_dir)], tmp_path)
+    saved = json.loads((run_dir / "config.json").read_text())
+    assert saved["start_chunk_weight"] == 6 and saved["policy_kl_at_filtered"]  # tiny defaults
+    for name in train.config_lib.BEFORE:
+        del saved[name]
+    (run_dir / "config.json").write_text(json.dumps(saved))
+    cfg, _, _, given = train.parse(["--resume", str(run_dir), "--episodes", "3"])
+    cfg = cfg.resolved(given)
+    assert (cfg.episode_starts, cfg.start_chunk_weight, cfg.policy_kl_at_filtered) == (
+        False, 1.0, False)
+
+
 def test_resume_keeps_the_saved_values_under_tiny(expert_dir, tmp_path):
     run_dir = run(["--task", "cheetah_run", "--obs", "state", "--mode", "imitation_only",
                    "--expert-dir", str(expert_dir), "--eval-every", "10"], tmp_path)
