@@ -14,6 +14,7 @@ results/NAME.md, a verdict line per claim.
 """
 import argparse
 import ctypes
+import dataclasses
 import json
 import logging
 import os
@@ -22,7 +23,6 @@ import subprocess
 import sys
 import time
 import tomllib
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 

@@ -571,8 +571,8 @@ def parse(argv, cls=config_lib.Config, description=__doc__):
         for name in ("episodes", "device"):
             if getattr(args, name) != p.get_default(name):
                 saved[name] = getattr(args, name)
-        fields = config_lib.saved_config(saved, cls)
-        return cls(**fields), run_dir, p, set(fields)
+        known = {f.name for f in dataclasses.fields(cls)}  # all "given": --tiny overrides none
+        return cls(**config_lib.saved_config(saved, cls)), run_dir, p, known
     return (config_lib.from_args(args, cls), None, p,
             config_lib.given_flags(p, argv))  # flags the --tiny preset must not override
 
