@@ -238,14 +238,14 @@ def plot_beliefs(run_dir, out, episode=0):
 
     import beliefs
     import train
-    from config import Config
+    from config import Config, saved_config
     from fenet import FENet
     run_dir = Path(run_dir)
     saved = json.loads((run_dir / "config.json").read_text())
     if "agent" in saved:
         raise SystemExit(f"error: {run_dir}: --beliefs draws FENet runs (train.py), not "
                          f"baselines.py's {saved['agent']}")
-    cfg = Config(**{k: v for k, v in saved.items() if k in Config.__dataclass_fields__})
+    cfg = Config(**saved_config(saved))  # as --resume reads it: fields it predates as then
     env = train.make_env(cfg, cfg.seed)
     key = train.obs_key(cfg)
     agent = FENet(cfg, train.observation_shape(env, key), env.action_dim)
