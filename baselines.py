@@ -85,7 +85,7 @@ def imagined_return(nets, state, actions):
     s = State(*(x.expand(J, -1) for x in state))
     total = torch.zeros(J, device=actions.device)
     for t in range(H):
-        s = nets.rssm.img_step(s, actions[:, t])
+        s = nets.rssm.img_step_planning(s, actions[:, t])  # = img_step, faster
         total = total + nets.reward_mean(get_feat(s)).float()
     return total
 

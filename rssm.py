@@ -195,13 +195,32 @@ class RSSM(nn.Module):
 
     def _gaussian(self, out, deter):
         mean, std = out.chunk(2, -1)
-        std = F.softplus(std) + self.min_std  # softplus plus a minimum, as PlaNet
+        # softplus plus a minimum, as PlaNet; on contiguous memory: on the strided half of
+        # `out` torch's CPU softplus ran 10x slower (1000 x 30, 1 thread, 2026-12-14)
+        std = F.softplus(std.contiguous()) + self.min_std
         return State(mean, std, mean + std * torch.randn_like(std), deter)
 
     def img_step(self, prev, prev_action):
         """Prior step: h_t = f(h_{t-1}, u_{t-1}, a_{t-1}), u_t ~ p_theta(u_t|h_t)."""
         x = self.transition_in(torch.cat([prev.stoch, prev_action], -1))
         deter = self.cell(x, prev.deter)
+        return self._gaussian(self.prior_net(deter), deter)
+
+    @torch.no_grad()
+    def img_step_planning(self, prev, prev_action):
+        """img_step for rollouts without gradients (PlaNet's CEM: 1000 candidates x 12 steps x
+        10 iterations an action), the same function faster on a CPU (NOTES.md section 8, Speed):
+        nn.GRUCell's gates written out in place, in weight_ih's order (r, z, n), and
+        tanh(x) = 2 sigmoid(2x) - 1, as torch's CPU tanh ran 4x slower than its sigmoid.
+        Equal to img_step within float rounding, the same draw of u_t (tests/test_rssm.py)."""
+        D, cell = self.deter_size, self.cell
+        x = self.transition_in(torch.cat([prev.stoch, prev_action], -1))
+        gi = F.linear(x, cell.weight_ih, cell.bias_ih)            # (..., 3D): W_i x + b_i
+        gh = F.linear(prev.deter, cell.weight_hh, cell.bias_hh)   # (..., 3D): W_h h + b_h
+        rz = gi[..., :2 * D].add_(gh[..., :2 * D]).sigmoid_()     # reset r, update z
+        n = gh[..., 2 * D:].mul_(rz[..., :D]).add_(gi[..., 2 * D:])  # W_in x + r (W_hn h + b)
+        n = n.mul_(2).sigmoid_().mul_(2).sub_(1)                  # tanh
+        deter = torch.addcmul(n, rz[..., D:], prev.deter - n)     # (1 - z) n + z h
         return self._gaussian(self.prior_net(deter), deter)
 
     # The posterior's first layer is W [h_t; e_t] + b = W_h h_t + W_e e_t + b. The W_e e_t part

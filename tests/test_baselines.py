@@ -64,6 +64,8 @@ class IdentityModel:
     def img_step(self, prev, action):
         return State(action, torch.ones_like(action), action, action)
 
+    img_step_planning = img_step
+
     def reward_mean(self, feat):
         return -((feat[..., :self.target.shape[-1]] - self.target) ** 2).sum(-1)
 
@@ -117,3 +119,29 @@ def test_cem_rollout_under_bfloat16_autocast_stays_close_in_float32():
             amp = imagined_return(nets, start, actions)
     assert amp.dtype == torch.float32
     assert torch.allclose(amp, fp32, rtol=0.05, atol=0.05 * fp32.abs().mean())
+
+
+def test_the_planner_picks_the_plan_of_a_plain_reference():
+    # imagined_return rolls out with RSSM.img_step_planning; a plain rollout with img_step and
+    # the same seed ranks the candidates alike, so CEM returns the same plan (issue 12)
+    torch.manual_seed(0)
+    cfg = BaselineConfig(tiny=True, obs="state").resolved()
+    nets = Networks(cfg, (5,), 2)
+    start = State(*(x + 0.3 * torch.randn_like(x) for x in nets.rssm.initial(1)))
+
+    def plain_return(actions):
+        s = State(*(x.expand(actions.shape[0], -1) for x in start))
+        total = torch.zeros(actions.shape[0])
+        for t in range(actions.shape[1]):
+            s = nets.rssm.img_step(s, actions[:, t])
+            total = total + nets.reward_mean(torch.cat([s.stoch, s.deter], -1))
+        return total
+
+    plans = []
+    for objective in (plain_return, lambda a: imagined_return(nets, start, a)):
+        torch.manual_seed(2)  # the draws of u_t
+        with torch.no_grad():
+            plans.append(cem(objective, 6, 2, iters=5, candidates=200, top=20,
+                             generator=torch.Generator().manual_seed(3)))
+    assert plans[0].abs().sum() > 0
+    assert torch.allclose(plans[0], plans[1], atol=1e-5), (plans[0] - plans[1]).abs().max()

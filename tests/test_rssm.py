@@ -179,3 +179,26 @@ def test_state_encoder_projection_in_either_order_equals_the_plain_one(rows):
     g_plain = torch.autograd.grad(plain.square().sum(), params)
     for a, b in zip(g_fast, g_plain):
         assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.parametrize("sizes", [dict(stoch=4, deter=8, hidden=16), dict()])  # tiny; paper
+def test_planning_step_equals_the_plain_prior_step(sizes):
+    # RSSM.img_step_planning (PlaNet's CEM rollout) writes nn.GRUCell's gates out by hand and
+    # tanh as 2 sigmoid(2x) - 1: the same h_t, the same p_theta(u_t|h_t) and, drawn with the
+    # same generator state, the same u_t as img_step, up to float rounding
+    from rssm import RSSM
+    torch.manual_seed(0)
+    r = RSSM(action_dim=3, embed_size=10, **sizes)
+    J = 64
+    prev = State(torch.randn(J, r.stoch_size), torch.rand(J, r.stoch_size) + 0.1,
+                 torch.randn(J, r.stoch_size), 2 * torch.randn(J, r.deter_size))
+    action = torch.rand(J, 3) * 2 - 1
+    torch.manual_seed(1)
+    with torch.no_grad():
+        plain = r.img_step(prev, action)
+    torch.manual_seed(1)
+    fast = r.img_step_planning(prev, action)
+    for name, a, b in zip(State._fields, plain, fast):
+        assert a.shape == b.shape, name
+        assert torch.allclose(a, b, atol=1e-5, rtol=1e-5), (name, (a - b).abs().max())
+    assert not torch.equal(plain.deter, prev.deter)  # it stepped
