@@ -1,6 +1,7 @@
 """The paper's comparisons as sweeps: many train.py / baselines.py runs, one command, on Ray.
 
     python sweep.py sparse                          # local Ray, one run per core, --threads 1
+    python sweep.py sparse suboptimal ablation      # several, in this order, in one queue
     python sweep.py sparse --seeds 1 --episodes 10  # a smaller budget than experiments.toml's
     python sweep.py dense --address HEAD_IP:6379 --obs pixels --device cuda --gpus 1
     python sweep.py ablation --tiny --seeds 1       # tiny runs: checks the machinery
@@ -9,8 +10,9 @@ experiments.toml names each experiment's agents, tasks, flags, episodes and seed
 paper figure). Runs live in sweeps/NAME/AGENT_TASK_sSEED/ with their output in log.txt; a
 finished run holds DONE and is skipped, an interrupted one continues with --resume, so a sweep
 stopped by Ctrl-C, SIGTERM or a crash restarts where it stopped. A failed run is reported with
-its log and the sweep goes on. When every run is done: results/NAME.{csv,png} (plot.py) and
-results/NAME.md, a verdict line per claim.
+its log and the sweep goes on. When every run of an experiment is done (at once, also while
+the runs of another experiment named in the same command go on): results/NAME.{csv,png}
+(plot.py) and results/NAME.md, a verdict line per claim.
 """
 import argparse
 import ctypes
@@ -198,9 +200,10 @@ def execute(argv, log, cwd, stop):
                 proc.wait()
 
 
-def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None):
+def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=None):
     """Every run not DONE as a Ray task (one CPU each; a local Ray gets `cpus` of this
-    machine's cores, all by default). Returns the runs that failed."""
+    machine's cores, all by default), queued in the order of `runs`. finished(run): called
+    when a run ends well. Returns the runs that failed."""
     import ray
     from tqdm import tqdm
     todo = [r for r in runs if not r.done]
@@ -231,6 +234,8 @@ def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None):
                 status = f"{type(e).__name__}: {e}"
             if status == 0:
                 run.mark_done()
+                if finished:
+                    finished(run)
             else:
                 failed.append(run)
                 bar.write(f"failed: {run.name} (exit {status}); see {run.folder / 'log.txt'}")
@@ -333,8 +338,9 @@ def summarise(name, spec, runs, results=ROOT / "results"):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", help="an entry of experiments.toml: dense, sparse, suboptimal, "
-                                      "ablation")
+    p.add_argument("experiments", nargs="+", metavar="experiment",
+                   help="entries of experiments.toml (dense, sparse, suboptimal, ablation, "
+                        "planner); several run in one queue, in the order given")
     p.add_argument("--obs", choices=("state", "pixels"), default="state")
     p.add_argument("--episodes", type=int, help="collected episodes per run (default: spec)")
     p.add_argument("--seeds", type=int, help="seeds per agent and task (default: spec)")
@@ -352,27 +358,37 @@ def main(argv=None):
         p.error(f"--cpus {args.cpus}: this machine has {os.cpu_count()} cores; give 1 to "
                 f"{os.cpu_count()}")
     stop_on_sigterm()
-    spec = load_spec(args.experiment, args.spec)
-    runs = expand(args.experiment, spec, args.root, args.obs, args.episodes, args.seeds,
-                  args.tiny, args.device)
-    for run in runs:
+    names = list(dict.fromkeys(args.experiments))  # each once, in the order given
+    specs = {name: load_spec(name, args.spec) for name in names}  # a bad name fails here
+    runs = {name: expand(name, specs[name], args.root, args.obs, args.episodes, args.seeds,
+                         args.tiny, args.device) for name in names}
+    for run in (r for rs in runs.values() for r in rs):
         for field, (saved, now) in contradictions(run).items():
             raise SystemExit(
                 f"sweep.py: {run.folder} started with {field}={saved!r} but the spec and this "
                 f"code now give {field}={now!r}; delete that folder to run it afresh, or pass "
                 "another --root")
-    print(f"{args.experiment}: {len(runs)} runs, {sum(not r.done for r in runs)} to run, in "
-          f"{runs[0].folder.parent}", file=sys.stderr)
+    for name, rs in runs.items():
+        print(f"{name}: {len(rs)} runs, {sum(not r.done for r in rs)} to run, in "
+              f"{rs[0].folder.parent}", file=sys.stderr)
+    written = set()
+
+    def summarise_finished(_run=None):  # every experiment whose runs are all done, once
+        for name, rs in runs.items():
+            if name not in written and all(r.done for r in rs):
+                written.add(name)
+                print(summarise(name, specs[name], rs, Path(args.results)))
+    summarise_finished()  # those finished before this command
+    every = [r for rs in runs.values() for r in rs]
     try:
-        failed = run_all(runs, args.address, args.gpus, cpus=args.cpus)
+        failed = run_all(every, args.address, args.gpus, cpus=args.cpus,
+                         finished=summarise_finished)
     except KeyboardInterrupt:
         sys.exit(130)
     if failed:
-        print(f"{len(failed)} of {len(runs)} runs failed: " + ", ".join(
+        print(f"{len(failed)} of {len(every)} runs failed: " + ", ".join(
             f"{r.name} ({r.folder / 'log.txt'})" for r in failed), file=sys.stderr)
         sys.exit(1)
-    print(summarise(args.experiment, spec, runs, Path(args.results)))
-
 
 if __name__ == "__main__":
     main()

@@ -186,3 +186,22 @@ def test_a_run_started_under_other_flags_stops_the_sweep_before_ray(tmp_path):
     del saved["start_chunk_weight"]
     (started / "config.json").write_text(json.dumps(saved))
     assert sweep.contradictions(run) == {"start_chunk_weight": (1.0, 6.0)}  # tiny: L 8 - burn-in 2
+
+
+def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_done(tmp_path):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC.replace("TASKS", '["cheetah_run"]').replace('"fenet_rl_only", ', "")
+                    + SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
+                    .replace(', "planet"', ""))
+    results = tmp_path / "results"
+    sweep.main(["one", "two", "one", "--cpus", "1", "--spec", str(spec), "--tiny",
+                "--root", str(tmp_path / "sweeps"), "--results", str(results)])
+    done = {name: [r.folder / "DONE" for r in sweep.expand(
+        name, sweep.load_spec(name, spec), tmp_path / "sweeps", tiny=True)] for name in
+        ("one", "two")}
+    assert [len(d) for d in done.values()] == [1, 1] and all(
+        d.exists() for ds in done.values() for d in ds)
+    # one core, queued in the order given: "one" was summarised before "two"'s run ended
+    assert (results / "one.md").stat().st_mtime <= done["two"][0].stat().st_mtime
+    assert (results / "two.md").stat().st_mtime >= done["two"][0].stat().st_mtime
+    assert "fenet_rl_only" in (results / "one.md").read_text()
