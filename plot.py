@@ -3,6 +3,7 @@
     python plot.py runs/* --out curves.png
     python plot.py runs/A runs/B --terms --out terms.png   # every logged term, by family
     python plot.py runs/A --beliefs --out beliefs.png      # what its world model believes
+    python plot.py runs/* --expert suboptimal              # the shipped expert's return too
 
 One panel per task; one line per agent (FENet mode or baseline), the mean over its runs, with a
 band of one standard deviation: across runs when there are several, else across the test
@@ -23,6 +24,22 @@ POLICIES = {"test/": "", "test/prior_": " [policy prior]"}
 LABELLED = ("obs", "expert", "expert_episodes", "action_std", "policy_kl_floor",
             "policy_prior_scale", "standardize", "prior_on_agent_data", "episode_starts",
             "scales_in_g", "tiny")
+
+
+EXPERTS = Path(__file__).resolve().parent / "experts"  # experts.py's shipped TASK.json
+
+
+def expert_return(task, quality, folder=EXPERTS):
+    """The shipped `quality` expert's mean test return on `task` (experts/TASK.json, written by
+    `experts.py export`: 10 episodes, the task's own dense reward)."""
+    path = Path(folder) / f"{task}.json"
+    if not path.is_file():
+        raise SystemExit(f"error: no {path}; `python experts.py export --task {task}` writes it")
+    meta = json.loads(path.read_text())
+    if quality not in meta:
+        raise SystemExit(f"error: {path} has no {quality!r} expert; it has "
+                         f"{', '.join(k for k, v in meta.items() if isinstance(v, dict))}")
+    return float(meta[quality]["return_mean"])
 
 
 X_AXES = {"env_steps": "environment steps", "episode": "collected episodes (after the seed "
@@ -131,15 +148,21 @@ def write_csv(run_dirs, out, x="env_steps"):
     return out
 
 
-def plot(run_dirs, out, x="env_steps"):
+def plot(run_dirs, out, x="env_steps", expert=None):
+    """expert: a quality ('optimal', 'suboptimal'): that shipped expert's return as a dotted
+    line on each task's panel, as the paper's Fig. exp3 draws the suboptimal expert's."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     groups = group_runs(run_dirs, x)
     if not groups:
         raise SystemExit("error: no evaluations found in the given run directories")
+    lines = {task: expert_return(task, expert) for task in groups} if expert else {}
     fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 3.8), squeeze=False)
     for ax, (task, labels) in zip(axes[0], sorted(groups.items())):
+        if task in lines:
+            ax.axhline(lines[task], color="gray", linestyle=":",
+                       label=f"{expert} expert ({lines[task]:.0f})")
         for label, runs in sorted(labels.items()):
             steps, mean, band, _ = aggregate(runs, f"{task}: {label}")
             line, = ax.plot(steps, mean, label=f"{label} (n={len(runs)})", marker="o",
@@ -273,6 +296,8 @@ def main(argv=None):
     p.add_argument("--beliefs", action="store_true",
                    help="draw what one FENet state run's world model believes on an expert "
                         "chunk instead (beliefs.py)")
+    p.add_argument("--expert", choices=("optimal", "suboptimal"),
+                   help="draw that shipped expert's return (experts/TASK.json) on each panel")
     args = p.parse_args(argv)
     if args.terms:
         print(plot_terms(args.runs, args.out)[0])
@@ -280,7 +305,7 @@ def main(argv=None):
     if args.beliefs:
         print(*plot_beliefs(args.runs[0], args.out), sep="\n")
         return
-    print(plot(args.runs, args.out, args.x))
+    print(plot(args.runs, args.out, args.x, args.expert))
     if args.csv:
         print(write_csv(args.runs, args.csv, args.x))
 

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+import plot
 from runtime import stop_on_sigterm
 
 ROOT = Path(__file__).resolve().parent
@@ -291,7 +292,7 @@ def verdicts(name, final):
             if task == "cheetah_run":
                 checks.append((f"{task}: PlaNet gets no reward (< 1)", m.get("planet", 1) < 1))
         elif name == "suboptimal":
-            expert = _suboptimal_return(task)
+            expert = plot.expert_return(task, "suboptimal")
             checks.append((f"{task}: FENet above the suboptimal expert's {expert:.0f}",
                            m.get("fenet", -1) > expert))
             for bc in ("bc_rnn", "bc_rnn_decoder"):
@@ -314,17 +315,11 @@ def verdicts(name, final):
     return [f"- {'supported' if ok else 'not supported'}: {text}" for text, ok in checks], numbers
 
 
-def _suboptimal_return(task):
-    meta = json.loads((ROOT / "experts" / f"{task}.json").read_text())
-    return float(meta["suboptimal"]["return_mean"])
-
-
 def summarise(name, spec, runs, results=ROOT / "results"):
     """results/NAME.{csv,png} and NAME.md once every run is done."""
-    import plot
     results.mkdir(parents=True, exist_ok=True)
     dirs = [r.run_dir() for r in runs]
-    plot.plot(dirs, results / f"{name}.png", x="episode")
+    plot.plot(dirs, results / f"{name}.png", x="episode", expert=spec.get("expert_line"))
     plot.write_csv(dirs, results / f"{name}.csv", x="episode")
     lines, numbers = verdicts(name, final_returns(runs))
     text = [f"# {name}: Sec. {spec['section']}", "", f"Claim: {spec['claim']}.", "",

@@ -11,6 +11,7 @@ claim = "a test"
 agents = ["fenet_rl_only", "planet"]
 tasks = TASKS
 flags = []
+expert_line = "optimal"
 episodes = 2
 seeds = 1
 """

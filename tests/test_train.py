@@ -322,6 +322,25 @@ def test_expert_episodes_of_another_task_or_shape_fail_before_the_seed_episodes(
     assert "do not record their task" in capsys.readouterr().err
 
 
+def test_plot_draws_the_shipped_experts_return_on_each_panel(expert_dir, tmp_path):
+    import json
+    import matplotlib.pyplot as plt
+    r = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+            tmp_path)
+    shipped = json.loads((plot.EXPERTS / "cheetah_run.json").read_text())
+    plot.plot([r], tmp_path / "expert.png", expert="suboptimal")
+    [ax] = plt.gcf().axes
+    dotted = [line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == ":"]
+    assert dotted == [pytest.approx(shipped["suboptimal"]["return_mean"])]
+    plt.close("all")
+    (tmp_path / "e").mkdir()
+    (tmp_path / "e" / "cheetah_run.json").write_text(json.dumps({"optimal": {"return_mean": 1}}))
+    with pytest.raises(SystemExit, match="has no 'suboptimal' expert; it has optimal"):
+        plot.expert_return("cheetah_run", "suboptimal", tmp_path / "e")
+    with pytest.raises(SystemExit, match="experts.py export --task walker_walk"):
+        plot.expert_return("walker_walk", "optimal", tmp_path / "e")
+
+
 def test_plot_splits_unlike_runs_and_aligns_unequal_ones(expert_dir, tmp_path, capsys):
     base = ["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)]
     short = run(base, tmp_path)
