@@ -310,8 +310,9 @@ def verdicts(name, final):
             if task == "cheetah_run":
                 checks.append((f"{task}: imitation only best, imitation RL second",
                                order[:2] == ["fenet_imitation_only", "fenet"]))
-    numbers = "; ".join(f"{t}: " + ", ".join(f"{a} {v:.0f}" for a, v in sorted(m.items()))
-                        for t, m in sorted(mean.items()))
+    numbers = "; ".join(f"{t}: " + ", ".join(
+        f"{a} {v:.0f} ({', '.join(f'{x:.0f}' for x in final[t][a])})" for a, v in sorted(m.items()))
+        for t, m in sorted(mean.items()))
     return [f"- {'supported' if ok else 'not supported'}: {text}" for text, ok in checks], numbers
 
 
@@ -324,7 +325,7 @@ def summarise(name, spec, runs, results=ROOT / "results"):
     lines, numbers = verdicts(name, final_returns(runs))
     text = [f"# {name}: Sec. {spec['section']}", "", f"Claim: {spec['claim']}.", "",
             f"Runs: {len(runs)} ({', '.join(spec['agents'])} on {', '.join(spec['tasks'])}); "
-            f"final test return, mean over seeds: {numbers}.", "", *lines, "",
+            f"final test return, mean over seeds (each seed): {numbers}.", "", *lines, "",
             f"Written by `python sweep.py {name}` on {time.strftime('%Y-%m-%d')}."]
     (results / f"{name}.md").write_text("\n".join(text) + "\n")
     return results / f"{name}.md"

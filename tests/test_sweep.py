@@ -145,7 +145,7 @@ def test_verdicts_follow_the_papers_claims():
                      "- supported: cheetah_run: PlaNet gets no reward (< 1)",
                      "- not supported: walker_walk: FENet above PlaNet and PlaNet with "
                      "demonstrations"]
-    assert "cheetah_run: fenet 410, planet 0, planet_demos 100" in numbers
+    assert "cheetah_run: fenet 410 (400, 420), planet 0 (0, 0), planet_demos 100 (100)" in numbers
     lines, _ = sweep.verdicts("ablation", {
         "cheetah_run": {"fenet": [500], "fenet_imitation_only": [600], "fenet_rl_only": [10]},
         "walker_walk": {"fenet": [900], "fenet_imitation_only": [950]}})
