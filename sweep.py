@@ -5,6 +5,7 @@
     python sweep.py sparse --seeds 1 --episodes 10  # a smaller budget than experiments.toml's
     python sweep.py dense --address HEAD_IP:6379 --obs pixels --device cuda --gpus 1
     python sweep.py ablation --tiny --seeds 1       # tiny runs: checks the machinery
+    python sweep.py sparse dense --status           # each run's progress; runs nothing
 
 experiments.toml names each experiment's agents, tasks, flags, episodes and seeds (one entry per
 paper figure). Runs live in sweeps/NAME/AGENT_TASK_sSEED/ with their output in log.txt; a
@@ -258,6 +259,33 @@ def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=Non
     return failed
 
 
+def status(runs):
+    """One line per run, nothing started: done, interrupted at episode k of N, or not started;
+    its last test return (and the policy prior's, for FENet) and when it last wrote."""
+    lines = []
+    for r in runs:
+        started = r.run_dir()
+        rows = []
+        if started is not None and (started / "metrics.jsonl").exists():
+            rows = [json.loads(x) for x in (started / "metrics.jsonl").read_text().splitlines()
+                    if x.strip()]
+        episode = max((x["episode"] for x in rows if "episode" in x), default=0)
+        state = ("done" if r.done else f"episode {episode} of {r.episodes}" if started
+                 else "not started")
+        tests = [x for x in rows if "test/return_mean" in x]
+        test = ""
+        if tests:
+            last = tests[-1]
+            test = f"test return {last['test/return_mean']:.0f} at episode {last.get('episode')}"
+            if "test/prior_return_mean" in last:
+                test += f" (policy prior {last['test/prior_return_mean']:.0f})"
+        when = (time.strftime("%Y-%m-%d %H:%M", time.localtime(
+            (started / "metrics.jsonl").stat().st_mtime)) if rows else "")
+        lines.append(f"{r.folder.parent.name}/{r.name}: {state}"
+                     + "".join(f"; {x}" for x in (test, when and f"last wrote {when}") if x))
+    return lines
+
+
 # -- results --------------------------------------------------------------------------------------
 def final_returns(runs):
     """{task: {agent: [last test return of each seed]}} of the finished runs."""
@@ -349,6 +377,8 @@ def main(argv=None):
     p.add_argument("--results", default=str(ROOT / "results"))
     p.add_argument("--spec", default=str(SPEC))
     p.add_argument("--tiny", action="store_true", help="--tiny runs: checks the machinery")
+    p.add_argument("--status", action="store_true", help="print each run's progress and last "
+                   "test return, and run nothing")
     args = p.parse_args(argv)
     if args.cpus is not None and not 1 <= args.cpus <= (os.cpu_count() or 1):
         p.error(f"--cpus {args.cpus}: this machine has {os.cpu_count()} cores; give 1 to "
@@ -358,6 +388,9 @@ def main(argv=None):
     specs = {name: load_spec(name, args.spec) for name in names}  # a bad name fails here
     runs = {name: expand(name, specs[name], args.root, args.obs, args.episodes, args.seeds,
                          args.tiny, args.device) for name in names}
+    if args.status:
+        print("\n".join(line for rs in runs.values() for line in status(rs)))
+        return
     for run in (r for rs in runs.values() for r in rs):
         for field, (saved, now) in contradictions(run).items():
             raise SystemExit(

@@ -206,3 +206,26 @@ def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_d
     assert (results / "one.md").stat().st_mtime <= done["two"][0].stat().st_mtime
     assert (results / "two.md").stat().st_mtime >= done["two"][0].stat().st_mtime
     assert "fenet_rl_only" in (results / "one.md").read_text()
+
+
+def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
+    import json
+    spec = make_spec(tmp_path)
+    runs = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps", tiny=True)
+    fenet, planet = runs  # fenet_rl_only: done; planet: interrupted after its first episode
+    for run, rows in ((fenet, [{"episode": 2, "test/return_mean": 12.3,
+                                "test/prior_return_mean": 4.0}]), (planet, [{"episode": 1}])):
+        started = run.folder / "some_run"
+        started.mkdir(parents=True)
+        (started / "config.json").write_text("{}")
+        (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    fenet.mark_done()
+    sweep.main(args(tmp_path, spec) + ["--status"])
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("two_tiny/fenet_rl_only_cheetah_run_s0: done; test return 12 at "
+                             "episode 2 (policy prior 4); last wrote ")
+    assert out[1].startswith("two_tiny/planet_cheetah_run_s0: episode 1 of 2; last wrote ")
+    assert not planet.done and not (tmp_path / "results").exists()  # nothing ran
+    (planet.folder / "some_run" / "config.json").unlink()
+    (planet.folder / "some_run" / "metrics.jsonl").unlink()
+    assert sweep.status([planet]) == ["two_tiny/planet_cheetah_run_s0: not started"]
