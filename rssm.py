@@ -218,8 +218,8 @@ class RSSM(nn.Module):
         gi = F.linear(x, cell.weight_ih, cell.bias_ih)            # (..., 3D): W_i x + b_i
         gh = F.linear(prev.deter, cell.weight_hh, cell.bias_hh)   # (..., 3D): W_h h + b_h
         rz = gi[..., :2 * D].add_(gh[..., :2 * D]).sigmoid_()     # reset r, update z
-        n = gh[..., 2 * D:].mul_(rz[..., :D]).add_(gi[..., 2 * D:])  # W_in x + r (W_hn h + b)
-        n = n.mul_(2).sigmoid_().mul_(2).sub_(1)                  # tanh
+        n = gh[..., 2 * D:].mul_(rz[..., :D]).add_(gi[..., 2 * D:])  # r(W_hn h+b) + W_in x+b
+        n = n.mul_(2).sigmoid_().mul_(2).sub_(1)                  # n = tanh of that
         deter = torch.addcmul(n, rz[..., D:], prev.deter - n)     # (1 - z) n + z h
         return self._gaussian(self.prior_net(deter), deter)
 
