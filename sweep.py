@@ -79,6 +79,14 @@ class Run:
         found = sorted(p.parent for p in self.folder.glob("*/config.json"))
         return found[-1] if found else None
 
+    def metrics(self):
+        """The rows of its metrics.jsonl (one per episode or evaluation); [] before any."""
+        started = self.run_dir()
+        path = started / "metrics.jsonl" if started is not None else None
+        if path is None or not path.exists():
+            return []
+        return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
     def argv(self):
         started = self.run_dir()
         if started is not None:  # interrupted: continue it
@@ -264,11 +272,7 @@ def status(runs):
     its last test return (and the policy prior's, for FENet) and when it last wrote."""
     lines = []
     for r in runs:
-        started = r.run_dir()
-        rows = []
-        if started is not None and (started / "metrics.jsonl").exists():
-            rows = [json.loads(x) for x in (started / "metrics.jsonl").read_text().splitlines()
-                    if x.strip()]
+        started, rows = r.run_dir(), r.metrics()
         episode = max((x["episode"] for x in rows if "episode" in x), default=0)
         state = ("done" if r.done else f"episode {episode} of {r.episodes}" if started
                  else "not started")
@@ -291,8 +295,7 @@ def final_returns(runs):
     """{task: {agent: [last test return of each seed]}} of the finished runs."""
     out = {}
     for r in runs:
-        rows = [json.loads(x) for x in (r.run_dir() / "metrics.jsonl").read_text().splitlines()]
-        tests = [x["test/return_mean"] for x in rows if "test/return_mean" in x]
+        tests = [x["test/return_mean"] for x in r.metrics() if "test/return_mean" in x]
         if tests:
             out.setdefault(r.task, {}).setdefault(r.agent, []).append(tests[-1])
     return out
