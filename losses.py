@@ -28,6 +28,14 @@ LOG_2PI = math.log(2 * math.pi)
 # -- Gaussian helpers (tested against torch.distributions) ----------------------------------
 def gaussian_nll(x, mean, std, event_dims=1):
     """-ln N(x; mean, std), summed over the last `event_dims` dims. std: tensor or float."""
+    if isinstance(std, (int, float)) and x.shape == mean.shape:  # a fixed std, as every F_t term has
+        # sum (x - mean)^2 / (2 std^2) + n ln(std sqrt(2 pi)): one fused pass over the elements
+        # (mse_loss), where the general form below makes five; 5x faster on 64x64x3 images
+        # (NOTES section 8), the same value up to float rounding (tested)
+        sq = torch.nn.functional.mse_loss(mean, x, reduction="none")
+        n = math.prod(x.shape[-event_dims:])
+        sq = sq.sum(dim=tuple(range(-event_dims, 0)))
+        return sq * (0.5 / std ** 2) + n * (math.log(std) + 0.5 * LOG_2PI)
     std = torch.as_tensor(std, dtype=mean.dtype, device=mean.device)
     nll = 0.5 * ((x - mean) / std) ** 2 + torch.log(std) + 0.5 * LOG_2PI
     return nll.sum(dim=tuple(range(-event_dims, 0)))

@@ -98,9 +98,10 @@ class ConvEncoder(nn.Module):
     def __init__(self, depth=32, amp=False):
         super().__init__()
         d, self.amp = depth, amp
-        self.net = nn.Sequential(nn.Conv2d(3, d, 4, 2), nn.ReLU(), nn.Conv2d(d, 2 * d, 4, 2),
-                                 nn.ReLU(), nn.Conv2d(2 * d, 4 * d, 4, 2), nn.ReLU(),
-                                 nn.Conv2d(4 * d, 8 * d, 4, 2), nn.ReLU(), nn.Flatten())
+        relu = lambda: nn.ReLU(inplace=True)  # on the conv's own output: no 300 MB copy per update
+        self.net = nn.Sequential(nn.Conv2d(3, d, 4, 2), relu(), nn.Conv2d(d, 2 * d, 4, 2),
+                                 relu(), nn.Conv2d(2 * d, 4 * d, 4, 2), relu(),
+                                 nn.Conv2d(4 * d, 8 * d, 4, 2), relu(), nn.Flatten())
         self.out_size = 8 * d * 2 * 2  # 1024 for depth 32 on 64x64 images
 
     def forward(self, obs):  # (..., 64, 64, 3) float -> (..., 1024)
@@ -123,17 +124,45 @@ class ConvDecoder(nn.Module):
         d, self.amp = depth, amp
         self.embed = 32 * d
         self.fc = nn.Linear(feat_size, self.embed)
-        self.net = nn.Sequential(nn.ConvTranspose2d(self.embed, 4 * d, 5, 2), nn.ReLU(),
-                                 nn.ConvTranspose2d(4 * d, 2 * d, 5, 2), nn.ReLU(),
-                                 nn.ConvTranspose2d(2 * d, d, 6, 2), nn.ReLU(),
+        relu = lambda: nn.ReLU(inplace=True)
+        self.net = nn.Sequential(nn.ConvTranspose2d(self.embed, 4 * d, 5, 2), relu(),
+                                 nn.ConvTranspose2d(4 * d, 2 * d, 5, 2), relu(),
+                                 nn.ConvTranspose2d(2 * d, d, 6, 2), relu(),
                                  nn.ConvTranspose2d(d, 3, 6, 2))
 
     def forward(self, feat):  # (..., feat) -> mean of p(o_t|u_t,h_t), (..., 64, 64, 3)
         lead = feat.shape[:-1]
         with autocast(feat, self.amp):
-            x = self.fc(feat.reshape(-1, feat.shape[-1]))[:, :, None, None]
-            out = self.net(x)
+            x = self.fc(feat.reshape(-1, feat.shape[-1]))  # (N, 1024)
+            out = self.net[1:-1](self.first_deconv(x))
+            out = deconv_as_conv(out, self.net[-1])
         return out.float().permute(0, 2, 3, 1).reshape(*lead, 64, 64, 3)
+
+    def first_deconv(self, x):  # (N, 1024) -> (N, 128, 5, 5)
+        """net[0] on a 1x1 input, written as the product it is: out[o, y, x] = sum_i W[i, o, y, x]
+        in_i + b_o. The same map as net[0](x[:, :, None, None]) (tested), 12x faster on a CPU
+        core, where the deconvolution took two thirds of the decoder's time (NOTES section 8)."""
+        deconv = self.net[0]
+        c, k = deconv.out_channels, deconv.kernel_size[0]
+        out = torch.matmul(x, deconv.weight.flatten(1))  # (N, 1024) @ (1024, 128*5*5)
+        out = out.view(-1, c, k, k) + deconv.bias.to(out.dtype)[:, None, None]
+        return out.contiguous(memory_format=torch.channels_last)
+
+
+def deconv_as_conv(x, deconv):
+    """A stride-2 transposed convolution of even kernel k as one convolution and a pixel shuffle:
+    output pixel (2m + py, 2n + px) sums the taps W[:, :, py + 2a, px + 2b] of input pixel
+    (m - a, n - b), so each of the four parities (py, px) is a k/2 x k/2 convolution of the input
+    padded by k/2 - 1, with the taps flipped; pixel_shuffle interleaves the four. The same map
+    as deconv(x) (tested); twice as fast on a CPU for the decoder's last layer, whose 3 output
+    channels oneDNN's deconvolution runs slowly (NOTES section 8)."""
+    ci, co, k = deconv.in_channels, deconv.out_channels, deconv.kernel_size[0]
+    assert deconv.stride == (2, 2) and k % 2 == 0 and deconv.padding == (0, 0), deconv
+    h = k // 2
+    w = deconv.weight.reshape(ci, co, h, 2, h, 2).flip(2, 4)  # [i, o, a, py, b, px], a flipped
+    w = w.permute(1, 3, 5, 0, 2, 4).reshape(4 * co, ci, h, h)  # channel o*4 + py*2 + px
+    out = F.conv2d(x, w, deconv.bias.repeat_interleave(4), padding=h - 1)
+    return F.pixel_shuffle(out, 2)  # (N, co, 2H + k - 2, 2W + k - 2)
 
 
 class DenseEncoder(nn.Module):

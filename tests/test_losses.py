@@ -23,7 +23,15 @@ def test_gaussian_kl_matches_torch_distributions():
 def test_gaussian_nll_and_entropy_match_torch_distributions():
     x, m = torch.randn(3, 2, 4), torch.randn(3, 2, 4)
     torch.testing.assert_close(losses.gaussian_nll(x, m, 0.7, event_dims=2),
-                               -Normal(m, 0.7).log_prob(x).sum((-1, -2)))
+                               -Normal(m, 0.7).log_prob(x).sum((-1, -2)))  # the fused path
+    std = torch.tensor([0.7, 1.3, 0.2, 2.0])
+    torch.testing.assert_close(losses.gaussian_nll(x, m, std, event_dims=2),  # the general one
+                               -Normal(m, std).log_prob(x).sum((-1, -2)))
+    m.requires_grad_()
+    fused = torch.autograd.grad(losses.gaussian_nll(x, m, 0.7, 2).sum(), m)[0]
+    plain = torch.autograd.grad(-Normal(m, 0.7).log_prob(x).sum(), m)[0]
+    torch.testing.assert_close(fused, plain)
+    assert losses.gaussian_nll(x[:, :1], m, 0.7).shape == (3, 2)  # broadcast: the general path
     assert losses.gaussian_entropy(0.7, 12) == pytest.approx(
         float(Normal(0.0, 0.7).entropy()) * 12)
 

@@ -4,7 +4,8 @@ import torch
 
 from config import Config
 from helpers import random_batch, tiny_cfg
-from rssm import ConvDecoder, ConvEncoder, Networks, Standardize, State, get_feat
+from rssm import (ConvDecoder, ConvEncoder, Networks, Standardize, State, deconv_as_conv,
+                  get_feat)
 
 
 def test_conv_encoder_decoder_paper_sizes():
@@ -202,3 +203,35 @@ def test_planning_step_equals_the_plain_prior_step(sizes):
         assert a.shape == b.shape, name
         assert torch.allclose(a, b, atol=1e-5, rtol=1e-5), (name, (a - b).abs().max())
     assert not torch.equal(plain.deter, prev.deter)  # it stepped
+
+
+def test_decoder_first_and_last_layers_rewritten_equal_the_deconvolutions():
+    torch.manual_seed(0)
+    dec = ConvDecoder(10, 4)
+    feat = torch.randn(3, 2, 10)
+    out = dec(feat)  # the product path
+    x = dec.fc(feat.reshape(-1, 10))[:, :, None, None]
+    ref = dec.net(x).permute(0, 2, 3, 1).reshape(3, 2, 64, 64, 3)  # nn.ConvTranspose2d, all 4
+    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+    grads = torch.autograd.grad((out * ref.detach().sin()).sum(), list(dec.parameters()))
+    ref_grads = torch.autograd.grad((ref * ref.detach().sin()).sum(), list(dec.parameters()))
+    for g, r in zip(grads, ref_grads):
+        torch.testing.assert_close(g, r, atol=1e-5, rtol=1e-5)
+    assert dec.first_deconv(x[:, :, 0, 0]).shape == (6, 16, 5, 5)
+
+
+@pytest.mark.parametrize("ci, co, k, h, w", [(3, 2, 6, 5, 7), (4, 5, 4, 1, 3), (2, 3, 2, 4, 4)])
+def test_stride_2_deconvolution_as_a_shuffled_convolution(ci, co, k, h, w):
+    torch.manual_seed(1)
+    deconv = torch.nn.ConvTranspose2d(ci, co, k, 2)
+    x = torch.randn(2, ci, h, w, requires_grad=True)
+    out, ref = deconv_as_conv(x, deconv), deconv(x)
+    assert out.shape == ref.shape == (2, co, 2 * h + k - 2, 2 * w + k - 2)
+    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+    g = torch.randn_like(ref)
+    grads = torch.autograd.grad(out, [x, *deconv.parameters()], g)
+    ref_grads = torch.autograd.grad(ref, [x, *deconv.parameters()], g)
+    for a, b in zip(grads, ref_grads):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+    with pytest.raises(AssertionError):  # odd kernels have no 4-parity split of equal size
+        deconv_as_conv(x, torch.nn.ConvTranspose2d(ci, co, 5, 2))
