@@ -103,6 +103,9 @@ def test_standardize_states_and_pixels():
     assert float(s.std[2]) == pytest.approx(s.min_std)  # a constant dimension stays finite
     image = torch.full((2, 64, 64, 3), 255, dtype=torch.uint8)
     assert float(Standardize((64, 64, 3))(image).max()) == 0.5  # pixels: fixed scale
+    image = torch.arange(256, dtype=torch.uint8).repeat(3)
+    assert torch.equal(Standardize((64, 64, 3))(image), image.float() / 255.0 - 0.5)
+    assert image.max() == 255  # the input is left as it was
 
 
 def test_standardization_travels_with_the_networks():
