@@ -149,8 +149,19 @@ def write_csv(run_dirs, out, x="env_steps"):
 
 
 def plot(run_dirs, out, x="env_steps", expert=None):
-    """expert: a quality ('optimal', 'suboptimal'): that shipped expert's return as a dotted
-    line on each task's panel, as the paper's Fig. exp3 draws the suboptimal expert's."""
+    """The test-return curves of run_dirs (curves()) saved to `out`; the figure is closed, so a
+    process that plots many (sweep.py) holds none."""
+    fig = curves(run_dirs, x, expert)  # selects the Agg backend before pyplot is imported
+    import matplotlib.pyplot as plt
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def curves(run_dirs, x="env_steps", expert=None):
+    """One panel per task: mean and band over seeds per agent. expert: a quality ('optimal',
+    'suboptimal'): that shipped expert's return as a dotted line on each task's panel, as the
+    paper's Fig. exp3 draws the suboptimal expert's. Returns the matplotlib figure."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -175,8 +186,7 @@ def plot(run_dirs, out, x="env_steps", expert=None):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    return out
+    return fig
 
 
 # plot.py --terms: one panel per family of logged terms (NOTES.md section 7), y unit, keys
@@ -249,6 +259,7 @@ def plot_terms(run_dirs, out):
         ax.set_visible(False)
     fig.tight_layout()
     fig.savefig(out, dpi=100)
+    plt.close(fig)
     return out, [t for t, _, _ in drawn]
 
 

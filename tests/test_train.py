@@ -328,11 +328,14 @@ def test_plot_draws_the_shipped_experts_return_on_each_panel(expert_dir, tmp_pat
     r = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
             tmp_path)
     shipped = json.loads((plot.EXPERTS / "cheetah_run.json").read_text())
-    plot.plot([r], tmp_path / "expert.png", expert="suboptimal")
-    [ax] = plt.gcf().axes
+    figures = len(plt.get_fignums())
+    assert plot.plot([r], tmp_path / "expert.png", expert="suboptimal").exists()
+    assert len(plt.get_fignums()) == figures  # plot() leaves no figure open
+    fig = plot.curves([r], expert="suboptimal")
+    [ax] = fig.axes
     dotted = [line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == ":"]
     assert dotted == [pytest.approx(shipped["suboptimal"]["return_mean"])]
-    plt.close("all")
+    plt.close(fig)
     (tmp_path / "e").mkdir()
     (tmp_path / "e" / "cheetah_run.json").write_text(json.dumps({"optimal": {"return_mean": 1}}))
     with pytest.raises(SystemExit, match="has no 'suboptimal' expert; it has optimal"):
