@@ -129,6 +129,10 @@ def load_spec(name, path=SPEC):
     if unknown:
         raise SystemExit(f"sweep.py: {path} [{name}]: unknown agents {unknown}; known: "
                          f"{', '.join(AGENTS)}")
+    strays = [a for a in spec.get("agent_flags", {}) if a not in spec["agents"]]
+    if strays:
+        raise SystemExit(f"sweep.py: {path} [{name}]: agent_flags for {strays}, which the "
+                         f"experiment does not run; its agents: {', '.join(spec['agents'])}")
     planner = spec.get("planner", "paper")
     planner = [planner] if isinstance(planner, str) else list(planner)
     missing = [p for p in planner if p not in presets]
@@ -165,7 +169,8 @@ def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
                 for seed in range(seeds or spec["seeds"]):
                     args = [*flags, "--task", task, "--obs", obs, "--seed", str(seed),
                             "--episodes", str(episodes), "--threads", "1", "--no-video",
-                            "--device", device, *spec.get("flags", [])]
+                            "--device", device, *spec.get("flags", []),
+                            *spec.get("agent_flags", {}).get(agent, [])]
                     args += ["--tiny"] if tiny else []
                     run = f"{variant}_{task}{'_pixels' if obs == 'pixels' else ''}_s{seed}"
                     runs.append(Run(run, variant, task, script, args, episodes, folder / run))

@@ -72,6 +72,9 @@ def test_an_unknown_experiment_or_agent_names_the_choices(tmp_path):
     bad.write_text(SPEC.replace("TASKS", '["cheetah_run"]').replace("planet", "plant"))
     with pytest.raises(SystemExit, match="unknown agents"):
         sweep.load_spec("two", bad)
+    bad.write_text(SPEC.replace("TASKS", '["cheetah_run"]') + 'agent_flags = { bc_rnn = ["-x"] }\n')
+    with pytest.raises(SystemExit, match=r"agent_flags for \['bc_rnn'\], which the experiment"):
+        sweep.load_spec("two", bad)
 
 
 def test_the_committed_experiments_expand_to_the_paper_comparisons():
@@ -81,6 +84,10 @@ def test_the_committed_experiments_expand_to_the_paper_comparisons():
     assert all("--sparse" in r.args for r in runs["sparse"])
     assert all(r.args[r.args.index("--expert") + 1] == "suboptimal"
                for r in runs["suboptimal"])
+    pretrain = {r.agent: r.args[r.args.index("--pretrain-episodes") + 1]
+                for r in runs["ablation"] if "--pretrain-episodes" in r.args}
+    assert pretrain == {"fenet_imitation_pretrained_rl": "10"}  # leaves F_IL within 30 episodes
+    assert int(pretrain["fenet_imitation_pretrained_rl"]) < sweep.load_spec("ablation")["episodes"]
 
 
 def test_planet_plans_with_the_experiments_planner_preset(tmp_path):
