@@ -140,8 +140,10 @@ class ConvDecoder(nn.Module):
 
     def first_deconv(self, x):  # (N, 1024) -> (N, 128, 5, 5)
         """net[0] on a 1x1 input, written as the product it is: out[o, y, x] = sum_i W[i, o, y, x]
-        in_i + b_o. The same map as net[0](x[:, :, None, None]) (tested), 12x faster on a CPU
-        core, where the deconvolution took two thirds of the decoder's time (NOTES section 8)."""
+        in_i + b_o. The same map as net[0](x[:, :, None, None]) (tested); oneDNN's deconvolution
+        of a 1x1 input ran 12x slower than this product on a CPU core (NOTES section 8). The
+        result is laid out channels_last: the decoder's convolutions run faster so, and its
+        output is then already in the (N, 64, 64, 3) layout of the images."""
         deconv = self.net[0]
         c, k = deconv.out_channels, deconv.kernel_size[0]
         out = torch.matmul(x, deconv.weight.flatten(1))  # (N, 1024) @ (1024, 128*5*5)
@@ -154,8 +156,8 @@ def deconv_as_conv(x, deconv):
     output pixel (2m + py, 2n + px) sums the taps W[:, :, py + 2a, px + 2b] of input pixel
     (m - a, n - b), so each of the four parities (py, px) is a k/2 x k/2 convolution of the input
     padded by k/2 - 1, with the taps flipped; pixel_shuffle interleaves the four. The same map
-    as deconv(x) (tested); twice as fast on a CPU for the decoder's last layer, whose 3 output
-    channels oneDNN's deconvolution runs slowly (NOTES section 8)."""
+    as deconv(x) (tested); for the decoder's last layer, whose 3 output channels oneDNN's
+    deconvolution runs slowly, the forward is twice as fast on a CPU (NOTES section 8)."""
     ci, co, k = deconv.in_channels, deconv.out_channels, deconv.kernel_size[0]
     assert deconv.stride == (2, 2) and k % 2 == 0 and deconv.padding == (0, 0), deconv
     h = k // 2
