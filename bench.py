@@ -3,6 +3,7 @@
     python bench.py --threads 1 --parts cycle     # the unit of every CPU experiment
     python bench.py --kaixhin ../shared/anchors/kaixhin-planet   # Kaixhin/PlaNet, same process
     python bench.py --code /tmp/old --parts cycle # another checkout's modules: commits back to back
+    python bench.py --against /tmp/old --parts update  # both in one process, interleaved rounds
     python bench.py --device cuda
     python bench.py --tiny                        # seconds; checks the script itself runs
 
@@ -18,11 +19,16 @@ Parts (--parts, comma-separated; default all):
     kaixhin  with --kaixhin DIR: Kaixhin/PlaNet's world-model update (as its main.py computes
              it) and its planner, imported from DIR at run time, beside ours, with the ratio
 Timings vary across machines and sessions: compare only numbers printed by one run (or runs
-back to back on one machine), never against numbers written down elsewhere.
+back to back on one machine), never against numbers written down elsewhere. On a shared VM even
+runs back to back differ by 10-50%: `--against DIR` builds the update part's agents of this code
+and of the checkout in DIR side by side in one process and times them in alternating rounds,
+printing the ratio of each round, which that noise leaves nearly untouched.
 """
 import argparse
+import contextlib
 import dataclasses
 import importlib.util
+import inspect
 import platform
 import resource
 import sys
@@ -94,14 +100,84 @@ def world_model_update(agent, cfg, obs_shape, B, L, device):
     b = batch(obs_shape, B, L, 6, device)
     no_burn_in = dataclasses.replace(cfg, burn_in=0)
 
+    # an older checkout's free_energy may lack with_policy_prior (its F_t then had the prior)
+    no_prior = ({"with_policy_prior": False}
+                if "with_policy_prior" in inspect.signature(losses.free_energy).parameters else {})
+
     def step():
-        loss, _, _ = losses.free_energy(agent.nets, b, no_burn_in, with_reward=True,
-                                        with_policy_prior=False)
+        loss, _, _ = losses.free_energy(agent.nets, b, no_burn_in, with_reward=True, **no_prior)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
         opt.step()
     return step
+
+
+@contextlib.contextmanager
+def imports_from(directory):
+    """Inside: this project's modules import afresh from `directory` (a checkout), so what is
+    built there keeps that checkout's code (a function holds its own module's globals). After:
+    sys.modules holds again exactly the project modules it held before."""
+    names = {p.stem for p in Path(__file__).parent.glob("*.py")} - {"bench"}
+    saved = {n: sys.modules[n] for n in names if n in sys.modules}
+
+    def drop():
+        for n in names:
+            sys.modules.pop(n, None)
+    drop()
+    sys.path.insert(0, str(directory))
+    try:
+        yield
+    finally:
+        sys.path.remove(str(directory))
+        drop()
+        sys.modules.update(saved)
+
+
+def updates_of(directory, obs, shape, B, L, device, tiny):
+    """{'fenet': one FENet imitation-RL update, 'wm': one world-model update} built from the
+    modules of the checkout in `directory`, at this project's Config defaults there."""
+    with imports_from(directory):
+        import config
+        cfg = dataclasses.replace(config.Config(tiny=tiny).resolved(), obs=obs)
+        agent, cfg = fenet_agent(cfg, shape, B, L, device)
+        e, a = batch(shape, B, L, 6, device), batch(shape, B, L, 6, device)
+        return {"fenet": lambda: agent.update(e, a, {"expert", "agent"}),
+                "wm": world_model_update(agent, cfg, shape, 2 * B, L, device)}
+
+
+def interleaved(works, rounds):
+    """works: {label: fn}. rounds + 1 rounds, each calling every fn once, the order reversed
+    every other round; the first round warms up and is dropped. Returns {label: [seconds]}."""
+    seconds = {label: [] for label in works}
+    for r in range(rounds + 1):
+        for label in (list(works) if r % 2 == 0 else list(works)[::-1]):
+            sync()
+            t = time.perf_counter()
+            works[label]()
+            sync()
+            if r:
+                seconds[label].append(time.perf_counter() - t)
+    return seconds
+
+
+def bench_against(this, other, device, tiny, rounds, sizes):
+    """Print, per observation kind, this code's and the other checkout's update times from
+    interleaved rounds in one process, and the ratio this / other of each round."""
+    import statistics
+    for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
+        B, L = sizes[0]
+        works = {(code, kind): fn for code in (this, other)
+                 for kind, fn in updates_of(code, obs, shape, B, L, device, tiny).items()}
+        seconds = interleaved(works, rounds)
+        for kind, name in (("fenet", "FENet imitation RL"), ("wm", "world model alone")):
+            mine, theirs = seconds[this, kind], seconds[other, kind]
+            ratios = [m / t for m, t in zip(mine, theirs)]
+            print(f"update {obs} B={B}+{B} L={L}, {name}, {rounds} interleaved rounds: this code "
+                  f"min {min(mine):.3f} s, median {statistics.median(mine):.3f} s; {other} min "
+                  f"{min(theirs):.3f} s, median {statistics.median(theirs):.3f} s; this / that "
+                  f"per round: median x{statistics.median(ratios):.2f} (range "
+                  f"{min(ratios):.2f}-{max(ratios):.2f})")
 
 
 def bench_cycle(cfg, device, updates, max_steps):
@@ -236,6 +312,9 @@ def main(argv=None):
                    "planner.py (e.g. ../shared/anchors/kaixhin-planet), timed beside ours")
     p.add_argument("--code", metavar="DIR", help="import fenet's modules from this checkout "
                    "instead (time another commit back to back with this one)")
+    p.add_argument("--against", metavar="DIR", help="the update part: this code and the "
+                   "checkout in DIR built in one process, timed in --rounds alternating rounds")
+    p.add_argument("--rounds", type=int, default=4, help="rounds of --against (after a warm-up)")
     p.add_argument("--tiny", action="store_true", help="tiny sizes: checks the script runs")
     p.add_argument("--task", default="cheetah_run", help="the env part's task")
     args = p.parse_args(argv)
@@ -246,9 +325,12 @@ def main(argv=None):
         kaixhin = load_kaixhin(args.kaixhin)  # a bad folder fails before any timing
     else:
         parts.discard("kaixhin")
+    for flag, folder in (("--code", args.code), ("--against", args.against)):
+        if folder and not (Path(folder) / "fenet.py").is_file():
+            p.error(f"{flag} {folder}: no fenet.py there; give a checkout of this project")
+    if args.against and "update" not in parts:
+        p.error("--against times the update part: add update to --parts")
     if args.code:
-        if not (Path(args.code) / "fenet.py").is_file():
-            p.error(f"--code {args.code}: no fenet.py there; give a checkout of this project")
         sys.path.insert(0, str(Path(args.code).resolve()))
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -261,14 +343,15 @@ def main(argv=None):
           f"  torch {torch.__version__}  device {device}  "
           f"{platform.processor() or platform.machine()}  threads {torch.get_num_threads()}")
     sizes = [(3, 8)] if tiny else [(25, 50), (8, 20)]
-    pixel_wm = {}
-    if "update" in parts:
+    if "update" in parts and args.against:
+        bench_against(Path(envs.__file__).resolve().parent, Path(args.against).resolve(), device,
+                      tiny, args.rounds, sizes)
+    elif "update" in parts:
         for obs, shape, amp in (("pixels", (64, 64, 3), False), ("pixels", (64, 64, 3), True),
                                 ("state", (17,), False)):
             cfg = dataclasses.replace(base, obs=obs, amp=amp)
             for B, L in sizes[:1] if amp else sizes:
                 full, wm = bench_updates(cfg, shape, B, L, device, args.repeats)
-                pixel_wm[(obs, amp, B, L)] = wm
                 print(f"update {obs + (' --amp' if amp else ''):12s} B={B}+{B} L={L}: FENet "
                       f"imitation RL {full:.3f} s; world model alone (F_t on {2 * B} chunks, no "
                       f"burn-in) {wm:.3f} s")

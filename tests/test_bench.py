@@ -29,3 +29,18 @@ def test_bench_times_kaixhin_planet_beside_ours(capsys):
     out = capsys.readouterr().out
     assert "Kaixhin/PlaNet" in out and "world-model update state" in out
     assert "CEM action: fenet" in out and "CEM action --amp: fenet" in out
+
+
+def test_bench_against_a_checkout_times_both_in_one_process_and_restores_the_imports(capsys):
+    import rssm
+    here = Path(bench.__file__).resolve().parent
+    bench.main(["--tiny", "--parts", "update", "--against", str(here), "--rounds", "2"])
+    out = capsys.readouterr().out
+    for obs in ("pixels", "state"):
+        for name in ("FENet imitation RL", "world model alone"):
+            assert f"update {obs} B=3+3 L=8, {name}, 2 interleaved rounds" in out
+    assert out.count("this / that per round: median x") == 4
+    import sys
+    assert sys.modules["rssm"] is rssm  # the modules built for the rounds are gone again
+    with pytest.raises(SystemExit):
+        bench.main(["--tiny", "--parts", "cem", "--against", str(here)])
