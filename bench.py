@@ -3,7 +3,7 @@
     python bench.py --threads 1 --parts cycle     # the unit of every CPU experiment
     python bench.py --kaixhin ../shared/anchors/kaixhin-planet   # Kaixhin/PlaNet, same process
     python bench.py --code /tmp/old --parts cycle # another checkout's modules: commits back to back
-    python bench.py --against /tmp/old --parts update  # both in one process, interleaved rounds
+    python bench.py --against /tmp/old --parts update,cycle  # both in one process, interleaved
     python bench.py --device cuda
     python bench.py --tiny                        # seconds; checks the script itself runs
 
@@ -20,9 +20,9 @@ Parts (--parts, comma-separated; default all):
              it) and its planner, imported from DIR at run time, beside ours, with the ratio
 Timings vary across machines and sessions: compare only numbers printed by one run (or runs
 back to back on one machine), never against numbers written down elsewhere. On a shared VM even
-runs back to back differ by 10-50%: `--against DIR` builds the update part's agents of this code
-and of the checkout in DIR side by side in one process and times them in alternating rounds,
-printing the ratio of each round, which that noise leaves nearly untouched.
+runs back to back differ by 10-50%: `--against DIR` builds the update and cycle parts' agents of
+this code and of the checkout in DIR side by side in one process and times them in alternating
+rounds, printing the ratio of each round, which that noise leaves nearly untouched.
 """
 import argparse
 import contextlib
@@ -161,28 +161,47 @@ def interleaved(works, rounds):
     return seconds
 
 
-def bench_against(this, other, device, tiny, rounds, sizes):
-    """Print, per observation kind, this code's and the other checkout's update times from
-    interleaved rounds in one process, and the ratio this / other of each round."""
+def cycle_from(directory, device, tiny, updates):
+    """One episode cycle (cycle_of) built from the checkout in `directory`."""
+    with imports_from(directory):
+        import config
+        return cycle_of(config.Config(tiny=tiny).resolved(), device, updates,
+                        20 if tiny else None)[0]
+
+
+def report_against(what, name, rounds, this, other, mine, theirs):
     import statistics
-    for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
-        B, L = sizes[0]
-        works = {(code, kind): fn for code in (this, other)
-                 for kind, fn in updates_of(code, obs, shape, B, L, device, tiny).items()}
+    ratios = [m / t for m, t in zip(mine, theirs)]
+    print(f"{what}, {name}, {rounds} interleaved rounds: this code min {min(mine):.3f} s, median "
+          f"{statistics.median(mine):.3f} s; {other} min {min(theirs):.3f} s, median "
+          f"{statistics.median(theirs):.3f} s; this / that per round: median "
+          f"x{statistics.median(ratios):.2f} (range {min(ratios):.2f}-{max(ratios):.2f})")
+
+
+def bench_against(parts, this, other, device, tiny, rounds, sizes, updates):
+    """Print this code's and the other checkout's times of the update part (per observation
+    kind) and of the cycle part from interleaved rounds in one process, with the ratio this /
+    other of each round."""
+    if "update" in parts:
+        for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
+            B, L = sizes[0]
+            works = {(code, kind): fn for code in (this, other)
+                     for kind, fn in updates_of(code, obs, shape, B, L, device, tiny).items()}
+            seconds = interleaved(works, rounds)
+            for kind, name in (("fenet", "FENet imitation RL"), ("wm", "world model alone")):
+                report_against(f"update {obs} B={B}+{B} L={L}", name, rounds, this, other,
+                               seconds[this, kind], seconds[other, kind])
+    if "cycle" in parts:
+        works = {code: cycle_from(code, device, tiny, updates) for code in (this, other)}
         seconds = interleaved(works, rounds)
-        for kind, name in (("fenet", "FENet imitation RL"), ("wm", "world model alone")):
-            mine, theirs = seconds[this, kind], seconds[other, kind]
-            ratios = [m / t for m, t in zip(mine, theirs)]
-            print(f"update {obs} B={B}+{B} L={L}, {name}, {rounds} interleaved rounds: this code "
-                  f"min {min(mine):.3f} s, median {statistics.median(mine):.3f} s; {other} min "
-                  f"{min(theirs):.3f} s, median {statistics.median(theirs):.3f} s; this / that "
-                  f"per round: median x{statistics.median(ratios):.2f} (range "
-                  f"{min(ratios):.2f}-{max(ratios):.2f})")
+        report_against("cycle walker_walk state", f"{updates} imitation-RL updates plus one "
+                       "exploring episode", rounds, this, other, seconds[this], seconds[other])
 
 
-def bench_cycle(cfg, device, updates, max_steps):
-    """An episode cycle of a walker_walk state run: `updates` FENet imitation-RL updates on
-    B=25+25 chunks of L=50 plus one exploring episode; and one test episode (no noise)."""
+def cycle_of(cfg, device, updates, max_steps):
+    """(cycle, test): cycle() runs `updates` FENet imitation-RL updates on B=25+25 chunks of
+    L=50 of a walker_walk state run plus one exploring episode and returns (seconds of the
+    updates, seconds of acting, agent steps); test() plays one test episode (no noise)."""
     import train
     cfg = dataclasses.replace(cfg, obs="state", task="walker_walk", mode="imitation_rl",
                               max_episode_steps=max_steps)
@@ -194,17 +213,26 @@ def bench_cycle(cfg, device, updates, max_steps):
             for _ in range(2))
     rng = np.random.default_rng(0)
     agent.update(e, a, {"expert", "agent"})  # warm-up
+
+    def cycle():
+        t = time.perf_counter()
+        for _ in range(updates):
+            agent.update(e, a, {"expert", "agent"})
+        sync()
+        t_updates = time.perf_counter() - t
+        t = time.perf_counter()
+        episode, _ = train.run_episode(env, agent, True, rng)
+        return t_updates, time.perf_counter() - t, len(episode["action"]) - 1
+    return cycle, lambda: train.run_episode(env, agent, False, rng)
+
+
+def bench_cycle(cfg, device, updates, max_steps):
+    """An episode cycle (cycle_of) and one test episode: (updates s, acting s, test s, steps)."""
+    cycle, test = cycle_of(cfg, device, updates, max_steps)
+    t_updates, t_act, steps = cycle()
     t = time.perf_counter()
-    for _ in range(updates):
-        agent.update(e, a, {"expert", "agent"})
-    sync()
-    t_updates = time.perf_counter() - t
-    t = time.perf_counter()
-    episode, _ = train.run_episode(env, agent, True, rng)
-    t_act = time.perf_counter() - t
-    t = time.perf_counter()
-    train.run_episode(env, agent, False, rng)
-    return t_updates, t_act, time.perf_counter() - t, len(episode["action"]) - 1
+    test()
+    return t_updates, t_act, time.perf_counter() - t, steps
 
 
 def matmul_gflops(device, repeats=50):
@@ -312,8 +340,8 @@ def main(argv=None):
                    "planner.py (e.g. ../shared/anchors/kaixhin-planet), timed beside ours")
     p.add_argument("--code", metavar="DIR", help="import fenet's modules from this checkout "
                    "instead (time another commit back to back with this one)")
-    p.add_argument("--against", metavar="DIR", help="the update part: this code and the "
-                   "checkout in DIR built in one process, timed in --rounds alternating rounds")
+    p.add_argument("--against", metavar="DIR", help="the update and cycle parts: this code and "
+                   "the checkout in DIR built in one process, timed in --rounds alternating rounds")
     p.add_argument("--rounds", type=int, default=4, help="rounds of --against (after a warm-up)")
     p.add_argument("--tiny", action="store_true", help="tiny sizes: checks the script runs")
     p.add_argument("--task", default="cheetah_run", help="the env part's task")
@@ -328,8 +356,8 @@ def main(argv=None):
     for flag, folder in (("--code", args.code), ("--against", args.against)):
         if folder and not (Path(folder) / "fenet.py").is_file():
             p.error(f"{flag} {folder}: no fenet.py there; give a checkout of this project")
-    if args.against and "update" not in parts:
-        p.error("--against times the update part: add update to --parts")
+    if args.against and not parts & {"update", "cycle"}:
+        p.error("--against times the update and cycle parts: add one of them to --parts")
     if args.code:
         sys.path.insert(0, str(Path(args.code).resolve()))
     if args.threads:
@@ -343,10 +371,11 @@ def main(argv=None):
           f"  torch {torch.__version__}  device {device}  "
           f"{platform.processor() or platform.machine()}  threads {torch.get_num_threads()}")
     sizes = [(3, 8)] if tiny else [(25, 50), (8, 20)]
-    if "update" in parts and args.against:
-        bench_against(Path(envs.__file__).resolve().parent, Path(args.against).resolve(), device,
-                      tiny, args.rounds, sizes)
-    elif "update" in parts:
+    if args.against:
+        bench_against(parts, Path(envs.__file__).resolve().parent, Path(args.against).resolve(),
+                      device, tiny, args.rounds, sizes, 2 if tiny else args.updates)
+        parts -= {"update", "cycle"}
+    if "update" in parts:
         for obs, shape, amp in (("pixels", (64, 64, 3), False), ("pixels", (64, 64, 3), True),
                                 ("state", (17,), False)):
             cfg = dataclasses.replace(base, obs=obs, amp=amp)

@@ -34,12 +34,14 @@ def test_bench_times_kaixhin_planet_beside_ours(capsys):
 def test_bench_against_a_checkout_times_both_in_one_process_and_restores_the_imports(capsys):
     import rssm
     here = Path(bench.__file__).resolve().parent
-    bench.main(["--tiny", "--parts", "update", "--against", str(here), "--rounds", "2"])
+    bench.main(["--tiny", "--parts", "update,cycle", "--against", str(here), "--rounds", "2"])
     out = capsys.readouterr().out
     for obs in ("pixels", "state"):
         for name in ("FENet imitation RL", "world model alone"):
             assert f"update {obs} B=3+3 L=8, {name}, 2 interleaved rounds" in out
-    assert out.count("this / that per round: median x") == 4
+    assert "cycle walker_walk state, 2 imitation-RL updates plus one exploring episode" in out
+    assert out.count("this / that per round: median x") == 5
+    assert "per episode cycle" not in out  # the cycle ran interleaved only, not again alone
     import sys
     assert sys.modules["rssm"] is rssm  # the modules built for the rounds are gone again
     with pytest.raises(SystemExit):
