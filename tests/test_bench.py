@@ -46,3 +46,7 @@ def test_bench_against_a_checkout_times_both_in_one_process_and_restores_the_imp
     assert sys.modules["rssm"] is rssm  # the modules built for the rounds are gone again
     with pytest.raises(SystemExit):
         bench.main(["--tiny", "--parts", "cem", "--against", str(here)])
+    assert "add one of them to --parts" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bench.main(["--tiny", "--parts", "update", "--against", str(here / "tests")])
+    assert "--against" in (err := capsys.readouterr().err) and "no fenet.py there" in err
