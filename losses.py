@@ -28,7 +28,7 @@ LOG_2PI = math.log(2 * math.pi)
 # -- Gaussian helpers (tested against torch.distributions) ----------------------------------
 def gaussian_nll(x, mean, std, event_dims=1):
     """-ln N(x; mean, std), summed over the last `event_dims` dims. std: tensor or float."""
-    if isinstance(std, (int, float)) and x.shape == mean.shape:  # a fixed std, as every F_t term has
+    if isinstance(std, (int, float)) and x.shape == mean.shape:  # fixed std: every F_t term
         # sum (x - mean)^2 / (2 std^2) + n ln(std sqrt(2 pi)): one fused pass over the elements
         # (mse_loss), where the general form below makes five; 5x faster on 64x64x3 images
         # (NOTES section 8), the same value up to float rounding (tested)
