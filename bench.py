@@ -83,13 +83,19 @@ def fenet_agent(cfg, obs_shape, B, L, device, action_dim=6):
     return FENet(cfg, obs_shape, action_dim, device), cfg
 
 
-def bench_updates(cfg, obs_shape, B, L, device, repeats):
-    """Seconds per FENet update (imitation_rl: B per dataset) and per world-model (F_t) update
-    on 2B chunks without burn-in, i.e. over all L rows, as a PlaNet update computes it."""
+def update_steps(cfg, obs_shape, B, L, device):
+    """{'fenet': one FENet update (imitation_rl: B per dataset), 'wm': one world-model (F_t)
+    update on 2B chunks without burn-in, i.e. over all L rows, as a PlaNet update computes it}."""
     agent, cfg = fenet_agent(cfg, obs_shape, B, L, device)
     e, a = batch(obs_shape, B, L, 6, device), batch(obs_shape, B, L, 6, device)
-    full = timed(lambda: agent.update(e, a, {"expert", "agent"}), repeats)
-    return full, timed(world_model_update(agent, cfg, obs_shape, 2 * B, L, device), repeats)
+    return {"fenet": lambda: agent.update(e, a, {"expert", "agent"}),
+            "wm": world_model_update(agent, cfg, obs_shape, 2 * B, L, device)}
+
+
+def bench_updates(cfg, obs_shape, B, L, device, repeats):
+    """Seconds per call of each of update_steps: (FENet update, world-model update)."""
+    steps = update_steps(cfg, obs_shape, B, L, device)
+    return timed(steps["fenet"], repeats), timed(steps["wm"], repeats)
 
 
 def world_model_update(agent, cfg, obs_shape, B, L, device):
@@ -135,15 +141,12 @@ def imports_from(directory):
 
 
 def updates_of(directory, obs, shape, B, L, device, tiny):
-    """{'fenet': one FENet imitation-RL update, 'wm': one world-model update} built from the
-    modules of the checkout in `directory`, at this project's Config defaults there."""
+    """update_steps built from the modules of the checkout in `directory`, at that checkout's
+    Config defaults."""
     with imports_from(directory):
         import config
         cfg = dataclasses.replace(config.Config(tiny=tiny).resolved(), obs=obs)
-        agent, cfg = fenet_agent(cfg, shape, B, L, device)
-        e, a = batch(shape, B, L, 6, device), batch(shape, B, L, 6, device)
-        return {"fenet": lambda: agent.update(e, a, {"expert", "agent"}),
-                "wm": world_model_update(agent, cfg, shape, 2 * B, L, device)}
+        return update_steps(cfg, shape, B, L, device)
 
 
 def interleaved(works, rounds):
