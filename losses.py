@@ -204,29 +204,44 @@ def _policy_kl_term(nets, feat, cfg):
 
 
 @torch.no_grad()
-def action_errors(nets, posts, batch, cfg):
+def action_errors(nets, posts, batch, cfg, means=None):
     """A diagnostic, no gradient: teacher-forced mean squared error (per action dimension) of the
     policy prior's and the posterior's means against the recorded a_t, at the filtered posterior
-    states (u_t, h_t) of `posts` (B, T, ...) where the agent acts; a_t sits in row t+1."""
-    feat = get_feat(posts)[:, :-1]
+    states (u_t, h_t) of `posts` (B, T, ...) where the agent acts; a_t sits in row t+1.
+    means: (p_theta's, q_psi's) means at those states, (B * T, A), when the caller has them."""
+    B, T = posts.deter.shape[:2]
     target = batch["action"][:, cfg.burn_in + 1:]
-    assert feat.shape[:2] == target.shape[:2], (feat.shape, target.shape)
-    return {"mse/prior": ((nets.prior_action(feat) - target) ** 2).mean(),
-            "mse/posterior": ((nets.posterior_action(feat) - target) ** 2).mean()}
+    mean_p, mean_q = means or filtered_action_means(nets, flatten_state(posts))
+    mean_p, mean_q = (m.detach().reshape(B, T, -1)[:, :-1] for m in (mean_p, mean_q))
+    assert mean_p.shape[:2] == target.shape[:2], (mean_p.shape, target.shape)
+    return {"mse/prior": ((mean_p - target) ** 2).mean(),
+            "mse/posterior": ((mean_q - target) ** 2).mean()}
 
 
-def expected_free_energy_il(nets, start, cfg):
+def filtered_action_means(nets, start):
+    """(mean of p_theta(a_t|u_t,h_t), no gradient; mean of q_psi(a_t|u_t,h_t)) at the filtered
+    states `start` (N, ...), detached. f_il computes them once for the three that read them:
+    G^IL's first imagined action, the policy KL at the filtered states and the action errors
+    (the same values and gradients as each computing its own, tests/test_losses.py)."""
+    feat = get_feat(start)
+    with torch.no_grad():
+        mean_p = nets.prior_action(feat)
+    return mean_p, nets.posterior_action(feat)
+
+
+def expected_free_energy_il(nets, start, cfg, action=None):
     """Eq. (imitationG), Sec. 3.1, in its Sec. 3.3 form:
 
         G^IL_{t+1} = E_{q(u_{t+1})}[ H[p(o_{t+1}|u_{t+1},h_{t+1})]
                                      + KL(q_psi(a_{t+1}|u_{t+1},h_{t+1}) || p_theta(a_{t+1}|.)) ]
 
     With a fixed-std observation likelihood the entropy is a constant: it is reported, and has
-    no gradient. start: posterior State (N, ...), detached. Returns (G (N,), metrics).
+    no gradient. start: posterior State (N, ...), detached; action: q_psi's mean there, when
+    the caller has it (filtered_action_means). Returns (G (N,), metrics).
     """
     assert not start.deter.requires_grad, "G must start from the detached posterior state"
     with frozen(*world_model(nets)):
-        _, s1 = imagine_step(nets, start)
+        _, s1 = imagine_step(nets, start, action)
         f1 = get_feat(s1)
         dims = math.prod(nets.obs_shape)
         terms = {"entropy": torch.full_like(s1.deter[:, 0], gaussian_entropy(cfg.obs_std, dims))}
@@ -238,7 +253,7 @@ def expected_free_energy_il(nets, start, cfg):
     return g, metrics
 
 
-def policy_kl_at_filtered(nets, start, cfg):
+def policy_kl_at_filtered(nets, start, cfg, means=None):
     """G^IL's policy term also at the filtered expert states, where q_psi acts (NOTES decision
     22; `--no-policy-kl-at-filtered` leaves it out, as eq. (imitationG), Sec. 3.3, does):
 
@@ -248,12 +263,14 @@ def policy_kl_at_filtered(nets, start, cfg):
     own policy KLs (at the imagined u_{t+1}); floored, this term sits at the floor from the first
     update and never acts (runs FC0, FC1, NOTES section 8). Eq. (imitationG) takes the KL only at
     the imagined u_{t+1}, so at the states where it acts q_psi is shaped only through the action's
-    effect on the imagined next state. Moves psi only. start: filtered States (N, ...), detached.
-    Returns ((N,), metrics)."""
+    effect on the imagined next state. Moves psi only. start: filtered States (N, ...), detached;
+    means: filtered_action_means(nets, start), when the caller has them. Returns ((N,), metrics)."""
     assert not start.deter.requires_grad, "the filtered states enter detached"
-    with frozen(*world_model(nets)):
-        _, kl, below, _ = _policy_kl_term(nets, get_feat(start), cfg)
-        g = g_weights(cfg)["policy_kl"] * kl
+    mean_p, mean_q = means or filtered_action_means(nets, start)
+    assert not mean_p.requires_grad, "the policy prior's mean enters without gradient"
+    kl = policy_kl(mean_q, mean_p, cfg.action_std)
+    below = (kl < cfg.policy_kl_floor).float().mean()
+    g = g_weights(cfg)["policy_kl"] * kl
     return g, {"G_IL/policy_kl_filtered": kl.mean().detach(),
                "G_IL/policy_kl_filtered_below_floor": below}
 
@@ -304,12 +321,14 @@ def f_il(nets, batch, cfg, filtered=None):
     """Eq. (fil), Sec. 3.3: F_IL = F_t + G^IL_{t+1}, on expert data (no reward term)."""
     f, metrics, posts = free_energy(nets, batch, cfg, with_reward=False, filtered=filtered)
     start = flatten_state(_detach(posts))
-    g, m = expected_free_energy_il(nets, start, cfg)
+    means = filtered_action_means(nets, start)  # one product each, read by the three below
+    g, m = expected_free_energy_il(nets, start, cfg, action=means[1])
     if cfg.policy_kl_at_filtered:
-        g_filtered, m_filtered = policy_kl_at_filtered(nets, start, cfg)
+        g_filtered, m_filtered = policy_kl_at_filtered(nets, start, cfg, means)
         g, m = g + g_filtered, {**m, **m_filtered}
     loss = f + g.mean()
-    return loss, {**metrics, **m, **action_errors(nets, posts, batch, cfg), "F_IL": loss.detach()}
+    errors = action_errors(nets, posts, batch, cfg, means)
+    return loss, {**metrics, **m, **errors, "F_IL": loss.detach()}
 
 
 def f_rl(nets, batch, cfg, with_policy_prior=True, filtered=None):

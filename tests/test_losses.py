@@ -353,6 +353,35 @@ def test_policy_kl_at_filtered_states_by_hand_and_it_moves_psi_only():
     assert got["psi"] > 0 and got["theta"] == got["phi"] == got["omega"] == 0
 
 
+def test_f_il_shares_the_filtered_action_means_as_the_plain_path_would_compute_them():
+    # f_il computes q_psi's and p_theta's means at the filtered states once, for G^IL's first
+    # action, the filtered policy KL and the action errors; the plain path lets each compute its
+    # own: the same loss, metrics and gradient of every parameter
+    cfg = tiny_cfg(policy_kl_floor=0.0)
+    torch.manual_seed(0)
+    nets = Networks(cfg, (5,), 2)
+    batch = random_batch((5,))
+    params = [p for p in nets.parameters() if p.requires_grad]
+    torch.manual_seed(1)
+    fast, m_fast = losses.f_il(nets, batch, cfg)
+    torch.manual_seed(1)
+    f, _, posts = losses.free_energy(nets, batch, cfg, with_reward=False)
+    start = losses.flatten_state(losses._detach(posts))
+    g, _ = losses.expected_free_energy_il(nets, start, cfg)
+    g_filtered, _ = losses.policy_kl_at_filtered(nets, start, cfg)
+    plain = f + (g + g_filtered).mean()
+    errors = losses.action_errors(nets, posts, batch, cfg)
+    torch.testing.assert_close(fast, plain)
+    for k, v in errors.items():
+        torch.testing.assert_close(m_fast[k], v)
+    for g_fast, g_plain in zip(torch.autograd.grad(fast, params, allow_unused=True),
+                               torch.autograd.grad(plain, params, allow_unused=True)):
+        assert (g_fast is None) == (g_plain is None)
+        if g_fast is not None:
+            torch.testing.assert_close(g_fast, g_plain)
+    assert float(errors["mse/posterior"]) > 0
+
+
 def test_f_il_adds_the_filtered_policy_kl_only_when_asked():
     torch.manual_seed(0)
     nets = Networks(tiny_cfg(), (5,), 2)
