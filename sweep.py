@@ -11,9 +11,11 @@ experiments.toml names each experiment's agents, tasks, flags, episodes and seed
 paper figure). Runs live in sweeps/NAME/AGENT_TASK_sSEED/ with their output in log.txt; a
 finished run holds DONE and is skipped, an interrupted one continues with --resume, so a sweep
 stopped by Ctrl-C, SIGTERM or a crash restarts where it stopped. A failed run is reported with
-its log and the sweep goes on. When every run of an experiment is done (at once, also while
-the runs of another experiment named in the same command go on): results/NAME.{csv,png}
-(plot.py) and results/NAME.md, a verdict line per claim.
+its log and the sweep goes on. A run that two experiments ask for alike (the same agent, flags
+and budget, e.g. the ablation's imitation-RL FENet and the dense comparison's) runs once, in
+one folder, and both read it (share_twins). When every run of an experiment is done (at once,
+also while the runs of another experiment named in the same command go on):
+results/NAME.{csv,png} (plot.py) and results/NAME.md, a verdict line per claim.
 """
 import argparse
 import ctypes
@@ -49,6 +51,12 @@ AGENTS = {  # agent name -> (script, its flags)
 PLANNING = {"planet", "planet_demos"}  # agents that plan with CEM: `planner` flags reach them
 
 
+def started_in(folder):
+    """train.py's run directory inside a sweep's run folder, once it has written its config."""
+    found = sorted(p.parent for p in folder.glob("*/config.json"))
+    return found[-1] if found else None
+
+
 @dataclass
 class Run:
     name: str        # AGENT_TASK_sSEED
@@ -58,6 +66,12 @@ class Run:
     args: list       # the run's flags, without --logdir / --resume
     episodes: int
     folder: Path     # sweeps/NAME/RUN: log.txt, DONE, and train.py's run directory inside
+    experiment: str = ""  # NAME (NAME_tiny): whose run it is; the folder may be a twin's
+
+    @property
+    def key(self):
+        """What the run computes: Runs with the same key are one run (share_twins)."""
+        return self.script, tuple(self.args), self.episodes
 
     @property
     def done(self):
@@ -76,8 +90,7 @@ class Run:
 
     def run_dir(self):
         """train.py's run directory inside the folder, once it has written its config."""
-        found = sorted(p.parent for p in self.folder.glob("*/config.json"))
-        return found[-1] if found else None
+        return started_in(self.folder)
 
     def metrics(self):
         """The rows of its metrics.jsonl (one per episode or evaluation); [] before any."""
@@ -173,8 +186,30 @@ def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
                             *spec.get("agent_flags", {}).get(agent, [])]
                     args += ["--tiny"] if tiny else []
                     run = f"{variant}_{task}{'_pixels' if obs == 'pixels' else ''}_s{seed}"
-                    runs.append(Run(run, variant, task, script, args, episodes, folder / run))
+                    runs.append(Run(run, variant, task, script, args, episodes, folder / run,
+                                    folder.name))
     return runs
+
+
+def experiment_names(path=SPEC):
+    """The spec's experiments, in its order."""
+    return [n for n in tomllib.loads(Path(path).read_text()) if n != "planners"]
+
+
+def share_twins(runs, everything):
+    """Runs that compute the same thing (the same script, flags and episodes: the ablation's
+    imitation-RL FENet is the dense comparison's on cheetah and walker, the planner comparison's
+    CPU-preset PlaNet is dense's seed 0) are one run, run once and read by each experiment. Each
+    of `runs` takes the folder of its twin among `everything` (every run of the spec) that is
+    done, else that has started, else of its first twin in the spec's order."""
+    twins = {}
+    for r in everything:
+        twins.setdefault(r.key, []).append(r.folder)
+
+    def rank(folder):  # done first, then started, then the spec's order (a stable sort)
+        return not (folder / "DONE").exists(), started_in(folder) is None
+    chosen = {k: sorted(folders, key=rank)[0] for k, folders in twins.items()}
+    return [dataclasses.replace(r, folder=chosen.get(r.key, r.folder)) for r in runs]
 
 
 def _die_with_parent():
@@ -217,11 +252,14 @@ def execute(argv, log, cwd, stop):
 
 def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=None):
     """Every run not DONE as a Ray task (one CPU each; a local Ray gets `cpus` of this
-    machine's cores, all by default), queued in the order of `runs`. finished(run): called
-    when a run ends well. Returns the runs that failed."""
+    machine's cores, all by default), queued in the order of `runs`, twins once.
+    finished(run): called when a run ends well. Returns the runs that failed."""
     import ray
     from tqdm import tqdm
-    todo = [r for r in runs if not r.done]
+    first = {}  # twins (share_twins) are one run: queued once, where the first of them stands
+    for r in runs:
+        first.setdefault(r.folder, r)
+    todo = [r for r in first.values() if not r.done]
     failed = []
     if not todo:
         return failed
@@ -237,7 +275,7 @@ def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=Non
     task = ray.remote(execute).options(num_cpus=1, num_gpus=gpus)
     pending = {task.remote(r.argv(), r.folder / "log.txt", str(ROOT), r.folder / "STOP"): r
                for r in todo}
-    bar = tqdm(total=len(runs), initial=len(runs) - len(todo), unit="run", desc="sweep",
+    bar = tqdm(total=len(first), initial=len(first) - len(todo), unit="run", desc="sweep",
                disable=not progress, dynamic_ncols=True)
     try:
         while pending:
@@ -290,7 +328,9 @@ def status(runs):
                 test += f" (policy prior {last['test/prior_return_mean']:.0f})"
         when = (time.strftime("%Y-%m-%d %H:%M", time.localtime(
             (started / "metrics.jsonl").stat().st_mtime)) if rows else "")
-        lines.append(f"{r.folder.parent.name}/{r.name}: {state}"
+        own = f"{r.experiment}/{r.name}"
+        where = f"{r.folder.parent.name}/{r.folder.name}"
+        lines.append(f"{own}: {state}" + ("" if where == own else f" (the run of {where})")
                      + "".join(f"; {x}" for x in (test, when and f"last wrote {when}") if x))
     return lines
 
@@ -394,8 +434,13 @@ def main(argv=None):
     stop_on_sigterm()
     names = list(dict.fromkeys(args.experiments))  # each once, in the order given
     specs = {name: load_spec(name, args.spec) for name in names}  # a bad name fails here
-    runs = {name: expand(name, specs[name], args.root, args.obs, args.episodes, args.seeds,
-                         args.tiny, args.device) for name in names}
+
+    def runs_of(name, spec):
+        return expand(name, spec, args.root, args.obs, args.episodes, args.seeds, args.tiny,
+                      args.device)
+    everything = [r for n in experiment_names(args.spec)
+                  for r in runs_of(n, specs.get(n) or load_spec(n, args.spec))]
+    runs = {name: share_twins(runs_of(name, specs[name]), everything) for name in names}
     if args.status:
         print("\n".join(line for rs in runs.values() for line in status(rs)))
         return
@@ -406,8 +451,10 @@ def main(argv=None):
                 f"code now give {field}={now!r}; delete that folder to run it afresh, or pass "
                 "another --root")
     for name, rs in runs.items():
+        shared = sum(r.folder.parent.name != r.experiment for r in rs)
         print(f"{name}: {len(rs)} runs, {sum(not r.done for r in rs)} to run, in "
-              f"{rs[0].folder.parent}", file=sys.stderr)
+              f"{Path(args.root) / name}" + (f" ({shared} of them another experiment's, the "
+                                             "same run)" if shared else ""), file=sys.stderr)
     written = set()
 
     def summarise_finished(_run=None):  # every experiment whose runs are all done, once

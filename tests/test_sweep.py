@@ -196,23 +196,47 @@ def test_a_run_started_under_other_flags_stops_the_sweep_before_ray(tmp_path):
     assert sweep.contradictions(run) == {"start_chunk_weight": (1.0, 6.0)}  # tiny: L 8 - burn-in 2
 
 
-def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_done(tmp_path):
+def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_done(
+        tmp_path, capsys):
+    # "two" runs fenet_rl_only with the same flags and budget as "one": that run is run once,
+    # in the folder of "one" (first in the spec), and read by both
     spec = tmp_path / "spec.toml"
-    spec.write_text(SPEC.replace("TASKS", '["cheetah_run"]').replace('"fenet_rl_only", ', "")
-                    + SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
-                    .replace(', "planet"', ""))
+    spec.write_text(SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
+                    .replace(', "planet"', "") + SPEC.replace("TASKS", '["cheetah_run"]'))
     results = tmp_path / "results"
-    sweep.main(["one", "two", "one", "--cpus", "1", "--spec", str(spec), "--tiny",
-                "--root", str(tmp_path / "sweeps"), "--results", str(results)])
-    done = {name: [r.folder / "DONE" for r in sweep.expand(
-        name, sweep.load_spec(name, spec), tmp_path / "sweeps", tiny=True)] for name in
-        ("one", "two")}
-    assert [len(d) for d in done.values()] == [1, 1] and all(
-        d.exists() for ds in done.values() for d in ds)
+    argv = ["--spec", str(spec), "--tiny", "--root", str(tmp_path / "sweeps"),
+            "--results", str(results)]
+    sweep.main(["one", "two", "one", "--cpus", "1", *argv])
+    root = tmp_path / "sweeps"
+    shared = root / "one_tiny/fenet_rl_only_cheetah_run_s0"
+    planet = root / "two_tiny/planet_cheetah_run_s0"
+    assert (shared / "DONE").exists() and (planet / "DONE").exists()
+    assert sorted(p.name for p in root.glob("*/*")) == sorted([shared.name, planet.name])
+    assert (shared / "log.txt").read_text().count("\n# ") == 1  # run once, not twice
     # one core, queued in the order given: "one" was summarised before "two"'s run ended
-    assert (results / "one.md").stat().st_mtime <= done["two"][0].stat().st_mtime
-    assert (results / "two.md").stat().st_mtime >= done["two"][0].stat().st_mtime
+    assert (results / "one.md").stat().st_mtime <= (planet / "DONE").stat().st_mtime
+    assert (results / "two.md").stat().st_mtime >= (planet / "DONE").stat().st_mtime
     assert "fenet_rl_only" in (results / "one.md").read_text()
+    assert "fenet_rl_only" in (results / "two.md").read_text()  # its twin's return
+    capsys.readouterr()
+    sweep.main(["two", "--status", *argv])
+    assert ("two_tiny/fenet_rl_only_cheetah_run_s0: done (the run of "
+            "one_tiny/fenet_rl_only_cheetah_run_s0)") in capsys.readouterr().out
+
+
+def test_a_twin_that_is_done_or_started_is_taken_over_the_specs_first(tmp_path):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
+                    + SPEC.replace("TASKS", '["cheetah_run"]'))
+    everything = [r for n in sweep.experiment_names(spec)
+                  for r in sweep.expand(n, sweep.load_spec(n, spec), tmp_path, tiny=True)]
+    one, two = everything[:2], everything[2:]
+    assert [r.folder for r in sweep.share_twins(two, everything)] == [r.folder for r in one]
+    two[1].folder.mkdir(parents=True)
+    two[1].mark_done()  # two's planet finished before the twins were shared (an older sweep)
+    assert [r.folder for r in sweep.share_twins(one, everything)] == [one[0].folder, two[1].folder]
+    differ = sweep.expand("two", sweep.load_spec("two", spec), tmp_path, episodes=3, tiny=True)
+    assert sweep.share_twins(differ, everything) == differ  # another budget: another run
 
 
 def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
