@@ -347,49 +347,74 @@ def final_returns(runs):
 
 
 def verdicts(name, final):
-    """One line per claim of Sec. 4.1-4.4: supported or not, with the numbers."""
+    """One line per claim of Sec. 4.1-4.4: supported or not, with the numbers. A comparison
+    whose gap is smaller than the seeds' spread (the larger standard deviation over seeds of
+    the two sides) says so: at 3 seeds such an order is not a finding either way."""
     mean = {t: {a: float(np.mean(v)) for a, v in agents.items()} for t, agents in final.items()}
 
     def best(task, *agents):
         return max(agents, key=lambda a: mean[task].get(a, -np.inf))
-    checks = []
+
+    def runner_up(task, first):
+        return best(task, *(a for a in mean[task] if a != first))
+    checks = []  # (task, text, holds, the pairs of sides it rests on: agents or numbers)
     for task, m in sorted(mean.items()):
         if name == "dense":
-            checks.append((f"{task}: PlaNet with demonstrations above PlaNet",
-                           m.get("planet_demos", -1) > m.get("planet", np.inf)))
+            checks.append((task, f"{task}: PlaNet with demonstrations above PlaNet",
+                           m.get("planet_demos", -1) > m.get("planet", np.inf),
+                           [("planet_demos", "planet")]))
             if task == "quadruped_walk":
-                checks.append((f"{task}: FENet best", best(task, *m) == "fenet"))
+                checks.append((task, f"{task}: FENet best", best(task, *m) == "fenet",
+                               [("fenet", runner_up(task, "fenet"))]))
             if task == "cheetah_run":
-                checks.append((f"{task}: FENet within 10% of the best",
-                               m.get("fenet", -1) >= 0.9 * max(m.values())))
+                top = 0.9 * max(m.values())
+                checks.append((task, f"{task}: FENet within 10% of the best",
+                               m.get("fenet", -1) >= top, [("fenet", top)]))
         elif name == "sparse":
-            checks.append((f"{task}: FENet above PlaNet and PlaNet with demonstrations",
-                           best(task, *m) == "fenet"))
+            checks.append((task, f"{task}: FENet above PlaNet and PlaNet with demonstrations",
+                           best(task, *m) == "fenet", [("fenet", runner_up(task, "fenet"))]))
             if task == "cheetah_run":
-                checks.append((f"{task}: PlaNet gets no reward (< 1)", m.get("planet", 1) < 1))
+                checks.append((task, f"{task}: PlaNet gets no reward (< 1)", m.get("planet", 1) < 1,
+                               []))
         elif name == "suboptimal":
             expert = plot.expert_return(task, "suboptimal")
-            checks.append((f"{task}: FENet above the suboptimal expert's {expert:.0f}",
-                           m.get("fenet", -1) > expert))
+            checks.append((task, f"{task}: FENet above the suboptimal expert's {expert:.0f}",
+                           m.get("fenet", -1) > expert, [("fenet", expert)]))
             for bc in ("bc_rnn", "bc_rnn_decoder"):
-                checks.append((f"{task}: {bc} not above the expert", m.get(bc, 0) <= expert))
+                checks.append((task, f"{task}: {bc} not above the expert", m.get(bc, 0) <= expert,
+                               [(bc, expert)]))
         elif name == "planner":
             for preset in sorted(a for a in m if a.startswith("planet_") and a != "planet_paper"):
-                checks.append((f"{task}: PlaNet with the {preset[len('planet_'):]} planner "
+                checks.append((task, f"{task}: PlaNet with the {preset[len('planet_'):]} planner "
                                "within 20% of the paper's planner",
                                abs(m[preset] - m.get("planet_paper", np.inf))
-                               <= 0.2 * abs(m.get("planet_paper", 0))))
+                               <= 0.2 * abs(m.get("planet_paper", 0)), []))
         elif name == "ablation":
             order = sorted(m, key=m.get, reverse=True)
             if task == "walker_walk":
-                checks.append((f"{task}: imitation RL best", order[0] == "fenet"))
+                checks.append((task, f"{task}: imitation RL best", order[0] == "fenet",
+                               [("fenet", runner_up(task, "fenet"))]))
             if task == "cheetah_run":
-                checks.append((f"{task}: imitation only best, imitation RL second",
-                               order[:2] == ["fenet_imitation_only", "fenet"]))
+                checks.append((task, f"{task}: imitation only best, imitation RL second",
+                               order[:2] == ["fenet_imitation_only", "fenet"],
+                               list(zip(order, order[1:3]))))
+
+    def ties(task, pairs):  # " (...)" naming each pair whose gap lies within the seeds' spread
+        def side(x):
+            v = final[task].get(x, [np.nan]) if isinstance(x, str) else [x]
+            return float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, x
+        notes = []
+        for (ma, sa, a), (mb, sb, b) in ((side(a), side(b)) for a, b in pairs):
+            if abs(ma - mb) < max(sa, sb):
+                name_b = b if isinstance(b, str) else f"{b:.0f}"
+                notes.append(f"{a} - {name_b} = {ma - mb:.0f}, within the seeds' spread, "
+                             f"std {max(sa, sb):.0f}")
+        return f" ({'; '.join(notes)})" if notes else ""
     numbers = "; ".join(f"{t}: " + ", ".join(
         f"{a} {v:.0f} ({', '.join(f'{x:.0f}' for x in final[t][a])})" for a, v in sorted(m.items()))
         for t, m in sorted(mean.items()))
-    return [f"- {'supported' if ok else 'not supported'}: {text}" for text, ok in checks], numbers
+    return [f"- {'supported' if ok else 'not supported'}: {text}{ties(task, pairs)}"
+            for task, text, ok, pairs in checks], numbers
 
 
 def summarise(name, spec, runs, results=ROOT / "results"):

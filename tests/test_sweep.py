@@ -164,6 +164,16 @@ def test_verdicts_follow_the_papers_claims():
                      "paper's planner",
                      "- not supported: walker_walk: PlaNet with the cpu planner within 20% of "
                      "the paper's planner"]
+    # an order whose gap is smaller than the seeds' spread says so (std over seeds, ddof 1)
+    lines, _ = sweep.verdicts("ablation", {"walker_walk": {
+        "fenet": [945, 911, 900], "fenet_imitation_only": [950, 940, 930], "fenet_rl_only": [5]}})
+    assert lines == ["- not supported: walker_walk: imitation RL best (fenet - "
+                     "fenet_imitation_only = -21, within the seeds' spread, std 23)"]
+    lines, _ = sweep.verdicts("suboptimal", {"cheetah_run": {
+        "fenet": [292, 282, 277], "bc_rnn": [200, 210], "bc_rnn_decoder": [100]}})
+    assert lines[0].endswith("expert's 289 (fenet - 289 = -5, within the seeds' spread, std 8)")
+    assert lines[1:] == ["- supported: cheetah_run: bc_rnn not above the expert",
+                         "- supported: cheetah_run: bc_rnn_decoder not above the expert"]
     lines, _ = sweep.verdicts("suboptimal", {"cheetah_run": {"fenet": [10 ** 4],
                                                              "bc_rnn": [0], "bc_rnn_decoder": [0]}})
     assert all(x.startswith("- supported") for x in lines) and len(lines) == 3
