@@ -353,7 +353,7 @@ def verdicts(name, final):
     mean = {t: {a: float(np.mean(v)) for a, v in agents.items()} for t, agents in final.items()}
 
     def best(task, *agents):
-        return max(agents, key=lambda a: mean[task].get(a, -np.inf))
+        return max(agents, key=lambda a: mean[task].get(a, -np.inf), default=None)
 
     def runner_up(task, first):
         return best(task, *(a for a in mean[task] if a != first))
@@ -404,7 +404,8 @@ def verdicts(name, final):
             v = final[task].get(x, [np.nan]) if isinstance(x, str) else [x]
             return float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, x
         notes = []
-        for (ma, sa, a), (mb, sb, b) in ((side(a), side(b)) for a, b in pairs):
+        for (ma, sa, a), (mb, sb, b) in ((side(a), side(b)) for a, b in pairs
+                                         if b is not None):  # None: no runner-up
             if abs(ma - mb) < max(sa, sb):
                 name_b = b if isinstance(b, str) else f"{b:.0f}"
                 notes.append(f"{a} - {name_b} = {ma - mb:.0f}, within the seeds' spread, "
