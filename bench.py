@@ -11,7 +11,8 @@ Parts (--parts, comma-separated; default all):
     update   seconds per FENet imitation-RL update and per world-model (F_t) update, pixels
              (also --amp) and states
     cycle    one episode cycle of a state run: C imitation-RL updates (B=25+25, L=50) plus one
-             500-step walker_walk episode of acting, and one test episode apart
+             500-step walker_walk episode of acting, and one test episode apart; an update's
+             FLOPs and the least time the C updates can take at this machine's matmul rate
     cem      one CEM action of the PlaNet baseline (H=12, I=10, J=1000, K=100): its FLOPs, this
              machine's matmul rate and the fraction of that limit reached; and a state-model
              CEM action at the paper's planner against experiments.toml's cpu preset
@@ -202,9 +203,10 @@ def bench_against(parts, this, other, device, tiny, rounds, sizes, updates):
 
 
 def cycle_of(cfg, device, updates, max_steps):
-    """(cycle, test): cycle() runs `updates` FENet imitation-RL updates on B=25+25 chunks of
-    L=50 of a walker_walk state run plus one exploring episode and returns (seconds of the
-    updates, seconds of acting, agent steps); test() plays one test episode (no noise)."""
+    """(cycle, test, update): cycle() runs `updates` FENet imitation-RL updates on B=25+25
+    chunks of L=50 of a walker_walk state run plus one exploring episode and returns (seconds of
+    the updates, seconds of acting, agent steps); test() plays one test episode (no noise);
+    update() is one of those updates."""
     import train
     cfg = dataclasses.replace(cfg, obs="state", task="walker_walk", mode="imitation_rl",
                               max_episode_steps=max_steps)
@@ -226,16 +228,18 @@ def cycle_of(cfg, device, updates, max_steps):
         t = time.perf_counter()
         episode, _ = train.run_episode(env, agent, True, rng)
         return t_updates, time.perf_counter() - t, len(episode["action"]) - 1
-    return cycle, lambda: train.run_episode(env, agent, False, rng)
+    return (cycle, lambda: train.run_episode(env, agent, False, rng),
+            lambda: agent.update(e, a, {"expert", "agent"}))
 
 
 def bench_cycle(cfg, device, updates, max_steps):
-    """An episode cycle (cycle_of) and one test episode: (updates s, acting s, test s, steps)."""
-    cycle, test = cycle_of(cfg, device, updates, max_steps)
+    """An episode cycle (cycle_of) and one test episode: (updates s, acting s, test s, steps,
+    FLOPs of one update)."""
+    cycle, test, update = cycle_of(cfg, device, updates, max_steps)
     t_updates, t_act, steps = cycle()
     t = time.perf_counter()
     test()
-    return t_updates, t_act, time.perf_counter() - t, steps
+    return t_updates, t_act, time.perf_counter() - t, steps, flops_of(update)
 
 
 def matmul_gflops(device, repeats=50):
@@ -245,11 +249,11 @@ def matmul_gflops(device, repeats=50):
     return 2 * 1000 * 200 * 600 / seconds / 1e9
 
 
-def cem_flops(act):
-    """FLOPs of one call of act() as torch counts them (matmuls: the dense work)."""
+def flops_of(work):
+    """FLOPs of one call of work() as torch counts them (matmuls: the dense work)."""
     from torch.utils.flop_counter import FlopCounterMode
     with FlopCounterMode(display=False) as counter:
-        act()
+        work()
     return counter.get_total_flops()
 
 
@@ -389,13 +393,16 @@ def main(argv=None):
                       f"burn-in) {wm:.3f} s")
     if "cycle" in parts:
         C = 2 if tiny else args.updates
-        up, act, test, steps = bench_cycle(base, device, C, 20 if tiny else None)
+        up, act, test, steps, flops = bench_cycle(base, device, C, 20 if tiny else None)
+        rate = matmul_gflops(device)
         print(f"cycle walker_walk state: {C} imitation-RL updates {up:.1f} s + one {steps}-step "
               f"episode of acting {act:.1f} s = {up + act:.1f} s per episode cycle; a test "
-              f"episode {test:.1f} s")
+              f"episode {test:.1f} s; an update is {flops / 1e9:.2f} GFLOP, so at the fp32 "
+              f"matmul rate ({rate:.0f} GFLOPS) the {C} updates take at least "
+              f"{C * flops / (rate * 1e9):.1f} s")
     if "cem" in parts:
         act = planet_act(tiny, (64, 64, 3), device)
-        seconds, flops, rate = timed(act, args.repeats), cem_flops(act), matmul_gflops(device)
+        seconds, flops, rate = timed(act, args.repeats), flops_of(act), matmul_gflops(device)
         limit = flops / (rate * 1e9)
         print(f"CEM action (pixels model): {1000 * seconds:.0f} ms; {flops / 1e9:.1f} GFLOP; "
               f"matmul (1000x200)@(200x600) fp32 {rate:.0f} GFLOPS, so the fp32 limit is "

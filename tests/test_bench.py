@@ -12,7 +12,7 @@ def test_bench_tiny_runs_and_reports_every_number(capsys):
     bench.main(["--tiny", "--repeats", "1", "--parts", "update,cycle,cem,env"])
     out = capsys.readouterr().out
     for text in ("update pixels", "update state", "per episode cycle", "CEM action", "GFLOP",
-                 "% of it reached", "agent steps/s", "peak memory"):
+                 "% of it reached", "take at least", "agent steps/s", "peak memory"):
         assert text in out
 
 
