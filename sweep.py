@@ -469,6 +469,11 @@ def main(argv=None):
     runs = {name: share_twins(runs_of(name, specs[name]), everything) for name in names}
     if args.status:
         print("\n".join(line for rs in runs.values() for line in status(rs)))
+        unique = list({r.folder: r for rs in runs.values() for r in rs}.values())  # twins once
+        done = sum(r.done for r in unique)
+        begun = sum(not r.done and r.run_dir() is not None for r in unique)
+        print(f"{done} of {len(unique)} runs done, {begun} begun, "
+              f"{len(unique) - done - begun} not started")
         return
     for run in (r for rs in runs.values() for r in rs):
         for field, (saved, now) in contradictions(run).items():

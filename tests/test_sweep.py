@@ -266,6 +266,7 @@ def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
     assert out[0].startswith("two_tiny/fenet_rl_only_cheetah_run_s0: done; test return 12 at "
                              "episode 2 (policy prior 4); last wrote ")
     assert out[1].startswith("two_tiny/planet_cheetah_run_s0: episode 1 of 2; last wrote ")
+    assert out[2] == "1 of 2 runs done, 1 begun, 0 not started"
     assert not planet.done and not (tmp_path / "results").exists()  # nothing ran
     (planet.folder / "some_run" / "config.json").unlink()
     (planet.folder / "some_run" / "metrics.jsonl").unlink()
