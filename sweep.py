@@ -10,7 +10,8 @@
 experiments.toml names each experiment's agents, tasks, flags, episodes and seeds (one entry per
 paper figure). Runs live in sweeps/NAME/AGENT_TASK_sSEED/ with their output in log.txt; a
 finished run holds DONE and is skipped, an interrupted one continues with --resume, so a sweep
-stopped by Ctrl-C, SIGTERM or a crash restarts where it stopped. A failed run is reported with
+stopped by Ctrl-C, SIGTERM or a crash restarts where it stopped; a run another sweep is running
+(its LOCK held) is left to that one. A failed run is reported with
 its log and the sweep goes on. A run that two experiments ask for alike (the same agent, flags
 and budget, e.g. the ablation's imitation-RL FENet and the dense comparison's) runs once, in
 one folder, and both read it (share_twins). When every run of an experiment is done (at once,
@@ -20,6 +21,7 @@ results/NAME.{csv,png} (plot.py) and results/NAME.md, a verdict line per claim.
 import argparse
 import ctypes
 import dataclasses
+import fcntl
 import json
 import logging
 import os
@@ -221,13 +223,27 @@ def _die_with_parent():
         pass
 
 
+BUSY = "busy"  # execute's answer for a run that another sweep is running
+
+
 def execute(argv, log, cwd, stop):
-    """Run one command, its output to `log`; returns its exit status. If the file `stop`
-    appears (the sweep was interrupted; a shared file system on a cluster), the run gets
-    SIGTERM, saves its checkpoint and stops."""
+    """Run one command, its output to `log`; returns its exit status, or BUSY (running nothing)
+    while another sweep runs it: the run's folder holds a LOCK that its runner keeps locked
+    (flock; the lock dies with the process), so two sweeps never run one run at once. If the
+    file `stop` appears (the sweep was interrupted; a shared file system on a cluster), the run
+    gets SIGTERM, saves its checkpoint and stops."""
     if stop.exists():  # the sweep was stopped while this task waited in Ray's queue
         return 130
     log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log.parent / "LOCK", "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return BUSY
+        return _run_to_log(argv, log, cwd, stop)
+
+
+def _run_to_log(argv, log, cwd, stop):
     with open(log, "a") as f:
         f.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(argv)}\n")
         f.flush()
@@ -289,6 +305,9 @@ def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=Non
                 run.mark_done()
                 if finished:
                     finished(run)
+            elif status == BUSY:
+                bar.write(f"skipped: {run.name} is being run by another sweep (its "
+                          f"{run.folder / 'LOCK'} is held); it is left to that one")
             else:
                 failed.append(run)
                 bar.write(f"failed: {run.name} (exit {status}); see {run.folder / 'log.txt'}")

@@ -57,6 +57,22 @@ def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, capsys):
     assert done == ["fenet_rl_only_cheetah_run_s0", "planet_cheetah_run_s0"]
 
 
+def test_a_run_that_another_sweep_holds_is_left_to_it(tmp_path, capsys):
+    import fcntl
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC.replace("TASKS", '["cheetah_run"]').replace(', "planet"', ""))
+    run, = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps", tiny=True)
+    run.folder.mkdir(parents=True)
+    with open(run.folder / "LOCK", "a") as lock:  # as the runner of another sweep holds it
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        sweep.main(args(tmp_path, spec))
+    out = capsys.readouterr()
+    assert "skipped: fenet_rl_only_cheetah_run_s0 is being run by another sweep" in (
+        out.out + out.err)
+    assert not run.done and not (run.folder / "log.txt").exists()  # nothing ran, nothing failed
+    assert not (tmp_path / "results").exists()
+
+
 def test_more_cpus_than_the_machine_has_is_refused_before_anything_runs(tmp_path, capsys):
     import os
     with pytest.raises(SystemExit):
