@@ -386,6 +386,14 @@ class Run:
         iio.imwrite(out.with_suffix(".gif"), beliefs.belief_frames(drawn), duration=80, loop=0)
         beliefs.plot_actions(drawn[0], f"{out}_actions.png")
 
+    def has_evaluation(self, episode):
+        """Whether metrics.jsonl holds the test row of this collected episode (a stop can cut
+        an evaluation short after the episode's counters moved on)."""
+        path = self.run_dir / "metrics.jsonl"
+        rows = (json.loads(x) for x in path.read_text().splitlines() if x.strip()) \
+            if path.exists() else ()
+        return any("test/return_mean" in r and r.get("episode") == episode for r in rows)
+
     def evaluate(self, bar):
         episode = self.counters["episode"]
         video = (self.run_dir / "videos" / f"episode_{episode:05d}.gif" if self.cfg.video
@@ -426,6 +434,11 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
         bar.close()
         bar = tqdm(total=cfg.episodes * cfg.collect_interval, initial=n["update"], unit="update",
                    disable=not progress, dynamic_ncols=True, desc=getattr(cfg, "agent", "FENet"))
+
+        def due(episode):  # test episodes after every K-th collected episode and the last
+            return Every(cfg.eval_every)(episode) or episode == cfg.episodes
+        if n["episode"] and due(n["episode"]) and not run.has_evaluation(n["episode"]):
+            run.evaluate(bar)  # the evaluation that a stop cut short, before going on
         while n["episode"] < cfg.episodes:  # Algorithm 1: "while not converged"
             datasets = datasets_of(n["episode"])
             sums, t0, n_updates = collections.defaultdict(float), time.time(), 0
@@ -451,7 +464,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             run.log(line)
             bar.set_postfix(episode=n["episode"], ret=f"{ret:.1f}")
             bar.write(summary_line(n, ret, line))
-            if Every(cfg.eval_every)(n["episode"]) or n["episode"] == cfg.episodes:
+            if due(n["episode"]):
                 run.evaluate(bar)
             if Every(cfg.checkpoint_every)(n["episode"]):
                 run.save()

@@ -104,6 +104,29 @@ def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monk
     assert state["counters"]["update"] == 4 and state["counters"]["episode"] == 2
 
 
+def test_an_evaluation_a_stop_cut_short_runs_again_on_resume(expert_dir, tmp_path, monkeypatch):
+    # SIGTERM (here KeyboardInterrupt) during the test episodes after the last collected
+    # episode: the checkpoint already counts that episode, so resume must evaluate first, or
+    # the run would end without its final test return
+    real = train.evaluate
+
+    def stopped(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(train, "evaluate", stopped)
+    with pytest.raises(SystemExit):
+        run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+            tmp_path)
+    run_dir = next(Path(tmp_path).iterdir())
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert state["counters"]["episode"] == 2  # tiny: 2 episodes, evaluated after the 2nd
+    assert not [r for r in metrics(run_dir) if "test/return_mean" in r]
+    monkeypatch.setattr(train, "evaluate", real)
+    train.main(["--resume", str(run_dir)])
+    assert [r["episode"] for r in metrics(run_dir) if "test/return_mean" in r] == [2]
+    train.main(["--resume", str(run_dir)])  # evaluated: not again
+    assert [r["episode"] for r in metrics(run_dir) if "test/return_mean" in r] == [2]
+
+
 def test_nan_loss_stops_naming_the_term(expert_dir, tmp_path, monkeypatch):
     real = losses.expected_free_energy_rl
 
