@@ -11,10 +11,10 @@ experiments.toml names each experiment's agents, tasks, flags, episodes and seed
 paper figure). Runs live in sweeps/NAME/AGENT_TASK_sSEED/ with their output in log.txt; a
 finished run holds DONE and is skipped, an interrupted one continues with --resume, so a sweep
 stopped by Ctrl-C, SIGTERM or a crash restarts where it stopped; a run another sweep is running
-(its LOCK held) is left to that one. A failed run is reported with
-its log and the sweep goes on. A run that two experiments ask for alike (the same agent, flags
-and budget, e.g. the ablation's imitation-RL FENet and the dense comparison's) runs once, in
-one folder, and both read it (share_twins). When every run of an experiment is done (at once,
+(its LOCK held) is left to that one. A failed run is reported with its log and the sweep goes
+on. A run that two experiments ask for alike (the same agent, flags and budget, e.g. the
+ablation's imitation-RL FENet and the dense comparison's) runs once, in one folder, and both
+read it (share_twins). When every run of an experiment is done (at once,
 also while the runs of another experiment named in the same command go on):
 results/NAME.{csv,png} (plot.py) and results/NAME.md, a verdict line per claim.
 """
@@ -214,6 +214,14 @@ def share_twins(runs, everything):
     return [dataclasses.replace(r, folder=chosen.get(r.key, r.folder)) for r in runs]
 
 
+def one_per_folder(runs):
+    """The first run of each folder, in order: twins (share_twins) are one run."""
+    first = {}
+    for r in runs:
+        first.setdefault(r.folder, r)
+    return list(first.values())
+
+
 def _die_with_parent():
     """In the child: SIGTERM when the Ray worker that started it dies (Linux), so a stopped
     sweep never leaves runs behind; train.py checkpoints on SIGTERM."""
@@ -272,10 +280,8 @@ def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=Non
     finished(run): called when a run ends well. Returns the runs that failed."""
     import ray
     from tqdm import tqdm
-    first = {}  # twins (share_twins) are one run: queued once, where the first of them stands
-    for r in runs:
-        first.setdefault(r.folder, r)
-    todo = [r for r in first.values() if not r.done]
+    distinct = one_per_folder(runs)  # twins queued once, where the first of them stands
+    todo = [r for r in distinct if not r.done]
     failed = []
     if not todo:
         return failed
@@ -291,7 +297,7 @@ def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=Non
     task = ray.remote(execute).options(num_cpus=1, num_gpus=gpus)
     pending = {task.remote(r.argv(), r.folder / "log.txt", str(ROOT), r.folder / "STOP"): r
                for r in todo}
-    bar = tqdm(total=len(first), initial=len(first) - len(todo), unit="run", desc="sweep",
+    bar = tqdm(total=len(distinct), initial=len(distinct) - len(todo), unit="run", desc="sweep",
                disable=not progress, dynamic_ncols=True)
     try:
         while pending:
@@ -379,42 +385,42 @@ def verdicts(name, final):
     checks = []  # (task, text, holds, the pairs of sides it rests on: agents or numbers)
     for task, m in sorted(mean.items()):
         if name == "dense":
-            checks.append((task, f"{task}: PlaNet with demonstrations above PlaNet",
+            checks.append((task, "PlaNet with demonstrations above PlaNet",
                            m.get("planet_demos", -1) > m.get("planet", np.inf),
                            [("planet_demos", "planet")]))
             if task == "quadruped_walk":
-                checks.append((task, f"{task}: FENet best", best(task, *m) == "fenet",
+                checks.append((task, "FENet best", best(task, *m) == "fenet",
                                [("fenet", runner_up(task, "fenet"))]))
             if task == "cheetah_run":
                 top = 0.9 * max(m.values())
-                checks.append((task, f"{task}: FENet within 10% of the best",
+                checks.append((task, "FENet within 10% of the best",
                                m.get("fenet", -1) >= top, [("fenet", top)]))
         elif name == "sparse":
-            checks.append((task, f"{task}: FENet above PlaNet and PlaNet with demonstrations",
+            checks.append((task, "FENet above PlaNet and PlaNet with demonstrations",
                            best(task, *m) == "fenet", [("fenet", runner_up(task, "fenet"))]))
             if task == "cheetah_run":
-                checks.append((task, f"{task}: PlaNet gets no reward (< 1)", m.get("planet", 1) < 1,
+                checks.append((task, "PlaNet gets no reward (< 1)", m.get("planet", 1) < 1,
                                []))
         elif name == "suboptimal":
             expert = plot.expert_return(task, "suboptimal")
-            checks.append((task, f"{task}: FENet above the suboptimal expert's {expert:.0f}",
+            checks.append((task, f"FENet above the suboptimal expert's {expert:.0f}",
                            m.get("fenet", -1) > expert, [("fenet", expert)]))
             for bc in ("bc_rnn", "bc_rnn_decoder"):
-                checks.append((task, f"{task}: {bc} not above the expert", m.get(bc, 0) <= expert,
+                checks.append((task, f"{bc} not above the expert", m.get(bc, 0) <= expert,
                                [(bc, expert)]))
         elif name == "planner":
             for preset in sorted(a for a in m if a.startswith("planet_") and a != "planet_paper"):
-                checks.append((task, f"{task}: PlaNet with the {preset[len('planet_'):]} planner "
+                checks.append((task, f"PlaNet with the {preset[len('planet_'):]} planner "
                                "within 20% of the paper's planner",
                                abs(m[preset] - m.get("planet_paper", np.inf))
                                <= 0.2 * abs(m.get("planet_paper", 0)), []))
         elif name == "ablation":
             order = sorted(m, key=m.get, reverse=True)
             if task == "walker_walk":
-                checks.append((task, f"{task}: imitation RL best", order[0] == "fenet",
+                checks.append((task, "imitation RL best", order[0] == "fenet",
                                [("fenet", runner_up(task, "fenet"))]))
             if task == "cheetah_run":
-                checks.append((task, f"{task}: imitation only best, imitation RL second",
+                checks.append((task, "imitation only best, imitation RL second",
                                order[:2] == ["fenet_imitation_only", "fenet"],
                                list(zip(order, order[1:3]))))
 
@@ -433,7 +439,7 @@ def verdicts(name, final):
     numbers = "; ".join(f"{t}: " + ", ".join(
         f"{a} {v:.0f} ({', '.join(f'{x:.0f}' for x in final[t][a])})" for a, v in sorted(m.items()))
         for t, m in sorted(mean.items()))
-    return [f"- {'supported' if ok else 'not supported'}: {text}{ties(task, pairs)}"
+    return [f"- {'supported' if ok else 'not supported'}: {task}: {text}{ties(task, pairs)}"
             for task, text, ok, pairs in checks], numbers
 
 
@@ -488,7 +494,7 @@ def main(argv=None):
     runs = {name: share_twins(runs_of(name, specs[name]), everything) for name in names}
     if args.status:
         print("\n".join(line for rs in runs.values() for line in status(rs)))
-        unique = list({r.folder: r for rs in runs.values() for r in rs}.values())  # twins once
+        unique = one_per_folder([r for rs in runs.values() for r in rs])
         done = sum(r.done for r in unique)
         begun = sum(not r.done and r.run_dir() is not None for r in unique)
         print(f"{done} of {len(unique)} runs done, {begun} begun, "

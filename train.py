@@ -390,8 +390,9 @@ class Run:
         """Whether metrics.jsonl holds the test row of this collected episode (a stop can cut
         an evaluation short after the episode's counters moved on)."""
         path = self.run_dir / "metrics.jsonl"
-        rows = (json.loads(x) for x in path.read_text().splitlines() if x.strip()) \
-            if path.exists() else ()
+        if not path.exists():
+            return False
+        rows = (json.loads(x) for x in path.read_text().splitlines() if x.strip())
         return any("test/return_mean" in r and r.get("episode") == episode for r in rows)
 
     def evaluate(self, bar):
