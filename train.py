@@ -436,8 +436,8 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
         bar = tqdm(total=cfg.episodes * cfg.collect_interval, initial=n["update"], unit="update",
                    disable=not progress, dynamic_ncols=True, desc=getattr(cfg, "agent", "FENet"))
 
-        def due(episode):  # test episodes after every K-th collected episode and the last
-            return Every(cfg.eval_every)(episode) or episode == cfg.episodes
+        def due(episode):
+            return evaluation_due(cfg, episode)
         if n["episode"] and due(n["episode"]) and not run.has_evaluation(n["episode"]):
             run.evaluate(bar)  # the evaluation that a stop cut short, before going on
         while n["episode"] < cfg.episodes:  # Algorithm 1: "while not converged"
@@ -499,11 +499,25 @@ def summary_line(counters, ret, line):
     return f"episode {counters['episode']} steps {counters['env_steps']} return {ret:.1f} {losses}"
 
 
+def evaluation_due(cfg, episode):
+    """Test episodes follow every K-th collected episode and the last (K = cfg.eval_every)."""
+    return Every(cfg.eval_every)(episode) or episode == cfg.episodes
+
+
+def actions_left(cfg, episodes_done, steps, policies):
+    """Actions the agent still chooses: `steps` a collected episode, and E test episodes of
+    `steps` per test policy at each evaluation still due (seed episodes act at random)."""
+    evaluations = sum(evaluation_due(cfg, e) for e in range(episodes_done + 1, cfg.episodes + 1))
+    return (cfg.episodes - episodes_done + evaluations * cfg.eval_episodes * policies) * steps
+
+
 def estimate_cost(run):
     """Time an update on a synthetic batch, then put the agent, its optimisers and the global
     generators back as they were; print the whole run's cost, on its own line, before any
     recording or seed episode. A first update carries one-time costs, so one under 10 s is
-    followed by a second, the one timed. Returns seconds per update."""
+    followed by a second, the one timed; then the agent's act() on a blank observation, which
+    for PlaNet is a whole CEM plan and can cost more than the updates. Returns seconds per
+    update."""
     import copy
     cfg, agent = run.cfg, run.agent
     datasets = run.datasets_of(0)
@@ -527,13 +541,34 @@ def estimate_cost(run):
             return None
         finally:
             agent.load_state_dict(saved)
-    left = (cfg.episodes - run.counters["episode"]) * cfg.collect_interval
-    hours = seconds * left / 3600
+        per_action = time_acting(run)
+    updates = (cfg.episodes - run.counters["episode"]) * cfg.collect_interval
+    actions = actions_left(cfg, run.counters["episode"], run.env.max_steps,
+                           len(agent.test_policies))
+    hours = (seconds * updates + per_action * actions) / 3600
     advice = (" Use a GPU (--device cuda), or --obs state for CPU experiments, or --tiny for a "
               "first look." if run.device == "cpu" and cfg.obs == "pixels" and hours > 24
               else "")
-    print(f"estimate: {seconds:.2f} s per update on {run.device}, so {left} updates take about "
-          f"{hours:.1f} h (acting and evaluation come on top).{advice}", file=sys.stderr)
+    print(f"estimate: {seconds:.2f} s per update and {per_action:.3f} s per action on "
+          f"{run.device}, so {updates} updates and {actions} actions (collected and test "
+          f"episodes) take about {hours:.1f} h (the simulator comes on top).{advice}",
+          file=sys.stderr)
+    return seconds
+
+
+def time_acting(run, budget_s=1.0, most=5):
+    """Seconds per act() on a blank observation, after one untimed call: the mean of up to
+    `most` calls, stopping once they took `budget_s`. Leaves the agent reset."""
+    agent = run.agent
+    obs = np.zeros(run.obs_shape, np.uint8 if run.key == "image" else np.float32)
+    agent.reset()
+    agent.act(obs, False)
+    t, calls = time.perf_counter(), 0
+    while calls < most and (calls == 0 or time.perf_counter() - t < budget_s):
+        agent.act(obs, False)
+        calls += 1  # act() returns numpy: the device has finished
+    seconds = (time.perf_counter() - t) / calls
+    agent.reset()
     return seconds
 
 

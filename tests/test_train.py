@@ -12,6 +12,7 @@ import losses
 import beliefs
 import plot
 import train
+import config as config_lib
 from config import MODES
 from data import record_random
 
@@ -438,7 +439,7 @@ def test_the_start_up_estimate_comes_first_and_changes_nothing(expert_dir, tmp_p
     args = ["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)]
     with_estimate = metrics(run(args, tmp_path / "a"))
     err = capsys.readouterr().err
-    assert "estimate: " in err and " s per update on cpu" in err
+    assert "estimate: " in err and " s per update and " in err and " s per action on cpu" in err
     assert err.index("estimate: ") < err.index("seed episodes")
     monkeypatch.setattr(train, "estimate_cost", lambda run: None)
     without = metrics(run(args, tmp_path / "b"))
@@ -446,6 +447,16 @@ def test_the_start_up_estimate_comes_first_and_changes_nothing(expert_dir, tmp_p
     def measured(rows):  # everything but the wall-clock rates
         return [{k: v for k, v in r.items() if k != "updates_per_s"} for r in rows]
     assert measured(with_estimate) == measured(without)
+
+
+def test_actions_left_counts_collected_and_test_episodes():
+    cfg = config_lib.Config(episodes=30, eval_every=10, eval_episodes=10)
+    # evaluations after episodes 10, 20, 30; two test policies (FENet's posterior and prior)
+    assert train.actions_left(cfg, 0, 500, 2) == (30 + 3 * 10 * 2) * 500
+    assert train.actions_left(cfg, 25, 500, 1) == (5 + 1 * 10) * 500
+    assert train.actions_left(cfg, 30, 500, 2) == 0
+    short = config_lib.Config(episodes=25, eval_every=10, eval_episodes=3)
+    assert train.actions_left(short, 0, 250, 1) == (25 + 3 * 3) * 250  # at 10, 20 and the last
 
 
 def test_plot_terms_draws_every_logged_family(expert_dir, tmp_path):
