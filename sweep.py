@@ -398,9 +398,11 @@ def verdicts(name, final):
         elif name == "sparse":
             checks.append((task, "FENet above PlaNet and PlaNet with demonstrations",
                            best(task, *m) == "fenet", [("fenet", runner_up(task, "fenet"))]))
-            if task == "cheetah_run":
-                checks.append((task, "PlaNet gets no reward (< 1)", m.get("planet", 1) < 1,
-                               []))
+            if task == "cheetah_run":  # "not able to get even a single reward": both
+                for agent, label in (("planet", "PlaNet"),
+                                     ("planet_demos", "PlaNet with demonstrations")):
+                    checks.append((task, f"{label} gets no reward (< 1)",
+                                   m.get(agent, 1) < 1, []))
         elif name == "suboptimal":
             expert = plot.expert_return(task, "suboptimal")
             checks.append((task, f"FENet above the suboptimal expert's {expert:.0f}",

@@ -166,6 +166,8 @@ def test_verdicts_follow_the_papers_claims():
         "walker_walk": {"fenet": [700], "planet": [20], "planet_demos": [800]}})
     assert lines == ["- supported: cheetah_run: FENet above PlaNet and PlaNet with demonstrations",
                      "- supported: cheetah_run: PlaNet gets no reward (< 1)",
+                     "- not supported: cheetah_run: PlaNet with demonstrations gets no reward "
+                     "(< 1)",
                      "- not supported: walker_walk: FENet above PlaNet and PlaNet with "
                      "demonstrations"]
     assert "cheetah_run: fenet 410 (400, 420), planet 0 (0, 0), planet_demos 100 (100)" in numbers
