@@ -120,13 +120,20 @@ def explore(action, noise_std, rng):
     return action.clamp(-1.0, 1.0)
 
 
+def test_policies(cfg):
+    """The policies FENet's test episodes act with: with a prior fitted to some data, also the
+    prior's mean (does it imitate, does q_psi do better?)."""
+    if cfg.mode != "rl_only" or cfg.prior_on_agent_data:
+        return ("posterior", "prior")
+    return ("posterior",)
+
+
 class FENet(Agent):
     def __init__(self, cfg, obs_shape, action_dim, device="cpu"):
         nets = Networks(cfg, obs_shape, action_dim)
         # Algorithm 1 lists one update per group: theta, phi, psi with F_IL + F_RL, omega with L.
         super().__init__(cfg, nets, nets.param_groups(), device)
-        if cfg.mode != "rl_only" or cfg.prior_on_agent_data:  # a prior fitted to some data:
-            self.test_policies = ("posterior", "prior")       # does it imitate, does q_psi?
+        self.test_policies = test_policies(cfg)
 
     # -- learning ------------------------------------------------------------------------------
     def losses(self, expert_batch, agent_batch, datasets):

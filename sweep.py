@@ -109,6 +109,22 @@ class Run:
         return [self.script, *self.args, "--logdir", str(self.folder)]
 
 
+def config_class(script):
+    """The Config class that `script` parses its flags into."""
+    if script == "baselines.py":
+        from baselines import BaselineConfig
+        return BaselineConfig
+    import config as config_lib
+    return config_lib.Config
+
+
+def resolved_config(run):
+    """The config that the run's flags resolve to now."""
+    import train
+    cfg, _, _, given = train.parse(run.args, config_class(run.script))
+    return cfg.resolved(given)
+
+
 def contradictions(run):
     """{field: (saved, now)} for each field that the config saved by the run's started run holds
     otherwise than its flags resolve to now: the spec, or this code's defaults, changed after the
@@ -118,13 +134,8 @@ def contradictions(run):
     if started is None:
         return {}
     import config as config_lib
-    import train
-    if run.script == "baselines.py":
-        from baselines import BaselineConfig as cls
-    else:
-        cls = config_lib.Config
-    cfg, _, _, given = train.parse(run.args, cls)
-    now = dataclasses.asdict(cfg.resolved(given))
+    cls = config_class(run.script)
+    now = dataclasses.asdict(resolved_config(run))
     saved = config_lib.saved_config(json.loads((started / "config.json").read_text()), cls)
     free = {"episodes", "device", "threads", "video", "logdir"}  # --resume changes or ignores
     return {k: (saved.get(k), v) for k, v in sorted(now.items())
@@ -297,11 +308,17 @@ def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=Non
     task = ray.remote(execute).options(num_cpus=1, num_gpus=gpus)
     pending = {task.remote(r.argv(), r.folder / "log.txt", str(ROOT), r.folder / "STOP"): r
                for r in todo}
+    # tqdm's own ETA would count every run alike, but a PlaNet run takes 6x a FENet one
     bar = tqdm(total=len(distinct), initial=len(distinct) - len(todo), unit="run", desc="sweep",
-               disable=not progress, dynamic_ncols=True)
+               disable=not progress, dynamic_ncols=True,
+               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} runs [{elapsed}]{postfix}")
     try:
         while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
+            if progress:
+                bar.set_postfix_str(time_left_line(distinct))
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=60)
+            if not ready:  # a minute on: the time left again
+                continue
             run = pending.pop(ready[0])
             try:
                 status = ray.get(ready[0])
@@ -358,6 +375,82 @@ def status(runs):
         lines.append(f"{own}: {state}" + ("" if where == own else f" (the run of {where})")
                      + "".join(f"; {x}" for x in (test, when and f"last wrote {when}") if x))
     return lines
+
+
+# -- the time a sweep has left --------------------------------------------------------------------
+COST_NEUTRAL = {"--seed": 1, "--episodes": 1, "--expert": 1, "--sparse": 0}  # flag: its values
+
+
+def kind(run):
+    """What a run's time depends on: its script and flags less those that leave the work the
+    same (seed, episodes, reward, expert quality). Runs of one kind take alike long."""
+    flags, args = [], iter(run.args)
+    for a in args:
+        if a in COST_NEUTRAL:
+            for _ in range(COST_NEUTRAL[a]):
+                next(args)
+        else:
+            flags.append(a)
+    return run.script, tuple(flags)
+
+
+def logged_times(rows, tests_per_evaluation):
+    """(seconds of each collected episode, seconds of each evaluation) in metrics rows. An
+    evaluation not yet timed counts as `tests_per_evaluation` times a collected episode's
+    acting (time/act_s): test episodes act alike, without noise. Rows from before train.py
+    logged time/collect_s give it as their updates over updates_per_s (the same span); their
+    acting and evaluations were not timed."""
+    collect, acting, tests, update = [], [], [], 0
+    for r in rows:
+        if "updates_per_s" in r:
+            n, update = r["update"] - update, r["update"]
+            collect.append(r.get("time/collect_s", n / max(r["updates_per_s"], 1e-9)))
+            acting += [r["time/act_s"]] if "time/act_s" in r else []
+        tests += [r["time/test_s"]] if "time/test_s" in r else []
+    return collect, tests or [tests_per_evaluation * a for a in acting]
+
+
+def seconds_left(runs, pool=None):
+    """(seconds the runs not done have left, by the median logged times of the runs of their
+    kind among `pool` (default: `runs`), the runs not done with no such times: no run of their
+    kind has yet logged a collected episode and an evaluation)."""
+    import fenet
+    import train
+    times = {}
+    for r in pool or runs:
+        cfg = resolved_config(r)
+        policies = len(fenet.test_policies(cfg)) if r.script == "train.py" else 1
+        collect, tests = logged_times(r.metrics(), cfg.eval_episodes * policies)
+        c, t = times.setdefault(kind(r), ([], []))
+        c += collect
+        t += tests
+    total, untimed = 0.0, []
+    for r in (x for x in runs if not x.done):
+        collect, tests = times.get(kind(r), ([], []))
+        if not collect or not tests:
+            untimed.append(r)
+            continue
+        done = max((x["episode"] for x in r.metrics() if "episode" in x), default=0)
+        total += ((r.episodes - done) * float(np.median(collect))
+                  + train.evaluations_left(resolved_config(r), done) * float(np.median(tests)))
+    return total, untimed
+
+
+def time_left_line(runs, pool=None, cores=None):
+    """'about H core-hours left ...' for --status and the sweep's bar."""
+    seconds, untimed = seconds_left(runs, pool)
+    left = sum(not r.done for r in runs)
+    if not left:
+        return "nothing left"
+    line = (f"about {seconds / 3600:.1f} core-hours left for {left - len(untimed)} runs, by "
+            "the logged times of runs of their kind")
+    if cores:
+        line += f" (about {seconds / 3600 / cores:.1f} h on {cores} cores)"
+    if untimed:
+        kinds = sorted({f"{r.agent} on {r.task}" for r in untimed})
+        line += (f"; {len(untimed)} runs not counted, no run of their kind timed yet: "
+                 + ", ".join(kinds))
+    return line
 
 
 # -- results --------------------------------------------------------------------------------------
@@ -501,6 +594,8 @@ def main(argv=None):
         begun = sum(not r.done and r.run_dir() is not None for r in unique)
         print(f"{done} of {len(unique)} runs done, {begun} begun, "
               f"{len(unique) - done - begun} not started")
+        pool = one_per_folder(share_twins(everything, everything))  # every kind's times
+        print(time_left_line(unique, pool, args.cpus or os.cpu_count()))
         return
     for run in (r for rs in runs.values() for r in rs):
         for field, (saved, now) in contradictions(run).items():

@@ -396,13 +396,13 @@ class Run:
         return any("test/return_mean" in r and r.get("episode") == episode for r in rows)
 
     def evaluate(self, bar):
-        episode = self.counters["episode"]
+        episode, t0 = self.counters["episode"], time.time()
         video = (self.run_dir / "videos" / f"episode_{episode:05d}.gif" if self.cfg.video
                  else None)
         test = evaluate(self.cfg, self.agent, self.test_env, self.rng, video)
-        self.log({**test, "episode": episode})
         if self.cfg.video:
             self.draw_beliefs(episode)
+        self.log({**test, "episode": episode, "time/test_s": time.time() - t0})
         prior = ("" if "test/prior_return_mean" not in test else
                  f"; policy prior {test['test/prior_return_mean']:.1f} +- "
                  f"{test['test/prior_return_std']:.1f}")
@@ -455,13 +455,16 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
                 bar.update(1)
             # Algorithm 1, "Environment interaction": u_t <- q_phi(u_t|h_t, o_t), a_t <- q_psi,
             # "Add exploration noise to actions", r_t, o_{t+1} <- env.step(a_t), t = 1..T
+            t_act = time.time()
             episode, ret = run_episode(run.env, agent, True, run.rng)
             run.add_episode(episode)  # "D_A <- D_A u {(o_t, a_t, r_t, o_t+1)}"
             n["episode"], n["c"] = n["episode"] + 1, 0
             line = {k: v / max(n_updates, 1) for k, v in sums.items()}
+            now = time.time()
             line.update({"train/return": ret, "train/dense_return": dense_return(episode),
                          "episode": n["episode"], "update": n["update"],
-                         "updates_per_s": n_updates / max(time.time() - t0, 1e-9)})
+                         "updates_per_s": n_updates / max(now - t0, 1e-9),
+                         "time/collect_s": now - t0, "time/act_s": now - t_act})
             run.log(line)
             bar.set_postfix(episode=n["episode"], ret=f"{ret:.1f}")
             bar.write(summary_line(n, ret, line))
@@ -504,10 +507,15 @@ def evaluation_due(cfg, episode):
     return Every(cfg.eval_every)(episode) or episode == cfg.episodes
 
 
+def evaluations_left(cfg, episodes_done):
+    """Evaluations still due after `episodes_done` collected episodes."""
+    return sum(evaluation_due(cfg, e) for e in range(episodes_done + 1, cfg.episodes + 1))
+
+
 def actions_left(cfg, episodes_done, steps, policies):
     """Actions the agent still chooses: `steps` a collected episode, and E test episodes of
     `steps` per test policy at each evaluation still due (seed episodes act at random)."""
-    evaluations = sum(evaluation_due(cfg, e) for e in range(episodes_done + 1, cfg.episodes + 1))
+    evaluations = evaluations_left(cfg, episodes_done)
     return (cfg.episodes - episodes_done + evaluations * cfg.eval_episodes * policies) * steps
 
 

@@ -289,3 +289,39 @@ def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
     (planet.folder / "some_run" / "config.json").unlink()
     (planet.folder / "some_run" / "metrics.jsonl").unlink()
     assert sweep.status([planet]) == ["two_tiny/planet_cheetah_run_s0: not started"]
+
+
+def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path):
+    import json
+    run = sweep.Run("x", "fenet", "cheetah_run", "train.py",
+                    ["--task", "cheetah_run", "--seed", "1", "--sparse", "--expert", "suboptimal",
+                     "--episodes", "3", "--threads", "1"], 3, tmp_path)
+    assert sweep.kind(run) == ("train.py", ("--task", "cheetah_run", "--threads", "1"))
+    spec = make_spec(tmp_path)
+    runs = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps", seeds=2,
+                        tiny=True)  # 2 episodes, an evaluation after the 2nd (tiny: 1 test)
+    fenet0, fenet1, planet0, planet1 = runs
+
+    def write(run, rows):
+        started = run.folder / "some_run"
+        started.mkdir(parents=True, exist_ok=True)
+        (started / "config.json").write_text("{}")
+        (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    # fenet_rl_only s0 done, logged before time/: episodes of 2 updates at 0.5 and 1 per s
+    write(fenet0, [{"episode": 1, "update": 2, "updates_per_s": 0.5},
+                   {"episode": 2, "update": 4, "updates_per_s": 1.0},
+                   {"episode": 2, "test/return_mean": 1.0, "time/test_s": 3.0}])
+    fenet0.mark_done()
+    # planet s0 after one episode, not yet evaluated: a test episode acts as long as it did
+    write(planet0, [{"episode": 1, "update": 2, "updates_per_s": 0.2, "time/collect_s": 10.0,
+                     "time/act_s": 6.0}])
+    seconds, untimed = sweep.seconds_left(runs)
+    # fenet s1: 2 episodes x median(4, 2) + 1 evaluation x 3; planet s1: 2 x 10 + 1 x 6;
+    # planet s0: 1 x 10 + 1 x 6
+    assert seconds == pytest.approx(2 * 3 + 3 + 2 * 10 + 6 + 10 + 6) and untimed == []
+    assert sweep.time_left_line(runs).startswith("about 0.0 core-hours left for 3 runs")
+    (planet0.folder / "some_run" / "metrics.jsonl").unlink()
+    seconds, untimed = sweep.seconds_left(runs)
+    assert seconds == pytest.approx(2 * 3 + 3) and untimed == [planet0, planet1]
+    assert "2 runs not counted, no run of their kind timed yet: planet on cheetah_run" in (
+        sweep.time_left_line(runs))

@@ -444,8 +444,9 @@ def test_the_start_up_estimate_comes_first_and_changes_nothing(expert_dir, tmp_p
     monkeypatch.setattr(train, "estimate_cost", lambda run: None)
     without = metrics(run(args, tmp_path / "b"))
 
-    def measured(rows):  # everything but the wall-clock rates
-        return [{k: v for k, v in r.items() if k != "updates_per_s"} for r in rows]
+    def measured(rows):  # everything but the wall-clock rates and times
+        return [{k: v for k, v in r.items()
+                 if k != "updates_per_s" and not k.startswith("time/")} for r in rows]
     assert measured(with_estimate) == measured(without)
 
 
