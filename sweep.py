@@ -442,15 +442,20 @@ def time_left_line(runs, pool=None, cores=None):
     left = sum(not r.done for r in runs)
     if not left:
         return "nothing left"
-    line = (f"about {seconds / 3600:.1f} core-hours left for {left - len(untimed)} runs, by "
-            "the logged times of runs of their kind")
-    if cores:
-        line += f" (about {seconds / 3600 / cores:.1f} h on {cores} cores)"
+
+    def count(n):
+        return f"{n} run{'s' * (n != 1)}"
+    parts = []
+    if left > len(untimed):
+        parts.append(f"about {seconds / 3600:.1f} core-hours left for {count(left - len(untimed))}"
+                     ", by the logged times of runs of their kind"
+                     + (f" (about {seconds / 3600 / cores:.1f} h on {cores} cores)"
+                        if cores else ""))
     if untimed:
         kinds = sorted({f"{r.agent} on {r.task}" for r in untimed})
-        line += (f"; {len(untimed)} runs not counted, no run of their kind timed yet: "
-                 + ", ".join(kinds))
-    return line
+        parts.append(f"{count(len(untimed))} not counted, no run of their kind timed yet: "
+                     + ", ".join(kinds))
+    return "; ".join(parts)
 
 
 # -- results --------------------------------------------------------------------------------------

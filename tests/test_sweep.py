@@ -323,5 +323,8 @@ def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path)
     (planet0.folder / "some_run" / "metrics.jsonl").unlink()
     seconds, untimed = sweep.seconds_left(runs)
     assert seconds == pytest.approx(2 * 3 + 3) and untimed == [planet0, planet1]
-    assert "2 runs not counted, no run of their kind timed yet: planet on cheetah_run" in (
-        sweep.time_left_line(runs))
+    assert sweep.time_left_line(runs).endswith(
+        "for 1 run, by the logged times of runs of their kind; 2 runs not counted, no run of "
+        "their kind timed yet: planet on cheetah_run")
+    assert sweep.time_left_line([planet1]) == (
+        "1 run not counted, no run of their kind timed yet: planet on cheetah_run")
