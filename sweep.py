@@ -315,7 +315,7 @@ def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=Non
     try:
         while pending:
             if progress:
-                bar.set_postfix_str(time_left_line(distinct))
+                bar.set_postfix_str(time_left_line(distinct, short=True))
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=60)
             if not ready:  # a minute on: the time left again
                 continue
@@ -436,8 +436,9 @@ def seconds_left(runs, pool=None):
     return total, untimed
 
 
-def time_left_line(runs, pool=None, cores=None):
-    """'about H core-hours left ...' for --status and the sweep's bar."""
+def time_left_line(runs, pool=None, cores=None, short=False):
+    """'about H core-hours left ...' for --status; `short`, for the sweep's bar, names no
+    kinds."""
     seconds, untimed = seconds_left(runs, pool)
     left = sum(not r.done for r in runs)
     if not left:
@@ -451,7 +452,9 @@ def time_left_line(runs, pool=None, cores=None):
                      ", by the logged times of runs of their kind"
                      + (f" (about {seconds / 3600 / cores:.1f} h on {cores} cores)"
                         if cores else ""))
-    if untimed:
+    if untimed and short:
+        parts.append(f"{count(len(untimed))} not timed yet")
+    elif untimed:
         kinds = sorted({f"{r.agent} on {r.task}" for r in untimed})
         parts.append(f"{count(len(untimed))} not counted, no run of their kind timed yet: "
                      + ", ".join(kinds))

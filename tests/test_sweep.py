@@ -326,5 +326,6 @@ def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path)
     assert sweep.time_left_line(runs).endswith(
         "for 1 run, by the logged times of runs of their kind; 2 runs not counted, no run of "
         "their kind timed yet: planet on cheetah_run")
+    assert sweep.time_left_line(runs, short=True).endswith("; 2 runs not timed yet")
     assert sweep.time_left_line([planet1]) == (
         "1 run not counted, no run of their kind timed yet: planet on cheetah_run")
