@@ -12,6 +12,7 @@ file picks and ships its actors, adds the quadruped's righting motion, and recor
     python experts.py record   --task cheetah_run --expert optimal --episodes 100 --out DIR
 """
 import argparse
+import fcntl
 import json
 import os
 import sys
@@ -253,14 +254,19 @@ def default_data_dir(task, expert, max_steps=None):
 
 
 def ensure_demonstrations(task, expert, episodes, out_dir=None, progress=True, max_steps=None):
-    """Expert data for train.py: record what is missing (cached), or say how to get a policy."""
+    """Expert data for train.py: record what is missing (cached), or say how to get a policy.
+    One process records at a time (a lock beside the folder): two sweep runs that start
+    together wait for one recording instead of both making it."""
     out_dir = Path(out_dir or default_data_dir(task, expert, max_steps))
-    have = len(list(out_dir.glob("*.npz"))) if out_dir.exists() else 0
-    if have < episodes:
-        load_policy(task, expert)  # raises MissingPolicyError with the command to run
-        print(f"recording {episodes - have} {expert} expert episodes for {task} into {out_dir} "
-              "(cached for later runs)", file=sys.stderr)
-        record(task, expert, episodes, out_dir, progress=progress, max_steps=max_steps)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    with open(out_dir.parent / f"{out_dir.name}.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or the process dies
+        have = len(list(out_dir.glob("*.npz"))) if out_dir.exists() else 0
+        if have < episodes:
+            load_policy(task, expert)  # raises MissingPolicyError with the command to run
+            print(f"recording {episodes - have} {expert} expert episodes for {task} into "
+                  f"{out_dir} (cached for later runs)", file=sys.stderr)
+            record(task, expert, episodes, out_dir, progress=progress, max_steps=max_steps)
     return out_dir
 
 

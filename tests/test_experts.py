@@ -290,6 +290,29 @@ def test_train_py_records_expert_data_on_first_use_and_caches_it(trained, tmp_pa
     assert files[0].stat().st_mtime_ns == stamp
 
 
+def test_two_runs_starting_together_record_the_demonstrations_once(tmp_path, monkeypatch):
+    import threading
+    import time
+    calls = []
+
+    def record(task, expert, episodes, out_dir, **kw):  # slow enough for the other to wait
+        calls.append(task)
+        time.sleep(0.5)
+        for i in range(episodes):
+            out_dir.mkdir(parents=True, exist_ok=True)
+            (out_dir / f"{i:06d}.npz").write_bytes(b"")
+    monkeypatch.setattr(experts, "record", record)
+    monkeypatch.setattr(experts, "load_policy", lambda task, expert: None)
+    out = tmp_path / "cheetah_run_optimal"
+    runs = [threading.Thread(target=experts.ensure_demonstrations,
+                             args=("cheetah_run", "optimal", 3, out)) for _ in range(2)]
+    for r in runs:
+        r.start()
+    for r in runs:
+        r.join()
+    assert calls == ["cheetah_run"] and len(list(out.glob("*.npz"))) == 3
+
+
 def test_missing_and_corrupt_policy_errors(tmp_path):
     with pytest.raises(experts.MissingPolicyError, match="python experts.py train --task "
                                                          "walker_walk"):
