@@ -207,6 +207,7 @@ TERM_FAMILIES = (
                                                    "grad_norm/psi", "grad_norm/omega",
                                                    "grad_norm/model")),
     ("speed", "updates per second", ("updates_per_s",)),
+    ("wall-clock time", "seconds", ("time/collect_s", "time/act_s", "time/test_s")),
     ("test return", "return", ("test/return_mean", "test/prior_return_mean")),
 )
 
