@@ -400,9 +400,9 @@ class Run:
         video = (self.run_dir / "videos" / f"episode_{episode:05d}.gif" if self.cfg.video
                  else None)
         test = evaluate(self.cfg, self.agent, self.test_env, self.rng, video)
+        self.log({**test, "episode": episode, "time/test_s": time.time() - t0})
         if self.cfg.video:
             self.draw_beliefs(episode)
-        self.log({**test, "episode": episode, "time/test_s": time.time() - t0})
         prior = ("" if "test/prior_return_mean" not in test else
                  f"; policy prior {test['test/prior_return_mean']:.1f} +- "
                  f"{test['test/prior_return_std']:.1f}")
@@ -435,10 +435,8 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
         bar.close()
         bar = tqdm(total=cfg.episodes * cfg.collect_interval, initial=n["update"], unit="update",
                    disable=not progress, dynamic_ncols=True, desc=getattr(cfg, "agent", "FENet"))
-
-        def due(episode):
-            return evaluation_due(cfg, episode)
-        if n["episode"] and due(n["episode"]) and not run.has_evaluation(n["episode"]):
+        if (n["episode"] and evaluation_due(cfg, n["episode"])
+                and not run.has_evaluation(n["episode"])):
             run.evaluate(bar)  # the evaluation that a stop cut short, before going on
         while n["episode"] < cfg.episodes:  # Algorithm 1: "while not converged"
             datasets = datasets_of(n["episode"])
@@ -468,7 +466,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             run.log(line)
             bar.set_postfix(episode=n["episode"], ret=f"{ret:.1f}")
             bar.write(summary_line(n, ret, line))
-            if due(n["episode"]):
+            if evaluation_due(cfg, n["episode"]):
                 run.evaluate(bar)
             if Every(cfg.checkpoint_every)(n["episode"]):
                 run.save()
