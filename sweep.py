@@ -100,7 +100,13 @@ class Run:
         path = started / "metrics.jsonl" if started is not None else None
         if path is None or not path.exists():
             return []
-        return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+        rows = []
+        for line in path.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except ValueError:  # the line that the running run is writing now
+                pass
+        return rows
 
     def argv(self):
         started = self.run_dir()
@@ -315,7 +321,10 @@ def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=Non
     try:
         while pending:
             if progress:
-                bar.set_postfix_str(time_left_line(distinct, short=True))
+                try:
+                    bar.set_postfix_str(time_left_line(distinct, short=True))
+                except Exception as e:  # noqa: BLE001 - an estimate never stops the sweep
+                    bar.set_postfix_str(f"time left unknown ({type(e).__name__})")
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=60)
             if not ready:  # a minute on: the time left again
                 continue

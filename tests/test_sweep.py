@@ -315,6 +315,10 @@ def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path)
     # planet s0 after one episode, not yet evaluated: a test episode acts as long as it did
     write(planet0, [{"episode": 1, "update": 2, "updates_per_s": 0.2, "time/collect_s": 10.0,
                      "time/act_s": 6.0}])
+    with open(planet0.folder / "some_run" / "metrics.jsonl", "a") as f:
+        f.write('{"episode": 2, "upd')  # the line the run is writing as the sweep reads
+    assert planet0.metrics() == [{"episode": 1, "update": 2, "updates_per_s": 0.2,
+                                  "time/collect_s": 10.0, "time/act_s": 6.0}]
     seconds, untimed = sweep.seconds_left(runs)
     # fenet s1: 2 episodes x median(4, 2) + 1 evaluation x 3; planet s1: 2 x 10 + 1 x 6;
     # planet s0: 1 x 10 + 1 x 6
