@@ -425,11 +425,12 @@ def seconds_left(runs, pool=None):
     kind has yet logged a collected episode and an evaluation)."""
     import fenet
     import train
+    read = {r.folder: (r.metrics(), resolved_config(r)) for r in [*(pool or runs), *runs]}
     times = {}
     for r in pool or runs:
-        cfg = resolved_config(r)
+        rows, cfg = read[r.folder]
         policies = len(fenet.test_policies(cfg)) if r.script == "train.py" else 1
-        collect, tests = logged_times(r.metrics(), cfg.eval_episodes * policies)
+        collect, tests = logged_times(rows, cfg.eval_episodes * policies)
         c, t = times.setdefault(kind(r), ([], []))
         c += collect
         t += tests
@@ -439,9 +440,10 @@ def seconds_left(runs, pool=None):
         if not collect or not tests:
             untimed.append(r)
             continue
-        done = max((x["episode"] for x in r.metrics() if "episode" in x), default=0)
+        rows, cfg = read[r.folder]
+        done = max((x["episode"] for x in rows if "episode" in x), default=0)
         total += ((r.episodes - done) * float(np.median(collect))
-                  + train.evaluations_left(resolved_config(r), done) * float(np.median(tests)))
+                  + train.evaluations_left(cfg, done) * float(np.median(tests)))
     return total, untimed
 
 
