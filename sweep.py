@@ -16,7 +16,8 @@ on. A run that two experiments ask for alike (the same agent, flags and budget, 
 ablation's imitation-RL FENet and the dense comparison's) runs once, in one folder, and both
 read it (share_twins). When every run of an experiment is done (at once,
 also while the runs of another experiment named in the same command go on):
-results/NAME.{csv,png} (plot.py) and results/NAME.md, a verdict line per claim.
+results/NAME.{csv,png} (plot.py) and results/NAME.md, a verdict line per claim (verdicts.py).
+--status and the bar tell where the sweep stands and the time it has left (progress.py).
 """
 import argparse
 import ctypes
@@ -33,9 +34,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-import plot
+import progress
+import verdicts
 from runtime import stop_on_sigterm
 
 ROOT = Path(__file__).resolve().parent
@@ -107,6 +107,10 @@ class Run:
             except ValueError:  # the line that the running run is writing now
                 pass
         return rows
+
+    def config(self):
+        """The config that the run's flags resolve to now."""
+        return resolved_config(self)
 
     def argv(self):
         started = self.run_dir()
@@ -322,7 +326,7 @@ def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=Non
         while pending:
             if progress:
                 try:
-                    bar.set_postfix_str(time_left_line(distinct, short=True))
+                    bar.set_postfix_str(progress.time_left_line(distinct, short=True))
                 except Exception as e:  # noqa: BLE001 - an estimate never stops the sweep
                     bar.set_postfix_str(f"time left unknown ({type(e).__name__})")
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=60)
@@ -361,217 +365,6 @@ def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=Non
     return failed
 
 
-def status(runs):
-    """One line per run, nothing started: done, interrupted at episode k of N, or not started;
-    its last test return (and the policy prior's, for FENet) and when it last wrote."""
-    lines = []
-    for r in runs:
-        started, rows = r.run_dir(), r.metrics()
-        episode = max((x["episode"] for x in rows if "episode" in x), default=0)
-        state = ("done" if r.done else f"episode {episode} of {r.episodes}" if started
-                 else "not started")
-        tests = [x for x in rows if "test/return_mean" in x]
-        test = ""
-        if tests:
-            last = tests[-1]
-            test = f"test return {last['test/return_mean']:.0f} at episode {last.get('episode')}"
-            if "test/prior_return_mean" in last:
-                test += f" (policy prior {last['test/prior_return_mean']:.0f})"
-        when = (time.strftime("%Y-%m-%d %H:%M", time.localtime(
-            (started / "metrics.jsonl").stat().st_mtime)) if rows else "")
-        own = f"{r.experiment}/{r.name}"
-        where = f"{r.folder.parent.name}/{r.folder.name}"
-        lines.append(f"{own}: {state}" + ("" if where == own else f" (the run of {where})")
-                     + "".join(f"; {x}" for x in (test, when and f"last wrote {when}") if x))
-    return lines
-
-
-# -- the time a sweep has left --------------------------------------------------------------------
-COST_NEUTRAL = {"--seed": 1, "--episodes": 1, "--expert": 1, "--sparse": 0}  # flag: its values
-
-
-def kind(run):
-    """What a run's time depends on: its script and flags less those that leave the work the
-    same (seed, episodes, reward, expert quality). Runs of one kind take alike long."""
-    flags, args = [], iter(run.args)
-    for a in args:
-        if a in COST_NEUTRAL:
-            for _ in range(COST_NEUTRAL[a]):
-                next(args)
-        else:
-            flags.append(a)
-    return run.script, tuple(flags)
-
-
-def logged_times(rows, tests_per_evaluation):
-    """(seconds of each collected episode, seconds of each evaluation) in metrics rows. An
-    evaluation not yet timed counts as `tests_per_evaluation` times a collected episode's
-    acting (time/act_s): test episodes act alike, without noise. Rows from before train.py
-    logged time/collect_s give it as their updates over updates_per_s (the same span); their
-    acting and evaluations were not timed."""
-    collect, acting, tests, update = [], [], [], 0
-    for r in rows:
-        if "updates_per_s" in r:
-            n, update = r["update"] - update, r["update"]
-            collect.append(r.get("time/collect_s", n / max(r["updates_per_s"], 1e-9)))
-            acting += [r["time/act_s"]] if "time/act_s" in r else []
-        tests += [r["time/test_s"]] if "time/test_s" in r else []
-    return collect, tests or [tests_per_evaluation * a for a in acting]
-
-
-def seconds_left(runs, pool=None):
-    """(seconds the runs not done have left, by the median logged times of the runs of their
-    kind among `pool` (default: `runs`), the runs not done with no such times: no run of their
-    kind has yet logged a collected episode and an evaluation)."""
-    import fenet
-    import train
-    read = {r.folder: (r.metrics(), resolved_config(r)) for r in [*(pool or runs), *runs]}
-    times = {}
-    for r in pool or runs:
-        rows, cfg = read[r.folder]
-        policies = len(fenet.test_policies(cfg)) if r.script == "train.py" else 1
-        collect, tests = logged_times(rows, cfg.eval_episodes * policies)
-        c, t = times.setdefault(kind(r), ([], []))
-        c += collect
-        t += tests
-    total, untimed = 0.0, []
-    for r in (x for x in runs if not x.done):
-        collect, tests = times.get(kind(r), ([], []))
-        if not collect or not tests:
-            untimed.append(r)
-            continue
-        rows, cfg = read[r.folder]
-        done = max((x["episode"] for x in rows if "episode" in x), default=0)
-        total += ((r.episodes - done) * float(np.median(collect))
-                  + train.evaluations_left(cfg, done) * float(np.median(tests)))
-    return total, untimed
-
-
-def time_left_line(runs, pool=None, cores=None, short=False):
-    """'about H core-hours left ...' for --status; `short`, for the sweep's bar, names no
-    kinds."""
-    seconds, untimed = seconds_left(runs, pool)
-    left = sum(not r.done for r in runs)
-    if not left:
-        return "nothing left"
-
-    def count(n):
-        return f"{n} run{'s' * (n != 1)}"
-    parts = []
-    if left > len(untimed):
-        parts.append(f"about {seconds / 3600:.1f} core-hours left for {count(left - len(untimed))}"
-                     ", by the logged times of runs of their kind"
-                     + (f" (about {seconds / 3600 / cores:.1f} h on {cores} cores)"
-                        if cores else ""))
-    if untimed and short:
-        parts.append(f"{count(len(untimed))} not timed yet")
-    elif untimed:
-        kinds = sorted({f"{r.agent} on {r.task}" for r in untimed})
-        parts.append(f"{count(len(untimed))} not counted, no run of their kind timed yet: "
-                     + ", ".join(kinds))
-    return "; ".join(parts)
-
-
-# -- results --------------------------------------------------------------------------------------
-def final_returns(runs):
-    """{task: {agent: [last test return of each seed]}} of the finished runs."""
-    out = {}
-    for r in runs:
-        tests = [x["test/return_mean"] for x in r.metrics() if "test/return_mean" in x]
-        if tests:
-            out.setdefault(r.task, {}).setdefault(r.agent, []).append(tests[-1])
-    return out
-
-
-def verdicts(name, final):
-    """One line per claim of Sec. 4.1-4.4: supported or not, with the numbers. A comparison
-    whose gap is smaller than the seeds' spread (the larger standard deviation over seeds of
-    the two sides) says so: at 3 seeds such an order is not a finding either way."""
-    mean = {t: {a: float(np.mean(v)) for a, v in agents.items()} for t, agents in final.items()}
-
-    def best(task, *agents):
-        return max(agents, key=lambda a: mean[task].get(a, -np.inf), default=None)
-
-    def runner_up(task, first):
-        return best(task, *(a for a in mean[task] if a != first))
-    checks = []  # (task, text, holds, the pairs of sides it rests on: agents or numbers)
-    for task, m in sorted(mean.items()):
-        if name == "dense":
-            checks.append((task, "PlaNet with demonstrations above PlaNet",
-                           m.get("planet_demos", -1) > m.get("planet", np.inf),
-                           [("planet_demos", "planet")]))
-            if task == "quadruped_walk":
-                checks.append((task, "FENet best", best(task, *m) == "fenet",
-                               [("fenet", runner_up(task, "fenet"))]))
-            if task == "cheetah_run":
-                top = 0.9 * max(m.values())
-                checks.append((task, "FENet within 10% of the best",
-                               m.get("fenet", -1) >= top, [("fenet", top)]))
-        elif name == "sparse":
-            checks.append((task, "FENet above PlaNet and PlaNet with demonstrations",
-                           best(task, *m) == "fenet", [("fenet", runner_up(task, "fenet"))]))
-            if task == "cheetah_run":  # "not able to get even a single reward": both
-                for agent, label in (("planet", "PlaNet"),
-                                     ("planet_demos", "PlaNet with demonstrations")):
-                    checks.append((task, f"{label} gets no reward (< 1)",
-                                   m.get(agent, 1) < 1, []))
-        elif name == "suboptimal":
-            expert = plot.expert_return(task, "suboptimal")
-            checks.append((task, f"FENet above the suboptimal expert's {expert:.0f}",
-                           m.get("fenet", -1) > expert, [("fenet", expert)]))
-            for bc in ("bc_rnn", "bc_rnn_decoder"):
-                checks.append((task, f"{bc} not above the expert", m.get(bc, 0) <= expert,
-                               [(bc, expert)]))
-        elif name == "planner":
-            for preset in sorted(a for a in m if a.startswith("planet_") and a != "planet_paper"):
-                checks.append((task, f"PlaNet with the {preset[len('planet_'):]} planner "
-                               "within 20% of the paper's planner",
-                               abs(m[preset] - m.get("planet_paper", np.inf))
-                               <= 0.2 * abs(m.get("planet_paper", 0)), []))
-        elif name == "ablation":
-            order = sorted(m, key=m.get, reverse=True)
-            if task == "walker_walk":
-                checks.append((task, "imitation RL best", order[0] == "fenet",
-                               [("fenet", runner_up(task, "fenet"))]))
-            if task == "cheetah_run":
-                checks.append((task, "imitation only best, imitation RL second",
-                               order[:2] == ["fenet_imitation_only", "fenet"],
-                               list(zip(order, order[1:3]))))
-
-    def ties(task, pairs):  # " (...)" naming each pair whose gap lies within the seeds' spread
-        def side(x):
-            v = final[task].get(x, [np.nan]) if isinstance(x, str) else [x]
-            return float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, x
-        notes = []
-        for (ma, sa, a), (mb, sb, b) in ((side(a), side(b)) for a, b in pairs
-                                         if b is not None):  # None: no runner-up
-            if abs(ma - mb) < max(sa, sb):
-                name_b = b if isinstance(b, str) else f"{b:.0f}"
-                notes.append(f"{a} - {name_b} = {ma - mb:.0f}, within the seeds' spread, "
-                             f"std {max(sa, sb):.0f}")
-        return f" ({'; '.join(notes)})" if notes else ""
-    numbers = "; ".join(f"{t}: " + ", ".join(
-        f"{a} {v:.0f} ({', '.join(f'{x:.0f}' for x in final[t][a])})" for a, v in sorted(m.items()))
-        for t, m in sorted(mean.items()))
-    return [f"- {'supported' if ok else 'not supported'}: {task}: {text}{ties(task, pairs)}"
-            for task, text, ok, pairs in checks], numbers
-
-
-def summarise(name, spec, runs, results=ROOT / "results"):
-    """results/NAME.{csv,png} and NAME.md once every run is done."""
-    results.mkdir(parents=True, exist_ok=True)
-    dirs = [r.run_dir() for r in runs]
-    plot.plot(dirs, results / f"{name}.png", x="episode", expert=spec.get("expert_line"))
-    plot.write_csv(dirs, results / f"{name}.csv", x="episode")
-    lines, numbers = verdicts(name, final_returns(runs))
-    text = [f"# {name}: Sec. {spec['section']}", "", f"Claim: {spec['claim']}.", "",
-            f"Runs: {len(runs)} ({', '.join(spec['agents'])} on {', '.join(spec['tasks'])}); "
-            f"final test return, mean over seeds (each seed): {numbers}.", "", *lines, "",
-            f"Written by `python sweep.py {name}` on {time.strftime('%Y-%m-%d')}."]
-    (results / f"{name}.md").write_text("\n".join(text) + "\n")
-    return results / f"{name}.md"
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -607,14 +400,14 @@ def main(argv=None):
                   for r in runs_of(n, specs.get(n) or load_spec(n, args.spec))]
     runs = {name: share_twins(runs_of(name, specs[name]), everything) for name in names}
     if args.status:
-        print("\n".join(line for rs in runs.values() for line in status(rs)))
+        print("\n".join(line for rs in runs.values() for line in progress.status(rs)))
         unique = one_per_folder([r for rs in runs.values() for r in rs])
         done = sum(r.done for r in unique)
         begun = sum(not r.done and r.run_dir() is not None for r in unique)
         print(f"{done} of {len(unique)} runs done, {begun} begun, "
               f"{len(unique) - done - begun} not started")
         pool = one_per_folder(share_twins(everything, everything))  # every kind's times
-        print(time_left_line(unique, pool, args.cpus or os.cpu_count()))
+        print(progress.time_left_line(unique, pool, args.cpus or os.cpu_count()))
         return
     for run in (r for rs in runs.values() for r in rs):
         for field, (saved, now) in contradictions(run).items():
@@ -633,7 +426,7 @@ def main(argv=None):
         for name, rs in runs.items():
             if name not in written and all(r.done for r in rs):
                 written.add(name)
-                print(summarise(name, specs[name], rs, Path(args.results)))
+                print(verdicts.summarise(name, specs[name], rs, Path(args.results)))
     summarise_finished()  # those finished before this command
     every = [r for rs in runs.values() for r in rs]
     try:

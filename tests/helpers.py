@@ -15,3 +15,23 @@ def random_batch(obs_shape, B=3, L=8, A=2, seed=0):
     return {"obs": torch.as_tensor(chunks["image" if len(obs_shape) == 3 else "state"]),
             "action": torch.as_tensor(chunks["action"]),
             "reward": torch.as_tensor(chunks["reward"])}
+
+
+SWEEP_SPEC = """
+[two]
+section = "test"
+claim = "a test"
+agents = ["fenet_rl_only", "planet"]
+tasks = TASKS
+flags = []
+expert_line = "optimal"
+episodes = 2
+seeds = 1
+"""
+
+
+def make_sweep_spec(tmp_path, tasks='["cheetah_run"]'):
+    """experiments.toml's form: one experiment `two` of two agents, 2 episodes, 1 seed."""
+    path = tmp_path / "spec.toml"
+    path.write_text(SWEEP_SPEC.replace("TASKS", tasks))
+    return path

@@ -2,25 +2,9 @@
 failing run is reported and the others go on."""
 import pytest
 
+import progress
 import sweep
-
-SPEC = """
-[two]
-section = "test"
-claim = "a test"
-agents = ["fenet_rl_only", "planet"]
-tasks = TASKS
-flags = []
-expert_line = "optimal"
-episodes = 2
-seeds = 1
-"""
-
-
-def make_spec(tmp_path, tasks='["cheetah_run"]'):
-    path = tmp_path / "spec.toml"
-    path.write_text(SPEC.replace("TASKS", tasks))
-    return path
+from helpers import SWEEP_SPEC, make_sweep_spec
 
 
 def args(tmp_path, spec):
@@ -29,7 +13,7 @@ def args(tmp_path, spec):
 
 
 def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_path):
-    spec = make_spec(tmp_path)
+    spec = make_sweep_spec(tmp_path)
     sweep.main(args(tmp_path, spec))
     folders = {r.agent: r.folder for r in sweep.expand("two", sweep.load_spec("two", spec),
                                                        tmp_path / "sweeps", tiny=True)}
@@ -47,7 +31,7 @@ def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_p
 
 
 def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, capsys):
-    spec = make_spec(tmp_path, '["cheetah_run", "walker_fly"]')
+    spec = make_sweep_spec(tmp_path, '["cheetah_run", "walker_fly"]')
     with pytest.raises(SystemExit) as e:
         sweep.main(args(tmp_path, spec))
     assert e.value.code == 1
@@ -60,7 +44,7 @@ def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, capsys):
 def test_a_run_that_another_sweep_holds_is_left_to_it(tmp_path, capsys):
     import fcntl
     spec = tmp_path / "spec.toml"
-    spec.write_text(SPEC.replace("TASKS", '["cheetah_run"]').replace(', "planet"', ""))
+    spec.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]').replace(', "planet"', ""))
     run, = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps", tiny=True)
     run.folder.mkdir(parents=True)
     with open(run.folder / "LOCK", "a") as lock:  # as the runner of another sweep holds it
@@ -85,10 +69,10 @@ def test_an_unknown_experiment_or_agent_names_the_choices(tmp_path):
     with pytest.raises(SystemExit, match="no experiment 'x'.*dense, sparse"):
         sweep.load_spec("x")
     bad = tmp_path / "spec.toml"
-    bad.write_text(SPEC.replace("TASKS", '["cheetah_run"]').replace("planet", "plant"))
+    bad.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]').replace("planet", "plant"))
     with pytest.raises(SystemExit, match="unknown agents"):
         sweep.load_spec("two", bad)
-    bad.write_text(SPEC.replace("TASKS", '["cheetah_run"]') + 'agent_flags = { bc_rnn = ["-x"] }\n')
+    bad.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]') + 'agent_flags = { bc_rnn = ["-x"] }\n')
     with pytest.raises(SystemExit, match=r"agent_flags for \['bc_rnn'\], which the experiment"):
         sweep.load_spec("two", bad)
 
@@ -119,7 +103,7 @@ def test_planet_plans_with_the_experiments_planner_preset(tmp_path):
     assert {"planet_cpu_walker_walk_s0", "planet_paper_walker_walk_s0"} <= set(names)
     assert "--candidates" not in names["planet_paper_walker_walk_s0"].args
     assert names["planet_cpu_walker_walk_s0"].args[2:8] == cpu
-    spec = make_spec(tmp_path)
+    spec = make_sweep_spec(tmp_path)
     spec.write_text(spec.read_text() + 'planner = "fast"\n')
     with pytest.raises(SystemExit, match=r"planner \['fast'\] is not in \[planners\]; it has paper"):
         sweep.load_spec("two", spec)
@@ -160,48 +144,11 @@ def test_tiny_pixel_and_longer_sweeps_never_take_a_run_for_done(tmp_path):
     assert longer.folder == run.folder and not longer.done  # resumed to the new budget
 
 
-def test_verdicts_follow_the_papers_claims():
-    lines, numbers = sweep.verdicts("sparse", {
-        "cheetah_run": {"fenet": [400, 420], "planet": [0, 0.5], "planet_demos": [100]},
-        "walker_walk": {"fenet": [700], "planet": [20], "planet_demos": [800]}})
-    assert lines == ["- supported: cheetah_run: FENet above PlaNet and PlaNet with demonstrations",
-                     "- supported: cheetah_run: PlaNet gets no reward (< 1)",
-                     "- not supported: cheetah_run: PlaNet with demonstrations gets no reward "
-                     "(< 1)",
-                     "- not supported: walker_walk: FENet above PlaNet and PlaNet with "
-                     "demonstrations"]
-    assert "cheetah_run: fenet 410 (400, 420), planet 0 (0, 0), planet_demos 100 (100)" in numbers
-    lines, _ = sweep.verdicts("ablation", {
-        "cheetah_run": {"fenet": [500], "fenet_imitation_only": [600], "fenet_rl_only": [10]},
-        "walker_walk": {"fenet": [900], "fenet_imitation_only": [950]}})
-    assert lines == ["- supported: cheetah_run: imitation only best, imitation RL second",
-                     "- not supported: walker_walk: imitation RL best"]
-    lines, _ = sweep.verdicts("planner", {"cheetah_run": {"planet_cpu": [90], "planet_paper": [100]},
-                                          "walker_walk": {"planet_cpu": [50], "planet_paper": [100]}})
-    assert lines == ["- supported: cheetah_run: PlaNet with the cpu planner within 20% of the "
-                     "paper's planner",
-                     "- not supported: walker_walk: PlaNet with the cpu planner within 20% of "
-                     "the paper's planner"]
-    # an order whose gap is smaller than the seeds' spread says so (std over seeds, ddof 1)
-    lines, _ = sweep.verdicts("ablation", {"walker_walk": {
-        "fenet": [945, 911, 900], "fenet_imitation_only": [950, 940, 930], "fenet_rl_only": [5]}})
-    assert lines == ["- not supported: walker_walk: imitation RL best (fenet - "
-                     "fenet_imitation_only = -21, within the seeds' spread, std 23)"]
-    lines, _ = sweep.verdicts("suboptimal", {"cheetah_run": {
-        "fenet": [292, 282, 277], "bc_rnn": [200, 210], "bc_rnn_decoder": [100]}})
-    assert lines[0].endswith("expert's 289 (fenet - 289 = -5, within the seeds' spread, std 8)")
-    assert lines[1:] == ["- supported: cheetah_run: bc_rnn not above the expert",
-                         "- supported: cheetah_run: bc_rnn_decoder not above the expert"]
-    lines, _ = sweep.verdicts("suboptimal", {"cheetah_run": {"fenet": [10 ** 4],
-                                                             "bc_rnn": [0], "bc_rnn_decoder": [0]}})
-    assert all(x.startswith("- supported") for x in lines) and len(lines) == 3
-
-
 def test_a_run_started_under_other_flags_stops_the_sweep_before_ray(tmp_path):
     import dataclasses, json
     import train
     from baselines import BaselineConfig
-    spec = make_spec(tmp_path)
+    spec = make_sweep_spec(tmp_path)
     spec.write_text(spec.read_text().replace("flags = []", 'flags = ["--free-nats", "2"]'))
     run = [r for r in sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps",
                                    tiny=True) if r.agent == "planet"][0]
@@ -229,8 +176,8 @@ def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_d
     # "two" runs fenet_rl_only with the same flags and budget as "one": that run is run once,
     # in the folder of "one" (first in the spec), and read by both
     spec = tmp_path / "spec.toml"
-    spec.write_text(SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
-                    .replace(', "planet"', "") + SPEC.replace("TASKS", '["cheetah_run"]'))
+    spec.write_text(SWEEP_SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
+                    .replace(', "planet"', "") + SWEEP_SPEC.replace("TASKS", '["cheetah_run"]'))
     results = tmp_path / "results"
     argv = ["--spec", str(spec), "--tiny", "--root", str(tmp_path / "sweeps"),
             "--results", str(results)]
@@ -254,8 +201,8 @@ def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_d
 
 def test_a_twin_that_is_done_or_started_is_taken_over_the_specs_first(tmp_path):
     spec = tmp_path / "spec.toml"
-    spec.write_text(SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
-                    + SPEC.replace("TASKS", '["cheetah_run"]'))
+    spec.write_text(SWEEP_SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
+                    + SWEEP_SPEC.replace("TASKS", '["cheetah_run"]'))
     everything = [r for n in sweep.experiment_names(spec)
                   for r in sweep.expand(n, sweep.load_spec(n, spec), tmp_path, tiny=True)]
     one, two = everything[:2], everything[2:]
@@ -269,7 +216,7 @@ def test_a_twin_that_is_done_or_started_is_taken_over_the_specs_first(tmp_path):
 
 def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
     import json
-    spec = make_spec(tmp_path)
+    spec = make_sweep_spec(tmp_path)
     runs = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps", tiny=True)
     fenet, planet = runs  # fenet_rl_only: done; planet: interrupted after its first episode
     for run, rows in ((fenet, [{"episode": 2, "test/return_mean": 12.3,
@@ -288,48 +235,4 @@ def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
     assert not planet.done and not (tmp_path / "results").exists()  # nothing ran
     (planet.folder / "some_run" / "config.json").unlink()
     (planet.folder / "some_run" / "metrics.jsonl").unlink()
-    assert sweep.status([planet]) == ["two_tiny/planet_cheetah_run_s0: not started"]
-
-
-def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path):
-    import json
-    run = sweep.Run("x", "fenet", "cheetah_run", "train.py",
-                    ["--task", "cheetah_run", "--seed", "1", "--sparse", "--expert", "suboptimal",
-                     "--episodes", "3", "--threads", "1"], 3, tmp_path)
-    assert sweep.kind(run) == ("train.py", ("--task", "cheetah_run", "--threads", "1"))
-    spec = make_spec(tmp_path)
-    runs = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps", seeds=2,
-                        tiny=True)  # 2 episodes, an evaluation after the 2nd (tiny: 1 test)
-    fenet0, fenet1, planet0, planet1 = runs
-
-    def write(run, rows):
-        started = run.folder / "some_run"
-        started.mkdir(parents=True, exist_ok=True)
-        (started / "config.json").write_text("{}")
-        (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    # fenet_rl_only s0 done, logged before time/: episodes of 2 updates at 0.5 and 1 per s
-    write(fenet0, [{"episode": 1, "update": 2, "updates_per_s": 0.5},
-                   {"episode": 2, "update": 4, "updates_per_s": 1.0},
-                   {"episode": 2, "test/return_mean": 1.0, "time/test_s": 3.0}])
-    fenet0.mark_done()
-    # planet s0 after one episode, not yet evaluated: a test episode acts as long as it did
-    write(planet0, [{"episode": 1, "update": 2, "updates_per_s": 0.2, "time/collect_s": 10.0,
-                     "time/act_s": 6.0}])
-    with open(planet0.folder / "some_run" / "metrics.jsonl", "a") as f:
-        f.write('{"episode": 2, "upd')  # the line the run is writing as the sweep reads
-    assert planet0.metrics() == [{"episode": 1, "update": 2, "updates_per_s": 0.2,
-                                  "time/collect_s": 10.0, "time/act_s": 6.0}]
-    seconds, untimed = sweep.seconds_left(runs)
-    # fenet s1: 2 episodes x median(4, 2) + 1 evaluation x 3; planet s1: 2 x 10 + 1 x 6;
-    # planet s0: 1 x 10 + 1 x 6
-    assert seconds == pytest.approx(2 * 3 + 3 + 2 * 10 + 6 + 10 + 6) and untimed == []
-    assert sweep.time_left_line(runs).startswith("about 0.0 core-hours left for 3 runs")
-    (planet0.folder / "some_run" / "metrics.jsonl").unlink()
-    seconds, untimed = sweep.seconds_left(runs)
-    assert seconds == pytest.approx(2 * 3 + 3) and untimed == [planet0, planet1]
-    assert sweep.time_left_line(runs).endswith(
-        "for 1 run, by the logged times of runs of their kind; 2 runs not counted, no run of "
-        "their kind timed yet: planet on cheetah_run")
-    assert sweep.time_left_line(runs, short=True).endswith("; 2 runs not timed yet")
-    assert sweep.time_left_line([planet1]) == (
-        "1 run not counted, no run of their kind timed yet: planet on cheetah_run")
+    assert progress.status([planet]) == ["two_tiny/planet_cheetah_run_s0: not started"]

@@ -1,0 +1,51 @@
+"""progress.py: the time a sweep has left, by the logged times of runs of each kind."""
+import json
+
+import pytest
+
+import progress
+import sweep
+from helpers import make_sweep_spec
+
+
+def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path):
+    run = sweep.Run("x", "fenet", "cheetah_run", "train.py",
+                    ["--task", "cheetah_run", "--seed", "1", "--sparse", "--expert", "suboptimal",
+                     "--episodes", "3", "--threads", "1"], 3, tmp_path)
+    assert progress.kind(run) == ("train.py", ("--task", "cheetah_run", "--threads", "1"))
+    spec = make_sweep_spec(tmp_path)
+    runs = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps", seeds=2,
+                        tiny=True)  # 2 episodes, an evaluation after the 2nd (tiny: 1 test)
+    fenet0, fenet1, planet0, planet1 = runs
+
+    def write(run, rows):
+        started = run.folder / "some_run"
+        started.mkdir(parents=True, exist_ok=True)
+        (started / "config.json").write_text("{}")
+        (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    # fenet_rl_only s0 done, logged before time/: episodes of 2 updates at 0.5 and 1 per s
+    write(fenet0, [{"episode": 1, "update": 2, "updates_per_s": 0.5},
+                   {"episode": 2, "update": 4, "updates_per_s": 1.0},
+                   {"episode": 2, "test/return_mean": 1.0, "time/test_s": 3.0}])
+    fenet0.mark_done()
+    # planet s0 after one episode, not yet evaluated: a test episode acts as long as it did
+    write(planet0, [{"episode": 1, "update": 2, "updates_per_s": 0.2, "time/collect_s": 10.0,
+                     "time/act_s": 6.0}])
+    with open(planet0.folder / "some_run" / "metrics.jsonl", "a") as f:
+        f.write('{"episode": 2, "upd')  # the line the run is writing as the sweep reads
+    assert planet0.metrics() == [{"episode": 1, "update": 2, "updates_per_s": 0.2,
+                                  "time/collect_s": 10.0, "time/act_s": 6.0}]
+    seconds, untimed = progress.seconds_left(runs)
+    # fenet s1: 2 episodes x median(4, 2) + 1 evaluation x 3; planet s1: 2 x 10 + 1 x 6;
+    # planet s0: 1 x 10 + 1 x 6
+    assert seconds == pytest.approx(2 * 3 + 3 + 2 * 10 + 6 + 10 + 6) and untimed == []
+    assert progress.time_left_line(runs).startswith("about 0.0 core-hours left for 3 runs")
+    (planet0.folder / "some_run" / "metrics.jsonl").unlink()
+    seconds, untimed = progress.seconds_left(runs)
+    assert seconds == pytest.approx(2 * 3 + 3) and untimed == [planet0, planet1]
+    assert progress.time_left_line(runs).endswith(
+        "for 1 run, by the logged times of runs of their kind; 2 runs not counted, no run of "
+        "their kind timed yet: planet on cheetah_run")
+    assert progress.time_left_line(runs, short=True).endswith("; 2 runs not timed yet")
+    assert progress.time_left_line([planet1]) == (
+        "1 run not counted, no run of their kind timed yet: planet on cheetah_run")
