@@ -67,7 +67,7 @@ def seconds_left(runs, pool=None):
     kind among `pool` (default: `runs`), the runs not done with no such times: no run of their
     kind has yet logged a collected episode and an evaluation)."""
     import fenet  # torch: only once a time is asked for
-    import train
+    import schedule
     read = {r.folder: (r.metrics(), r.config()) for r in [*(pool or runs), *runs]}
     times = {}
     for r in pool or runs:
@@ -86,7 +86,7 @@ def seconds_left(runs, pool=None):
         rows, cfg = read[r.folder]
         done = max((x["episode"] for x in rows if "episode" in x), default=0)
         total += ((r.episodes - done) * float(np.median(collect))
-                  + train.evaluations_left(cfg, done) * float(np.median(tests)))
+                  + schedule.evaluations_left(cfg, done) * float(np.median(tests)))
     return total, untimed
 
 

@@ -6,15 +6,13 @@
     python plot.py runs/*                                  # learning curves
 
 A run directory holds config.json, metrics.jsonl (every loss term by name, one line per episode
-and per evaluation), tb/ (TensorBoard), episodes/ (D_A as .npz), videos/ and checkpoint.pt.
+and per evaluation), tb/ (TensorBoard), episodes/ (D_A as .npz), videos/ and checkpoint.pt:
+rundir.py writes and restores them; schedule.py says when a run evaluates and what is left.
 """
 import argparse
 import collections
-import contextlib
 import dataclasses
 import json
-import os
-import random
 import shutil
 import sys
 import time
@@ -26,58 +24,10 @@ import torch
 import config as config_lib
 import envs
 import replay
+import rundir
+import schedule
 from fenet import FENet, NonFiniteLoss, phase_of
 from runtime import stop_on_sigterm
-
-ROOT = Path(__file__).resolve().parent
-
-
-class Every:
-    """True every `every` counts (drqv2's Every): `Every(10)(20)` is True."""
-
-    def __init__(self, every):
-        self.every = every
-
-    def __call__(self, count):
-        return count > 0 and count % self.every == 0
-
-
-class Logger:
-    """Append-only metrics.jsonl plus TensorBoard, one dict of scalars at a time."""
-
-    def __init__(self, run_dir):
-        self.path = Path(run_dir) / "metrics.jsonl"
-        self._tb = None
-        self._tb_dir = Path(run_dir) / "tb"
-
-    def drop_after(self, step):
-        """Drop the rows logged after environment step `step`: a resumed run redoes that work,
-        so each episode keeps one row (TensorBoard's event files keep both)."""
-        if not self.path.exists():
-            return
-        lines = self.path.read_text().splitlines()
-        kept = [x for x in lines if json.loads(x).get("env_steps", 0) <= step]
-        if len(kept) < len(lines):
-            tmp = self.path.with_suffix(".tmp")
-            tmp.write_text("".join(x + "\n" for x in kept))
-            os.replace(tmp, self.path)
-            print(f"metrics.jsonl: dropped {len(lines) - len(kept)} rows logged after the "
-                  "checkpoint; that work is redone", file=sys.stderr)
-
-    def write(self, step, scalars):
-        with open(self.path, "a") as f:
-            f.write(json.dumps({"env_steps": step, **scalars}) + "\n")
-        if self._tb is None:
-            from torch.utils.tensorboard import SummaryWriter
-            self._tb = SummaryWriter(self._tb_dir)
-        for k, v in scalars.items():
-            if isinstance(v, (int, float)):
-                self._tb.add_scalar(k, v, step)
-
-    def close(self):
-        if self._tb is not None:
-            self._tb.close()
-
 
 def resolve_device(name):
     if name == "auto":
@@ -86,41 +36,6 @@ def resolve_device(name):
         raise ValueError("--device cuda: no CUDA device is visible to torch (torch "
                          f"{torch.__version__}); use --device cpu or install a CUDA build")
     return name
-
-
-def seed_everything(seed):
-    """random, numpy, torch; the environments get dm_control's task_kwargs={'random': seed}."""
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-    return np.random.default_rng(seed)
-
-
-def global_rng_states():
-    """Python's, numpy's and torch's (CUDA's too) global generator states, as checkpoints hold
-    them."""
-    return {"python": random.getstate(), "numpy_global": np.random.get_state(),
-            "torch": torch.get_rng_state(),
-            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
-
-
-def set_global_rng_states(states):
-    random.setstate(states["python"])
-    np.random.set_state(states["numpy_global"])
-    torch.set_rng_state(states["torch"])
-    if states["cuda"] is not None and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(states["cuda"])
-
-
-@contextlib.contextmanager
-def kept_global_rngs():
-    """Restore the global generators on exit: work inside (building and running an expert
-    policy) draws from them without changing what the run draws after."""
-    states = global_rng_states()
-    try:
-        yield
-    finally:
-        set_global_rng_states(states)
 
 
 def obs_key(cfg):
@@ -152,7 +67,7 @@ def expert_dataset(cfg, key, obs_shape=None, action_repeat=None):
                 f"{cfg.expert} --episodes {cfg.expert_episodes} --out {path}`")
     else:
         import experts
-        with kept_global_rngs():  # recording or not, the run's random streams are the same
+        with rundir.kept_global_rngs():  # recording or not, the run's random streams are the same
             path = experts.ensure_demonstrations(cfg.task, cfg.expert, cfg.expert_episodes,
                                                  max_steps=cfg.max_episode_steps)
     first = replay.load_episode(sorted(path.glob("*.npz"))[0])
@@ -244,41 +159,6 @@ def evaluate(cfg, agent, env, rng, video_path=None):
     return out
 
 
-def save_checkpoint(path, agent, counters, rngs, cfg):
-    """One file: networks, target network, optimisers, counters, RNG states, config; atomic."""
-    state = {"agent": agent.state_dict(), "counters": dict(counters), "config":
-             dataclasses.asdict(cfg), "rng": {
-                 **global_rng_states(), "numpy": rngs["numpy"].bit_generator.state,
-                 "env": rngs["env"].rng_state(), "test_env": rngs["test_env"].rng_state()}}
-    tmp = Path(str(path) + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
-
-
-class CheckpointError(RuntimeError):
-    """checkpoint.pt cannot be resumed from; the message names the file and the fix."""
-
-
-def load_checkpoint(path, agent, rngs):
-    try:
-        state = torch.load(path, map_location=agent.device, weights_only=False)
-    except Exception as e:  # truncated, overwritten, not a torch file: all unreadable alike
-        raise CheckpointError(
-            f"{path} cannot be read ({type(e).__name__}: {str(e).splitlines()[0][:120]}); "
-            "train.py writes it atomically, so it was damaged from outside (a full disk, a "
-            "partial copy). Start a new run, or restore the file") from e
-    if "agent" not in state or "counters" not in state:
-        raise CheckpointError(f"{path} is not a checkpoint of train.py or baselines.py (keys "
-                              f"{sorted(state)[:6]}); start a new run")
-    agent.load_state_dict(state["agent"])
-    r = state["rng"]
-    set_global_rng_states(r)
-    rngs["numpy"].bit_generator.state = r["numpy"]
-    rngs["env"].set_rng_state(r["env"])
-    rngs["test_env"].set_rng_state(r["test_env"])
-    return state["counters"]
-
-
 class Run:
     """The state of one run: config, agent, environments, D_E, D_A, counters, logs, checkpoint."""
 
@@ -289,7 +169,7 @@ class Run:
         self.device = resolve_device(cfg.device)  # main() has checked it
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
-        self.rng = seed_everything(cfg.seed)
+        self.rng = rundir.seed_everything(cfg.seed)
         self.env = make_env(cfg, cfg.seed)
         self.test_env = make_env(cfg, cfg.seed + 10_000, render=cfg.obs == "pixels" or cfg.video)
         self.key = obs_key(cfg)
@@ -302,7 +182,7 @@ class Run:
         # no new episode ever overwrites an old one
         self.next_file = 1 + max((int(f.stem) for f in files if f.stem.isdigit()), default=-1)
         if self.ckpt.exists():  # --resume
-            self.counters = load_checkpoint(self.ckpt, self.agent, self.rngs)
+            self.counters = rundir.load_checkpoint(self.ckpt, self.agent, self.rngs)
         elif files:  # --resume of a run stopped in its seed episodes, before any checkpoint
             self.counters["seed_episodes"] = n = min(len(files), cfg.seed_episodes)
             self.counters["env_steps"] = self.env.action_repeat * sum(
@@ -315,11 +195,11 @@ class Run:
             print(f"resumed {self.run_dir}: {c['seed_episodes']} of {cfg.seed_episodes} seed "
                   f"episodes, {c['episode']} collected episodes, {c['update']} updates",
                   file=sys.stderr)
-        self.logger = Logger(self.run_dir)
+        self.logger = rundir.Logger(self.run_dir)
         self.logger.drop_after(self.counters["env_steps"])  # rows of work about to be redone
 
     def save(self):
-        save_checkpoint(self.ckpt, self.agent, self.counters, self.rngs, self.cfg)
+        rundir.save_checkpoint(self.ckpt, self.agent, self.counters, self.rngs, self.cfg)
 
     def log(self, scalars):
         self.logger.write(self.counters["env_steps"], scalars)
@@ -372,7 +252,7 @@ class Run:
             picks = picks[:1]
         drawn = []
         for data, i in picks:
-            with kept_global_rngs():
+            with rundir.kept_global_rngs():
                 drawn.append(beliefs.believe_episode(self.agent, data.episode(i),
                                                      self.cfg.chunk_length, self.key))
             if not isinstance(self.agent, FENet):  # PlaNet's policy heads are never trained
@@ -417,7 +297,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
     datasets_of = datasets_of or (lambda ep: phase_of(cfg.mode, ep, cfg.pretrain_episodes))
     run = Run(cfg, run_dir, agent_cls, datasets_of)
     n, agent = run.counters, run.agent
-    estimate_cost(run)  # before the expensive work below, so a user can stop in time
+    schedule.estimate_cost(run)  # before the expensive work below, so a user can stop in time
     # Algorithm 1: "Initialize expert dataset D_E with N expert trajectories" and D_A
     run.init_datasets()
     bar = tqdm(total=cfg.seed_episodes, initial=n["seed_episodes"], unit="episode",
@@ -435,7 +315,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
         bar.close()
         bar = tqdm(total=cfg.episodes * cfg.collect_interval, initial=n["update"], unit="update",
                    disable=not progress, dynamic_ncols=True, desc=getattr(cfg, "agent", "FENet"))
-        if (n["episode"] and evaluation_due(cfg, n["episode"])
+        if (n["episode"] and schedule.evaluation_due(cfg, n["episode"])
                 and not run.has_evaluation(n["episode"])):
             run.evaluate(bar)  # the evaluation that a stop cut short, before going on
         while n["episode"] < cfg.episodes:  # Algorithm 1: "while not converged"
@@ -466,9 +346,9 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             run.log(line)
             bar.set_postfix(episode=n["episode"], ret=f"{ret:.1f}")
             bar.write(summary_line(n, ret, line))
-            if evaluation_due(cfg, n["episode"]):
+            if schedule.evaluation_due(cfg, n["episode"]):
                 run.evaluate(bar)
-            if Every(cfg.checkpoint_every)(n["episode"]):
+            if schedule.Every(cfg.checkpoint_every)(n["episode"]):
                 run.save()
         run.save()
     except KeyboardInterrupt:
@@ -498,105 +378,6 @@ def summary_line(counters, ret, line):
     keys = [k for k in ("expert/F_IL", "agent/F_RL", "agent/L", "loss") if k in line]
     losses = " ".join(f"{k.split('/')[-1]}={line[k]:.4g}" for k in keys)
     return f"episode {counters['episode']} steps {counters['env_steps']} return {ret:.1f} {losses}"
-
-
-def evaluation_due(cfg, episode):
-    """Test episodes follow every K-th collected episode and the last (K = cfg.eval_every)."""
-    return Every(cfg.eval_every)(episode) or episode == cfg.episodes
-
-
-def evaluations_left(cfg, episodes_done):
-    """Evaluations still due after `episodes_done` collected episodes."""
-    return sum(evaluation_due(cfg, e) for e in range(episodes_done + 1, cfg.episodes + 1))
-
-
-def actions_left(cfg, episodes_done, steps, policies):
-    """Actions the agent still chooses: `steps` a collected episode, and E test episodes of
-    `steps` per test policy at each evaluation still due (seed episodes act at random)."""
-    evaluations = evaluations_left(cfg, episodes_done)
-    return (cfg.episodes - episodes_done + evaluations * cfg.eval_episodes * policies) * steps
-
-
-def estimate_cost(run):
-    """Time an update on a synthetic batch, then put the agent, its optimisers and the global
-    generators back as they were; print the whole run's cost, on its own line, before any
-    recording or seed episode. A first update carries one-time costs, so one under 10 s is
-    followed by a second, the one timed; then the agent's act() on a blank observation, which
-    for PlaNet is a whole CEM plan and can cost more than the updates. Returns seconds per
-    update."""
-    import copy
-    cfg, agent = run.cfg, run.agent
-    datasets = run.datasets_of(0)
-    chunks = replay.random_chunks(cfg.batch_size, cfg.chunk_length, run.obs_shape,
-                                  run.env.action_dim)
-    batch = agent.batch_to_torch(chunks, run.key)
-    saved = copy.deepcopy(agent.state_dict())
-    with kept_global_rngs():
-        try:
-            for _ in range(2):
-                t = time.perf_counter()
-                agent.update(batch, batch, datasets)
-                if run.device == "cuda":
-                    torch.cuda.synchronize()
-                seconds = time.perf_counter() - t
-                if seconds >= 10:  # a long update: the first is close enough
-                    break
-        except NonFiniteLoss:  # on random data: no estimate; real data will tell
-            print("estimate: skipped (a loss was not finite on a synthetic batch)",
-                  file=sys.stderr)
-            return None
-        finally:
-            agent.load_state_dict(saved)
-        per_action = time_acting(run)
-    updates = (cfg.episodes - run.counters["episode"]) * cfg.collect_interval
-    actions = actions_left(cfg, run.counters["episode"], run.env.max_steps,
-                           len(agent.test_policies))
-    hours = (seconds * updates + per_action * actions) / 3600
-    advice = (" Use a GPU (--device cuda), or --obs state for CPU experiments, or --tiny for a "
-              "first look." if run.device == "cpu" and cfg.obs == "pixels" and hours > 24
-              else "")
-    print(f"estimate: {seconds:.2f} s per update and {per_action:.3f} s per action on "
-          f"{run.device}, so {updates} updates and {actions} actions (collected and test "
-          f"episodes) take about {hours:.1f} h (the simulator comes on top).{advice}",
-          file=sys.stderr)
-    return seconds
-
-
-def time_acting(run, budget_s=1.0, most=5):
-    """Seconds per act() on a blank observation, after one untimed call: the mean of up to
-    `most` calls, stopping once they took `budget_s`. Leaves the agent reset."""
-    agent = run.agent
-    obs = np.zeros(run.obs_shape, np.uint8 if run.key == "image" else np.float32)
-    agent.reset()
-    agent.act(obs, False)
-    t, calls = time.perf_counter(), 0
-    while calls < most and (calls == 0 or time.perf_counter() - t < budget_s):
-        agent.act(obs, False)
-        calls += 1  # act() returns numpy: the device has finished
-    seconds = (time.perf_counter() - t) / calls
-    agent.reset()
-    return seconds
-
-
-def run_name(cfg):
-    parts = [getattr(cfg, "agent", None) or cfg.mode, cfg.task, cfg.obs]
-    parts += ["sparse"] if cfg.sparse else []
-    parts += [cfg.expert, f"s{cfg.seed}", time.strftime("%Y%m%d-%H%M%S")]
-    return "_".join(parts)
-
-
-def new_run_dir(logdir, name):
-    """Create a run folder that no other run has: a second run of the same name started in the
-    same second gets NAME-2 (it must never resume the first one)."""
-    Path(logdir).mkdir(parents=True, exist_ok=True)
-    for i in range(1, 10_000):
-        run_dir = Path(logdir) / (name if i == 1 else f"{name}-{i}")
-        try:
-            run_dir.mkdir()  # atomic: two processes cannot both create it
-            return run_dir
-        except FileExistsError:
-            continue
-    raise FileExistsError(f"{logdir}: 10,000 runs named {name}; choose another --logdir")
 
 
 def parse(argv, cls=config_lib.Config, description=__doc__):
@@ -647,13 +428,13 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
     except ValueError as e:
         parser.error(str(e))
     fresh = run_dir is None
-    run_dir = run_dir or new_run_dir(cfg.logdir, run_name(cfg))
+    run_dir = run_dir or rundir.new_run_dir(cfg.logdir, rundir.run_name(cfg))
     print(f"run directory: {run_dir}", file=sys.stderr)
     try:
         train(cfg, run_dir, agent_cls, datasets_of and datasets_of(cfg))
     except KeyboardInterrupt:
         sys.exit(130)
-    except (NonFiniteLoss, FileNotFoundError, replay.EpisodeError, CheckpointError,
+    except (NonFiniteLoss, FileNotFoundError, replay.EpisodeError, rundir.CheckpointError,
             envs.SetupError) as e:
         if fresh and run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {"config.json"}:
             shutil.rmtree(run_dir)  # a run that never started leaves no folder behind

@@ -11,6 +11,8 @@ import torch
 import losses
 import beliefs
 import plot
+import rundir
+import schedule
 import train
 import config as config_lib
 from config import MODES
@@ -309,7 +311,7 @@ def test_recording_the_demonstrations_leaves_the_run_generators_alone(expert_dir
     cfg = train.config_lib.Config(tiny=True, obs="state", task="cheetah_run").resolved()
     draws = []
     for recording in (False, True):
-        train.seed_everything(0)
+        rundir.seed_everything(0)
         if recording:
             train.expert_dataset(cfg, "state")
         draws.append((torch.rand(2).tolist(), np.random.rand(2).tolist(), random.random()))
@@ -441,23 +443,13 @@ def test_the_start_up_estimate_comes_first_and_changes_nothing(expert_dir, tmp_p
     err = capsys.readouterr().err
     assert "estimate: " in err and " s per update and " in err and " s per action on cpu" in err
     assert err.index("estimate: ") < err.index("seed episodes")
-    monkeypatch.setattr(train, "estimate_cost", lambda run: None)
+    monkeypatch.setattr(schedule, "estimate_cost", lambda run: None)
     without = metrics(run(args, tmp_path / "b"))
 
     def measured(rows):  # everything but the wall-clock rates and times
         return [{k: v for k, v in r.items()
                  if k != "updates_per_s" and not k.startswith("time/")} for r in rows]
     assert measured(with_estimate) == measured(without)
-
-
-def test_actions_left_counts_collected_and_test_episodes():
-    cfg = config_lib.Config(episodes=30, eval_every=10, eval_episodes=10)
-    # evaluations after episodes 10, 20, 30; two test policies (FENet's posterior and prior)
-    assert train.actions_left(cfg, 0, 500, 2) == (30 + 3 * 10 * 2) * 500
-    assert train.actions_left(cfg, 25, 500, 1) == (5 + 1 * 10) * 500
-    assert train.actions_left(cfg, 30, 500, 2) == 0
-    short = config_lib.Config(episodes=25, eval_every=10, eval_episodes=3)
-    assert train.actions_left(short, 0, 250, 1) == (25 + 3 * 3) * 250  # at 10, 20 and the last
 
 
 def test_plot_terms_draws_every_logged_family(expert_dir, tmp_path):
@@ -529,7 +521,7 @@ def test_pixel_runs_write_a_belief_video_and_the_actions(expert_dir, tmp_path):
 
 def test_two_fresh_runs_started_in_the_same_second_get_their_own_folders(
         expert_dir, tmp_path, monkeypatch):
-    monkeypatch.setattr(train.time, "strftime", lambda fmt: "20261214-000000")
+    monkeypatch.setattr(rundir.time, "strftime", lambda fmt: "20261214-000000")
     base = ["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)]
     first, second = run(base, tmp_path), run(base + ["--free-nats", "2"], tmp_path)
     assert first != second and second.name == first.name + "-2"
