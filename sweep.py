@@ -135,6 +135,22 @@ def resolved_config(run):
     return cfg.resolved(given)
 
 
+def refusal(run):
+    """Why `run.script` would refuse the run's flags (its error message), or None: checked for
+    every run before Ray starts, so a bad flag in the spec fails once, not once per run."""
+    import contextlib
+    import io
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):  # argparse prints its usage there
+            run.config()
+    except ValueError as e:
+        return str(e)
+    except SystemExit:  # argparse: an unknown flag or a bad value
+        return err.getvalue().strip().splitlines()[-1].split("error: ", 1)[-1]
+    return None
+
+
 def contradictions(run):
     """{field: (saved, now)} for each field that the config saved by the run's started run holds
     otherwise than its flags resolve to now: the spec, or this code's defaults, changed after the
@@ -161,6 +177,11 @@ def load_spec(name, path=SPEC):
         raise SystemExit(f"sweep.py: no experiment {name!r} in {path}; it has "
                          f"{', '.join(experiments)}")
     spec = experiments[name]
+    bad = [k for k in ("episodes", "seeds") if not (isinstance(spec.get(k), int)
+                                                    and spec[k] >= 1)]
+    if bad:
+        raise SystemExit(f"sweep.py: {path} [{name}]: {' and '.join(bad)} must be whole numbers "
+                         f">= 1; it has {', '.join(f'{k} = {spec.get(k)!r}' for k in bad)}")
     unknown = [a for a in spec["agents"] if a not in AGENTS]
     if unknown:
         raise SystemExit(f"sweep.py: {path} [{name}]: unknown agents {unknown}; known: "
@@ -195,14 +216,14 @@ def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
     """agents x tasks x seeds -> Runs, each one CPU thread (--threads 1). --tiny runs live
     apart (NAME_tiny), and so do pixel runs (AGENT_TASK_pixels_sSEED): neither is ever taken
     for a finished run of the real budget. More --episodes than a finished run had resume it."""
-    episodes = episodes or spec["episodes"]
+    episodes = spec["episodes"] if episodes is None else episodes
     folder = Path(root) / (name + ("_tiny" if tiny else ""))
     runs = []
     for task in spec["tasks"]:
         for agent in spec["agents"]:
             script = AGENTS[agent][0]
             for variant, flags in variants(agent, spec, tiny):
-                for seed in range(seeds or spec["seeds"]):
+                for seed in range(spec["seeds"] if seeds is None else seeds):
                     args = [*flags, "--task", task, "--obs", obs, "--seed", str(seed),
                             "--episodes", str(episodes), "--threads", "1", "--no-video",
                             "--device", device, *spec.get("flags", []),
@@ -386,6 +407,11 @@ def main(argv=None):
     p.add_argument("--status", action="store_true", help="print each run's progress and last "
                    "test return, and run nothing")
     args = p.parse_args(argv)
+    for flag, value in (("--episodes", args.episodes), ("--seeds", args.seeds)):
+        if value is not None and value < 1:
+            p.error(f"{flag} {value}: give 1 or more, or leave it out for the spec's")
+    if args.gpus < 0:
+        p.error(f"--gpus {args.gpus}: give 0 (CPU runs) or a positive share of a GPU per run")
     if args.cpus is not None and not 1 <= args.cpus <= (os.cpu_count() or 1):
         p.error(f"--cpus {args.cpus}: this machine has {os.cpu_count()} cores; give 1 to "
                 f"{os.cpu_count()}")
@@ -399,6 +425,12 @@ def main(argv=None):
     everything = [r for n in experiment_names(args.spec)
                   for r in runs_of(n, specs.get(n) or load_spec(n, args.spec))]
     runs = {name: share_twins(runs_of(name, specs[name]), everything) for name in names}
+    for run in one_per_folder([r for rs in runs.values() for r in rs]):
+        refused = refusal(run)
+        if refused:
+            raise SystemExit(f"sweep.py: {run.name}: {run.script} refuses its flags "
+                             f"({' '.join(run.args)}): {refused}; mend the spec's flags for it "
+                             "(or the override given)")
     if args.status:
         print("\n".join(line for rs in runs.values() for line in progress.status(rs)))
         unique = one_per_folder([r for rs in runs.values() for r in rs])

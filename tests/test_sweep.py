@@ -77,6 +77,26 @@ def test_an_unknown_experiment_or_agent_names_the_choices(tmp_path):
         sweep.load_spec("two", bad)
 
 
+def test_bad_budgets_and_flags_are_refused_before_ray_naming_the_fix(tmp_path, capsys):
+    spec = make_sweep_spec(tmp_path)
+    root = ["--root", str(tmp_path / "sweeps"), "--tiny"]  # were it to run: seconds
+    for flag in (["--seeds", "0"], ["--episodes", "-1"], ["--gpus", "-1"]):
+        with pytest.raises(SystemExit):
+            sweep.main(["two", "--spec", str(spec), *root, *flag])
+        assert f"{flag[0]} {flag[1]}" in capsys.readouterr().err
+    spec.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]').replace("seeds = 1", "seeds = 0"))
+    with pytest.raises(SystemExit, match=r"\[two\]: seeds must be whole numbers >= 1"):
+        sweep.main(["two", "--spec", str(spec), *root])
+    for flags, why in (('["--batch-size", "0"]', "--batch-size must be >= 1"),
+                       ('["--free-nats", "abc"]', "argument --free-nats: invalid float value")):
+        spec.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]').replace("flags = []",
+                                                                               f"flags = {flags}"))
+        with pytest.raises(SystemExit, match=rf"fenet_rl_only_cheetah_run_s0: train.py refuses "
+                                             rf"its flags \(.*\): {why}"):
+            sweep.main(["two", "--spec", str(spec), *root])
+    assert not (tmp_path / "sweeps").exists()  # nothing ran
+
+
 def test_the_committed_experiments_expand_to_the_paper_comparisons():
     runs = {name: sweep.expand(name, sweep.load_spec(name), "/tmp/x")
             for name in ("dense", "sparse", "suboptimal", "ablation")}
