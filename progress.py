@@ -4,6 +4,8 @@ import time
 
 import numpy as np
 
+import envs
+
 
 def status(runs):
     """One line per run, nothing started: done, interrupted at episode k of N, or not started;
@@ -33,17 +35,26 @@ def status(runs):
 COST_NEUTRAL = {"--seed": 1, "--episodes": 1, "--expert": 1, "--sparse": 0}  # flag: its values
 
 
-def kind(run):
+def kind(run, task=True):
     """What a run's time depends on: its script and flags less those that leave the work the
-    same (seed, episodes, reward, expert quality). Runs of one kind take alike long."""
+    same (seed, episodes, reward, expert quality). Runs of one kind take alike long. With
+    task=False the task is left out too: runs of one such kind differ in the length of their
+    episodes (per_action_times)."""
+    neutral = COST_NEUTRAL if task else {**COST_NEUTRAL, "--task": 1}
     flags, args = [], iter(run.args)
     for a in args:
-        if a in COST_NEUTRAL:
-            for _ in range(COST_NEUTRAL[a]):
+        if a in neutral:
+            for _ in range(neutral[a]):
                 next(args)
         else:
             flags.append(a)
     return run.script, tuple(flags)
+
+
+def episode_steps(cfg):
+    """Agent steps of one episode: 1000 simulator steps over the action repeat (tiny: fewer)."""
+    steps = -(-envs.SIM_STEPS // (cfg.action_repeat or envs.default_action_repeat(cfg.task)))
+    return min(steps, cfg.max_episode_steps) if cfg.max_episode_steps else steps
 
 
 def logged_times(rows, tests_per_evaluation):
@@ -62,38 +73,66 @@ def logged_times(rows, tests_per_evaluation):
     return collect, tests or [tests_per_evaluation * a for a in acting]
 
 
+def per_action_times(rows, steps, tests_per_evaluation):
+    """(seconds of each collected episode's C updates, seconds per action of its acting,
+    seconds per action of each evaluation) in the rows that timed their acting (time/act_s),
+    for runs of episodes of `steps` actions: what a run of the same kind on another task, whose
+    episodes are longer or shorter, is estimated by. Untimed evaluations act as collecting."""
+    updates, acting, tests = [], [], []
+    for r in rows:
+        if "time/act_s" in r and "time/collect_s" in r:
+            updates.append(r["time/collect_s"] - r["time/act_s"])
+            acting.append(r["time/act_s"] / steps)
+        if "time/test_s" in r:
+            tests.append(r["time/test_s"] / (tests_per_evaluation * steps))
+    return updates, acting, tests or acting
+
+
 def seconds_left(runs, pool=None):
-    """(seconds the runs not done have left, by the median logged times of the runs of their
-    kind among `pool` (default: `runs`), the runs not done with no such times: no run of their
-    kind has yet logged a collected episode and an evaluation)."""
+    """(seconds the runs not done have left, the runs not done with no times to go by, the
+    runs counted by another task's times). A run goes by the median logged times of the runs
+    of its kind among `pool` (default: `runs`); without those, by the runs of its kind on
+    another task, per update and per action, scaled to its own episodes' length and test
+    episodes; without those either, it is not counted."""
     import fenet  # torch: only once a time is asked for
     import schedule
     read = {r.folder: (r.metrics(), r.config()) for r in [*(pool or runs), *runs]}
-    times = {}
+
+    def tests_per_evaluation(r, cfg):
+        return cfg.eval_episodes * (len(fenet.test_policies(cfg)) if r.script == "train.py"
+                                    else 1)
+    times, elsewhere = {}, {}
     for r in pool or runs:
         rows, cfg = read[r.folder]
-        policies = len(fenet.test_policies(cfg)) if r.script == "train.py" else 1
-        collect, tests = logged_times(rows, cfg.eval_episodes * policies)
-        c, t = times.setdefault(kind(r), ([], []))
-        c += collect
-        t += tests
-    total, untimed = 0.0, []
+        n = tests_per_evaluation(r, cfg)
+        for into, got in ((times.setdefault(kind(r), ([], [])), logged_times(rows, n)),
+                          (elsewhere.setdefault(kind(r, task=False), ([], [], [])),
+                           per_action_times(rows, episode_steps(cfg), n))):
+            for lst, new in zip(into, got):
+                lst += new
+    total, untimed, scaled = 0.0, [], []
     for r in (x for x in runs if not x.done):
-        collect, tests = times.get(kind(r), ([], []))
-        if not collect or not tests:
-            untimed.append(r)
-            continue
         rows, cfg = read[r.folder]
         done = max((x["episode"] for x in rows if "episode" in x), default=0)
+        collect, tests = times.get(kind(r), ([], []))
+        if not collect or not tests:
+            updates, acting, per_test = elsewhere.get(kind(r, task=False), ([], [], []))
+            if not updates:
+                untimed.append(r)
+                continue
+            scaled.append(r)
+            steps = episode_steps(cfg)
+            collect = [float(np.median(updates)) + float(np.median(acting)) * steps]
+            tests = [float(np.median(per_test)) * steps * tests_per_evaluation(r, cfg)]
         total += ((r.episodes - done) * float(np.median(collect))
                   + schedule.evaluations_left(cfg, done) * float(np.median(tests)))
-    return total, untimed
+    return total, untimed, scaled
 
 
 def time_left_line(runs, pool=None, cores=None, short=False):
     """'about H core-hours left ...' for --status; `short`, for the sweep's bar, names no
     kinds."""
-    seconds, untimed = seconds_left(runs, pool)
+    seconds, untimed, scaled = seconds_left(runs, pool)
     left = sum(not r.done for r in runs)
     if not left:
         return "nothing left"
@@ -106,10 +145,14 @@ def time_left_line(runs, pool=None, cores=None, short=False):
                      ", by the logged times of runs of their kind"
                      + (f" (about {seconds / 3600 / cores:.1f} h on {cores} cores)"
                         if cores else ""))
+        if scaled and not short:
+            parts.append(f"{len(scaled)} of them by their kind's times on another task, "
+                         "scaled to the length of their episodes")
     if untimed and short:
         parts.append(f"{count(len(untimed))} not timed yet")
     elif untimed:
         kinds = sorted({f"{r.agent} on {r.task}" for r in untimed})
-        parts.append(f"{count(len(untimed))} not counted, no run of their kind timed yet: "
+        parts.append(f"{count(len(untimed))} not counted, no run of their kind timed yet on any "
+                     "task: "
                      + ", ".join(kinds))
     return "; ".join(parts)

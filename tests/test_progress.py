@@ -35,17 +35,43 @@ def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path)
         f.write('{"episode": 2, "upd')  # the line the run is writing as the sweep reads
     assert planet0.metrics() == [{"episode": 1, "update": 2, "updates_per_s": 0.2,
                                   "time/collect_s": 10.0, "time/act_s": 6.0}]
-    seconds, untimed = progress.seconds_left(runs)
+    seconds, untimed, scaled = progress.seconds_left(runs)
     # fenet s1: 2 episodes x median(4, 2) + 1 evaluation x 3; planet s1: 2 x 10 + 1 x 6;
     # planet s0: 1 x 10 + 1 x 6
-    assert seconds == pytest.approx(2 * 3 + 3 + 2 * 10 + 6 + 10 + 6) and untimed == []
+    assert seconds == pytest.approx(2 * 3 + 3 + 2 * 10 + 6 + 10 + 6) and untimed == scaled == []
     assert progress.time_left_line(runs).startswith("about 0.0 core-hours left for 3 runs")
     (planet0.folder / "some_run" / "metrics.jsonl").unlink()
-    seconds, untimed = progress.seconds_left(runs)
-    assert seconds == pytest.approx(2 * 3 + 3) and untimed == [planet0, planet1]
+    seconds, untimed, scaled = progress.seconds_left(runs)
+    assert seconds == pytest.approx(2 * 3 + 3) and untimed == [planet0, planet1] and scaled == []
     assert progress.time_left_line(runs).endswith(
         "for 1 run, by the logged times of runs of their kind; 2 runs not counted, no run of "
-        "their kind timed yet: planet on cheetah_run")
+        "their kind timed yet on any task: planet on cheetah_run")
     assert progress.time_left_line(runs, short=True).endswith("; 2 runs not timed yet")
     assert progress.time_left_line([planet1]) == (
-        "1 run not counted, no run of their kind timed yet: planet on cheetah_run")
+        "1 run not counted, no run of their kind timed yet on any task: planet on cheetah_run")
+
+
+def test_a_kind_untimed_on_its_task_goes_by_its_times_on_another_scaled_by_episode_length(
+        tmp_path):
+    spec = make_sweep_spec(tmp_path, tasks='["cheetah_run", "walker_walk"]')
+    runs = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps")  # 2 episodes
+    fenet_cheetah, planet_cheetah, fenet_walker, planet_walker = runs
+    for done in (fenet_cheetah, fenet_walker):
+        done.folder.mkdir(parents=True)
+        done.mark_done()
+    started = planet_cheetah.folder / "some_run"
+    started.mkdir(parents=True)
+    (started / "config.json").write_text("{}")
+    # cheetah: 250 actions an episode (action repeat 4); 5 s of updates and 0.1 s an action,
+    # then an evaluation of 10 test episodes at 0.2 s an action
+    rows = [{"episode": 1, "update": 100, "updates_per_s": 20, "time/collect_s": 30.0,
+             "time/act_s": 25.0}, {"episode": 1, "test/return_mean": 0.0, "time/test_s": 500.0}]
+    (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    seconds, untimed, scaled = progress.seconds_left(runs)
+    # cheetah, its own kind: 1 episode x 30 + the last evaluation 500; walker (500 actions an
+    # episode, action repeat 2), scaled: 2 x (5 + 0.1 x 500) + 1 x 0.2 x 500 x 10
+    assert seconds == pytest.approx(30 + 500 + 2 * (5 + 0.1 * 500) + 0.2 * 500 * 10)
+    assert untimed == [] and scaled == [planet_walker]
+    assert progress.time_left_line(runs).endswith(
+        "for 2 runs, by the logged times of runs of their kind; 1 of them by their kind's times "
+        "on another task, scaled to the length of their episodes")
