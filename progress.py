@@ -35,12 +35,16 @@ def status(runs):
 COST_NEUTRAL = {"--seed": 1, "--episodes": 1, "--expert": 1, "--sparse": 0}  # flag: its values
 
 
-def kind(run, task=True):
+SCALED = {"--task": 1, "--candidates": 1, "--top-candidates": 1, "--optimisation-iters": 1,
+          "--planning-horizon": 1}  # flags whose work per_action_times scales by
+
+
+def kind(run, exact=True):
     """What a run's time depends on: its script and flags less those that leave the work the
     same (seed, episodes, reward, expert quality). Runs of one kind take alike long. With
-    task=False the task is left out too: runs of one such kind differ in the length of their
-    episodes (per_action_times)."""
-    neutral = COST_NEUTRAL if task else {**COST_NEUTRAL, "--task": 1}
+    exact=False the task and CEM's sizes are left out too: runs of one such kind differ in the
+    length of their episodes and the work of a planned action (per_action_times)."""
+    neutral = COST_NEUTRAL if exact else {**COST_NEUTRAL, **SCALED}
     flags, args = [], iter(run.args)
     for a in args:
         if a in neutral:
@@ -49,6 +53,13 @@ def kind(run, task=True):
         else:
             flags.append(a)
     return run.script, tuple(flags)
+
+
+def planning_work(cfg):
+    """Candidates x iterations x horizon of PlaNet's CEM (1 for an agent that does not plan): a
+    planned action's products scale with it, so its time does (NOTES.md section 8)."""
+    return (getattr(cfg, "candidates", 1) * getattr(cfg, "optimisation_iters", 1)
+            * getattr(cfg, "planning_horizon", 1))
 
 
 def episode_steps(cfg):
@@ -73,27 +84,29 @@ def logged_times(rows, tests_per_evaluation):
     return collect, tests or [tests_per_evaluation * a for a in acting]
 
 
-def per_action_times(rows, steps, tests_per_evaluation):
-    """(seconds of each collected episode's C updates, seconds per action of its acting,
-    seconds per action of each evaluation) in the rows that timed their acting (time/act_s),
-    for runs of episodes of `steps` actions: what a run of the same kind on another task, whose
-    episodes are longer or shorter, is estimated by. Untimed evaluations act as collecting."""
+def per_action_times(rows, steps, tests_per_evaluation, work=1):
+    """(seconds of each collected episode's C updates, seconds per action and unit of planning
+    work of its acting, the same of each evaluation) in the rows that timed their acting
+    (time/act_s), for a run of episodes of `steps` actions and planning_work `work`: what a run
+    of the same kind on another task or with another planner is estimated by. Untimed
+    evaluations act as collecting does."""
     updates, acting, tests = [], [], []
     for r in rows:
         if "time/act_s" in r and "time/collect_s" in r:
             updates.append(r["time/collect_s"] - r["time/act_s"])
-            acting.append(r["time/act_s"] / steps)
+            acting.append(r["time/act_s"] / (steps * work))
         if "time/test_s" in r:
-            tests.append(r["time/test_s"] / (tests_per_evaluation * steps))
+            tests.append(r["time/test_s"] / (tests_per_evaluation * steps * work))
     return updates, acting, tests or acting
 
 
 def seconds_left(runs, pool=None):
     """(seconds the runs not done have left, the runs not done with no times to go by, the
-    runs counted by another task's times). A run goes by the median logged times of the runs
+    runs counted by others' times, scaled). A run goes by the median logged times of the runs
     of its kind among `pool` (default: `runs`); without those, by the runs of its kind on
-    another task, per update and per action, scaled to its own episodes' length and test
-    episodes; without those either, it is not counted."""
+    another task or with another CEM (kind(exact=False)), per update and per action, scaled to
+    its own episodes' length, planning work and test episodes; without those either, it is not
+    counted."""
     import fenet  # torch: only once a time is asked for
     import schedule
     read = {r.folder: (r.metrics(), r.config()) for r in [*(pool or runs), *runs]}
@@ -106,8 +119,8 @@ def seconds_left(runs, pool=None):
         rows, cfg = read[r.folder]
         n = tests_per_evaluation(r, cfg)
         for into, got in ((times.setdefault(kind(r), ([], [])), logged_times(rows, n)),
-                          (elsewhere.setdefault(kind(r, task=False), ([], [], [])),
-                           per_action_times(rows, episode_steps(cfg), n))):
+                          (elsewhere.setdefault(kind(r, exact=False), ([], [], [])),
+                           per_action_times(rows, episode_steps(cfg), n, planning_work(cfg)))):
             for lst, new in zip(into, got):
                 lst += new
     total, untimed, scaled = 0.0, [], []
@@ -116,14 +129,14 @@ def seconds_left(runs, pool=None):
         done = max((x["episode"] for x in rows if "episode" in x), default=0)
         collect, tests = times.get(kind(r), ([], []))
         if not collect or not tests:
-            updates, acting, per_test = elsewhere.get(kind(r, task=False), ([], [], []))
+            updates, acting, per_test = elsewhere.get(kind(r, exact=False), ([], [], []))
             if not updates:
                 untimed.append(r)
                 continue
             scaled.append(r)
-            steps = episode_steps(cfg)
-            collect = [float(np.median(updates)) + float(np.median(acting)) * steps]
-            tests = [float(np.median(per_test)) * steps * tests_per_evaluation(r, cfg)]
+            actions = episode_steps(cfg) * planning_work(cfg)  # in units of per_action_times
+            collect = [float(np.median(updates)) + float(np.median(acting)) * actions]
+            tests = [float(np.median(per_test)) * actions * tests_per_evaluation(r, cfg)]
         total += ((r.episodes - done) * float(np.median(collect))
                   + schedule.evaluations_left(cfg, done) * float(np.median(tests)))
     return total, untimed, scaled
@@ -146,8 +159,8 @@ def time_left_line(runs, pool=None, cores=None, short=False):
                      + (f" (about {seconds / 3600 / cores:.1f} h on {cores} cores)"
                         if cores else ""))
         if scaled and not short:
-            parts.append(f"{len(scaled)} of them by their kind's times on another task, "
-                         "scaled to the length of their episodes")
+            parts.append(f"{len(scaled)} of them by their kind's times on another task or "
+                         "with another planner, scaled to their episodes' length and planning")
     if untimed and short:
         parts.append(f"{count(len(untimed))} not timed yet")
     elif untimed:

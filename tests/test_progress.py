@@ -72,6 +72,13 @@ def test_a_kind_untimed_on_its_task_goes_by_its_times_on_another_scaled_by_episo
     # episode, action repeat 2), scaled: 2 x (5 + 0.1 x 500) + 1 x 0.2 x 500 x 10
     assert seconds == pytest.approx(30 + 500 + 2 * (5 + 0.1 * 500) + 0.2 * 500 * 10)
     assert untimed == [] and scaled == [planet_walker]
+    # a CEM of half the candidates (500 x 10 iterations x 12 steps): half the acting time
+    half = sweep.Run("half", "planet", "cheetah_run", "baselines.py",
+                     [*planet_cheetah.args, "--candidates", "500"], 2, tmp_path / "half")
+    more, untimed, scaled = progress.seconds_left([half], pool=runs)
+    assert more == pytest.approx(2 * (5 + 0.1 * 250 / 2) + 0.2 * 250 / 2 * 10)
+    assert untimed == [] and scaled == [half]
     assert progress.time_left_line(runs).endswith(
         "for 2 runs, by the logged times of runs of their kind; 1 of them by their kind's times "
-        "on another task, scaled to the length of their episodes")
+        "on another task or with another planner, scaled to their episodes' length and "
+        "planning")
