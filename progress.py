@@ -32,9 +32,8 @@ def status(runs):
     return lines
 
 
+# -- the time a sweep has left ------------------------------------------------------------------
 COST_NEUTRAL = {"--seed": 1, "--episodes": 1, "--expert": 1, "--sparse": 0}  # flag: its values
-
-
 SCALED = {"--task": 1, "--candidates": 1, "--top-candidates": 1, "--optimisation-iters": 1,
           "--planning-horizon": 1}  # flags whose work per_action_times scales by
 
@@ -118,11 +117,12 @@ def seconds_left(runs, pool=None):
     for r in pool or runs:
         rows, cfg = read[r.folder]
         n = tests_per_evaluation(r, cfg)
-        for into, got in ((times.setdefault(kind(r), ([], [])), logged_times(rows, n)),
-                          (elsewhere.setdefault(kind(r, exact=False), ([], [], [])),
-                           per_action_times(rows, episode_steps(cfg), n, planning_work(cfg)))):
-            for lst, new in zip(into, got):
-                lst += new
+        for lists, logged in (
+                (times.setdefault(kind(r), ([], [])), logged_times(rows, n)),
+                (elsewhere.setdefault(kind(r, exact=False), ([], [], [])),
+                 per_action_times(rows, episode_steps(cfg), n, planning_work(cfg)))):
+            for into, new in zip(lists, logged):  # each kind's lists gather every run's
+                into += new
     total, untimed, scaled = 0.0, [], []
     for r in (x for x in runs if not x.done):
         rows, cfg = read[r.folder]
