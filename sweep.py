@@ -20,9 +20,11 @@ results/NAME.{csv,png} (plot.py) and results/NAME.md, a verdict line per claim (
 --status and the bar tell where the sweep stands and the time it has left (progress.py).
 """
 import argparse
+import contextlib
 import ctypes
 import dataclasses
 import fcntl
+import io
 import json
 import logging
 import os
@@ -138,8 +140,6 @@ def resolved_config(run):
 def refusal(run):
     """Why `run.script` would refuse the run's flags (its error message), or None: checked for
     every run before Ray starts, so a bad flag in the spec fails once, not once per run."""
-    import contextlib
-    import io
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):  # argparse prints its usage there
