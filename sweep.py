@@ -316,7 +316,7 @@ def _run_to_log(argv, log, cwd, stop):
                 proc.wait()
 
 
-def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=None):
+def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=None):
     """Every run not DONE as a Ray task (one CPU each; a local Ray gets `cpus` of this
     machine's cores, all by default), queued in the order of `runs`, twins once.
     finished(run): called when a run ends well. Returns the runs that failed."""
@@ -341,11 +341,11 @@ def run_all(runs, address=None, gpus=0.0, progress=True, cpus=None, finished=Non
                for r in todo}
     # tqdm's own ETA would count every run alike, but a PlaNet run takes 6x a FENet one
     bar = tqdm(total=len(distinct), initial=len(distinct) - len(todo), unit="run", desc="sweep",
-               disable=not progress, dynamic_ncols=True,
+               disable=not show_bar, dynamic_ncols=True,
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} runs [{elapsed}]{postfix}")
     try:
         while pending:
-            if progress:
+            if show_bar:
                 try:
                     bar.set_postfix_str(progress.time_left_line(distinct, short=True))
                 except Exception as e:  # noqa: BLE001 - an estimate never stops the sweep

@@ -12,7 +12,7 @@ def args(tmp_path, spec):
             "--results", str(tmp_path / "results")]
 
 
-def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_path):
+def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_path, capsys):
     spec = make_sweep_spec(tmp_path)
     sweep.main(args(tmp_path, spec))
     folders = {r.agent: r.folder for r in sweep.expand("two", sweep.load_spec("two", spec),
@@ -23,7 +23,11 @@ def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_p
     assert "Claim: a test." in (tmp_path / "results" / "two.md").read_text()
     # as if the sweep had been stopped during the PlaNet run: it alone runs again, resumed
     (folders["planet"] / "DONE").unlink()
+    capsys.readouterr()
     sweep.main(args(tmp_path, spec))
+    bar = capsys.readouterr().err  # the bar's time left, by the PlaNet run's own logged times
+    assert "core-hours left for 1 run, by the logged times" in bar, bar
+    assert "time left unknown" not in bar
     planet_log = (folders["planet"] / "log.txt").read_text()
     fenet_log = (folders["fenet_rl_only"] / "log.txt").read_text()
     assert planet_log.count("\n# ") == 2 and "--resume" in planet_log.split("\n# ")[-1]
