@@ -7,7 +7,8 @@
 
 A run directory holds config.json, metrics.jsonl (every loss term by name, one line per episode
 and per evaluation), tb/ (TensorBoard), episodes/ (D_A as .npz), videos/ and checkpoint.pt:
-rundir.py writes and restores them; schedule.py says when a run evaluates and what is left.
+rundir.py writes and restores metrics.jsonl, tb/ and checkpoint.pt; schedule.py says when a run
+evaluates and what is left.
 """
 import argparse
 import collections
