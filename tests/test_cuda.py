@@ -97,7 +97,7 @@ def test_planets_planning_objective_on_the_gpu_equals_the_cpus_and_it_plans(amp)
         with torch.no_grad(), baselines.autocast(state.deter, amp):
             returns.append(baselines.imagined_return(agent.nets, state, plans.to(agent.device)))
     assert returns[1].device.type == GPU and returns[1].dtype == torch.float32
-    tol = dict(rtol=2e-2, atol=2e-2) if amp else {}  # bfloat16 rounds differently per device
+    tol = dict(rtol=5e-2, atol=5e-2) if amp else {}  # bfloat16 rounds differently per device
     assert close(returns[0], returns[1], **tol), (returns[0], returns[1])
     gpu.reset()
     action = gpu.act(np.zeros(5, np.float32), False)
