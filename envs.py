@@ -83,6 +83,13 @@ def default_action_repeat(task):
     return ACTION_REPEAT.get(split_task(task)[0], DEFAULT_ACTION_REPEAT)
 
 
+def episode_steps(task, action_repeat=None, max_steps=None):
+    """Agent steps of one episode: SIM_STEPS simulator steps over the action repeat (the task's
+    default where None); `max_steps` (agent steps) shortens it for tiny runs."""
+    steps = -(-SIM_STEPS // (action_repeat or default_action_repeat(task)))
+    return steps if max_steps is None else min(steps, max_steps)
+
+
 def sparse_reward(sim_rewards, threshold=SPARSE_THRESHOLD):
     """Sec. 4.2: zero each simulator step's reward below `threshold`, then sum over the repeat."""
     r = np.asarray(sim_rewards, dtype=np.float64)
@@ -119,10 +126,7 @@ class DMCEnv:
         self._low, self._high = spec.minimum.astype(np.float64), spec.maximum.astype(np.float64)
         self.action_dim = spec.shape[0]
         self.state_dim = sum(int(np.prod(v.shape)) for v in self._env.observation_spec().values())
-        # 1000 simulator steps per episode; `max_steps` (agent steps) shortens it for tiny runs.
-        self.max_steps = -(-SIM_STEPS // self.action_repeat)
-        if max_steps is not None:
-            self.max_steps = min(self.max_steps, max_steps)
+        self.max_steps = episode_steps(task, self.action_repeat, max_steps)
         self._camera = None
         if fast_render:  # ~8x faster at 64x64, images differ by ~1/255 on average
             self._env.physics.model.vis.quality.shadowsize = 0

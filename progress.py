@@ -61,12 +61,6 @@ def planning_work(cfg):
             * getattr(cfg, "planning_horizon", 1))
 
 
-def episode_steps(cfg):
-    """Agent steps of one episode: 1000 simulator steps over the action repeat (tiny: fewer)."""
-    steps = -(-envs.SIM_STEPS // (cfg.action_repeat or envs.default_action_repeat(cfg.task)))
-    return min(steps, cfg.max_episode_steps) if cfg.max_episode_steps else steps
-
-
 def logged_times(rows, tests_per_evaluation):
     """(seconds of each collected episode, seconds of each evaluation) in metrics rows. An
     evaluation not yet timed counts as `tests_per_evaluation` times a collected episode's
@@ -113,6 +107,9 @@ def seconds_left(runs, pool=None):
     def tests_per_evaluation(r, cfg):
         return cfg.eval_episodes * (len(fenet.test_policies(cfg)) if r.script == "train.py"
                                     else 1)
+
+    def steps_of(cfg):  # the agent steps of the run's episodes, as its environment counts them
+        return envs.episode_steps(cfg.task, cfg.action_repeat, cfg.max_episode_steps)
     times, elsewhere = {}, {}
     for r in pool or runs:
         rows, cfg = read[r.folder]
@@ -120,7 +117,7 @@ def seconds_left(runs, pool=None):
         for lists, logged in (
                 (times.setdefault(kind(r), ([], [])), logged_times(rows, n)),
                 (elsewhere.setdefault(kind(r, exact=False), ([], [], [])),
-                 per_action_times(rows, episode_steps(cfg), n, planning_work(cfg)))):
+                 per_action_times(rows, steps_of(cfg), n, planning_work(cfg)))):
             for into, new in zip(lists, logged):  # each kind's lists gather every run's
                 into += new
     total, untimed, scaled = 0.0, [], []
@@ -134,7 +131,7 @@ def seconds_left(runs, pool=None):
                 untimed.append(r)
                 continue
             scaled.append(r)
-            actions = episode_steps(cfg) * planning_work(cfg)  # in units of per_action_times
+            actions = steps_of(cfg) * planning_work(cfg)  # in units of per_action_times
             collect = [float(np.median(updates)) + float(np.median(acting)) * actions]
             tests = [float(np.median(per_test)) * actions * tests_per_evaluation(r, cfg)]
         total += ((r.episodes - done) * float(np.median(collect))
