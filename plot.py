@@ -4,6 +4,7 @@
     python plot.py runs/A runs/B --terms --out terms.png   # every logged term, by family
     python plot.py runs/A --beliefs --out beliefs.png      # what its world model believes
     python plot.py runs/* --expert suboptimal              # the shipped expert's return too
+    python plot.py results/runs/sparse/*walker*.json      # a sweep's records of finished runs
 
 One panel per task; one line per agent (FENet mode or baseline), the mean over its runs, with a
 band of one standard deviation: across runs when there are several, else across the test
@@ -46,19 +47,36 @@ X_AXES = {"env_steps": "environment steps", "episode": "collected episodes (afte
                                                             "episodes)"}
 
 
+def is_run(path):
+    """A run directory (config.json and metrics.jsonl in it) or a sweep's record of one."""
+    path = Path(path)
+    if path.is_file():
+        return path.suffix == ".json"
+    return (path / "config.json").exists() and (path / "metrics.jsonl").exists()
+
+
+def read_run(path):
+    """(config dict, metrics rows) of a run directory, or of a sweep's record of a finished
+    run: one JSON file holding the two as "config" and "metrics" (sweep.Run.write_record)."""
+    path = Path(path)
+    if path.is_file():
+        record = json.loads(path.read_text())
+        return record["config"], record["metrics"]
+    cfg = json.loads((path / "config.json").read_text())
+    with open(path / "metrics.jsonl") as f:
+        return cfg, [json.loads(line) for line in f]
+
+
 def load_run(run_dir, prefix="test/", x="env_steps"):
-    """(config dict, x (n,), return mean (n,), return std (n,)) of one run directory; x is
+    """(config dict, x (n,), return mean (n,), return std (n,)) of one run (read_run); x is
     "env_steps" or "episode"; prefix "test/prior_" reads the policy prior's test returns."""
-    run_dir = Path(run_dir)
-    cfg = json.loads((run_dir / "config.json").read_text())
+    cfg, rows = read_run(run_dir)
     steps, means, stds = [], [], []
-    with open(run_dir / "metrics.jsonl") as f:
-        for line in f:
-            row = json.loads(line)
-            if f"{prefix}return_mean" in row:
-                steps.append(row[x])
-                means.append(row[f"{prefix}return_mean"])
-                stds.append(row[f"{prefix}return_std"])
+    for row in rows:
+        if f"{prefix}return_mean" in row:
+            steps.append(row[x])
+            means.append(row[f"{prefix}return_mean"])
+            stds.append(row[f"{prefix}return_std"])
     return cfg, np.array(steps), np.array(means), np.array(stds)
 
 
@@ -93,10 +111,10 @@ def group_runs(run_dirs, x="env_steps"):
     among the runs the rest of the label would merge."""
     runs = []
     for d in run_dirs:
-        if not (Path(d) / "config.json").exists() or not (Path(d) / "metrics.jsonl").exists():
-            print(f"skipping {d}: not a run directory", file=sys.stderr)
+        if d is None or not is_run(d):
+            print(f"skipping {d}: not a run directory or record", file=sys.stderr)
             continue
-        runs.append((d, json.loads((Path(d) / "config.json").read_text())))
+        runs.append((d, read_run(d)[0]))
     alike = collections.defaultdict(list)  # runs that the named settings alone would merge
     for _, cfg in runs:
         alike[(cfg["task"], label_of(cfg))].append(cfg)
@@ -213,15 +231,13 @@ TERM_FAMILIES = (
 
 
 def load_terms(run_dir):
-    """{key: (env_steps (n,), values (n,))} of every logged scalar of one run."""
+    """{key: (env_steps (n,), values (n,))} of every logged scalar of one run (read_run)."""
     series = collections.defaultdict(lambda: ([], []))
-    with open(Path(run_dir) / "metrics.jsonl") as f:
-        for line in f:
-            row = json.loads(line)
-            for k, v in row.items():
-                if k != "env_steps" and isinstance(v, (int, float)):
-                    series[k][0].append(row["env_steps"])
-                    series[k][1].append(v)
+    for row in read_run(run_dir)[1]:
+        for k, v in row.items():
+            if k != "env_steps" and isinstance(v, (int, float)):
+                series[k][0].append(row["env_steps"])
+                series[k][1].append(v)
     return {k: (np.array(x), np.array(y)) for k, (x, y) in series.items()}
 
 
@@ -297,7 +313,8 @@ def plot_beliefs(run_dir, out, episode=0):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("runs", nargs="+", help="run directories made by train.py or baselines.py")
+    p.add_argument("runs", nargs="+", help="run directories made by train.py or baselines.py, or a sweep's "
+                   "records of them (results/runs/NAME/RUN.json)")
     p.add_argument("--out", default="curves.png")
     p.add_argument("--csv", default=None, help="also write the curves as CSV here")
     p.add_argument("--x", choices=tuple(X_AXES), default="env_steps",

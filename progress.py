@@ -23,8 +23,12 @@ def status(runs):
             test = f"test return {last['test/return_mean']:.0f} at episode {last.get('episode')}"
             if "test/prior_return_mean" in last:
                 test += f" (policy prior {last['test/prior_return_mean']:.0f})"
-        when = (time.strftime("%Y-%m-%d %H:%M", time.localtime(
-            (started / "metrics.jsonl").stat().st_mtime)) if rows else "")
+        when = ""
+        if rows and started is not None:
+            when = time.strftime("%Y-%m-%d %H:%M", time.localtime(
+                (started / "metrics.jsonl").stat().st_mtime))
+        elif rows:  # done on another machine: only its record is here
+            when = f"{r.saved_record()['date'][:16]} (its record)"
         own = f"{r.experiment}/{r.name}"
         where = f"{r.folder.parent.name}/{r.folder.name}"
         lines.append(f"{own}: {state}" + ("" if where == own else f" (the run of {where})")

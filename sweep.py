@@ -71,6 +71,7 @@ class Run:
     episodes: int
     folder: Path     # sweeps/NAME/RUN: log.txt, DONE, and train.py's run directory inside
     experiment: str = ""  # NAME (NAME_tiny): whose run it is; the folder may be a twin's
+    records: Path = None  # results/runs: where finished runs leave their record; None: nowhere
 
     @property
     def key(self):
@@ -78,29 +79,86 @@ class Run:
         return self.script, tuple(self.args), self.episodes
 
     @property
+    def record(self):
+        """records/NAME/RUN.json, the finished run's config and metrics in one small file
+        (plot.read_run reads it) to commit: where sweeps/ is gone (another machine, a fresh
+        checkout) the run is still done, and summarised, from it. None without records."""
+        if self.records is None:
+            return None
+        return Path(self.records) / self.folder.parent.name / f"{self.folder.name}.json"
+
+    def saved_record(self):
+        """The record's contents, or None where there is none (or it is not whole)."""
+        if self.record is None or not self.record.exists():
+            return None
+        try:
+            return json.loads(self.record.read_text())
+        except ValueError:
+            return None
+
+    @property
     def done(self):
-        """Finished with at least the episodes asked for now (DONE records how many)."""
+        """Finished with at least the episodes asked for now (DONE, or else the record, says
+        how many)."""
         marker = self.folder / "DONE"
         if not marker.exists():
-            return False
+            record = self.saved_record()
+            return record is not None and record.get("episodes", 0) >= self.episodes
         try:
             return json.loads(marker.read_text())["episodes"] >= self.episodes
         except (ValueError, KeyError, TypeError):  # a marker of before it recorded episodes
             return True
 
     def mark_done(self):
-        record = {"episodes": self.episodes, "date": time.strftime("%Y-%m-%d %H:%M:%S")}
-        (self.folder / "DONE").write_text(json.dumps(record) + "\n")
+        """DONE in the folder and, with records, the run's record."""
+        stamp = {"episodes": self.episodes, "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+        (self.folder / "DONE").write_text(json.dumps(stamp) + "\n")
+        self.write_record()
+
+    def write_record(self):
+        """The record of the finished run, from its run directory (written whole, then renamed:
+        a crash leaves the old one or none)."""
+        started = self.run_dir()
+        if self.record is None or started is None:
+            return
+        record = {"run": f"{self.folder.parent.name}/{self.folder.name}",
+                  "script": self.script, "args": self.args, "episodes": self.episodes,
+                  "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+                  "config": json.loads((started / "config.json").read_text()),
+                  "metrics": self.metrics()}
+        self.record.parent.mkdir(parents=True, exist_ok=True)
+        partial = self.record.with_suffix(".json.tmp")
+        partial.write_text(json.dumps(record, separators=(",", ":")) + "\n")
+        partial.replace(self.record)
 
     def run_dir(self):
         """train.py's run directory inside the folder, once it has written its config."""
         return started_in(self.folder)
 
-    def metrics(self):
-        """The rows of its metrics.jsonl (one per episode or evaluation); [] before any."""
+    def results(self):
+        """Where its results are read from: the run directory, else the record (None: none)."""
         started = self.run_dir()
-        path = started / "metrics.jsonl" if started is not None else None
-        if path is None or not path.exists():
+        if started is not None:
+            return started
+        return self.record if self.saved_record() is not None else None
+
+    def saved_config(self):
+        """The config dict that the run saved (its run directory's, else its record's), or None."""
+        started = self.run_dir()
+        if started is not None:
+            return json.loads((started / "config.json").read_text())
+        record = self.saved_record()
+        return record["config"] if record is not None else None
+
+    def metrics(self):
+        """The rows of its metrics.jsonl (one per episode or evaluation), else of its record;
+        [] before any."""
+        started = self.run_dir()
+        if started is None:
+            record = self.saved_record()
+            return record["metrics"] if record is not None else []
+        path = started / "metrics.jsonl"
+        if not path.exists():
             return []
         rows = []
         for line in path.read_text().splitlines():
@@ -152,17 +210,17 @@ def refusal(run):
 
 
 def contradictions(run):
-    """{field: (saved, now)} for each field that the config saved by the run's started run holds
-    otherwise than its flags resolve to now: the spec, or this code's defaults, changed after the
+    """{field: (saved, now)} for each field that the config saved by the run (its run directory,
+    else its record) holds otherwise than its flags resolve to now: the spec, or this code's defaults, changed after the
     run began, and --resume would quietly go on with the old value (or a finished run would be
     summarised beside runs of other settings). {} for a run not started."""
-    started = run.run_dir()
-    if started is None:
+    saved = run.saved_config()
+    if saved is None:
         return {}
     import config as config_lib
     cls = config_class(run.script)
     now = dataclasses.asdict(resolved_config(run))
-    saved = config_lib.saved_config(json.loads((started / "config.json").read_text()), cls)
+    saved = config_lib.saved_config(saved, cls)
     free = {"episodes", "device", "threads", "video", "logdir"}  # --resume changes or ignores
     return {k: (saved.get(k), v) for k, v in sorted(now.items())
             if k not in free and saved.get(k) != v}
@@ -212,10 +270,11 @@ def variants(agent, spec, tiny=False):
 
 
 def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
-           device="auto"):
+           device="auto", records=None):
     """agents x tasks x seeds -> Runs, each one CPU thread (--threads 1). --tiny runs live
     apart (NAME_tiny), and so do pixel runs (AGENT_TASK_pixels_sSEED): neither is ever taken
-    for a finished run of the real budget. More --episodes than a finished run had resume it."""
+    for a finished run of the real budget. More --episodes than a finished run had resume it.
+    records: the folder of finished runs' records (Run.record; None: none kept)."""
     episodes = spec["episodes"] if episodes is None else episodes
     folder = Path(root) / (name + ("_tiny" if tiny else ""))
     runs = []
@@ -231,7 +290,7 @@ def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
                     args += ["--tiny"] if tiny else []
                     run = f"{variant}_{task}{'_pixels' if obs == 'pixels' else ''}_s{seed}"
                     runs.append(Run(run, variant, task, script, args, episodes, folder / run,
-                                    folder.name))
+                                    folder.name, records))
     return runs
 
 
@@ -248,11 +307,11 @@ def share_twins(runs, everything):
     done, else that has started, else of its first twin in the spec's order."""
     twins = {}
     for r in everything:
-        twins.setdefault(r.key, []).append(r.folder)
+        twins.setdefault(r.key, []).append(r)
 
-    def rank(folder):  # done first, then started, then the spec's order (a stable sort)
-        return not (folder / "DONE").exists(), started_in(folder) is None
-    chosen = {k: sorted(folders, key=rank)[0] for k, folders in twins.items()}
+    def rank(run):  # done first, then started, then the spec's order (a stable sort)
+        return not run.done, run.run_dir() is None
+    chosen = {k: sorted(rs, key=rank)[0].folder for k, rs in twins.items()}
     return [dataclasses.replace(r, folder=chosen.get(r.key, r.folder)) for r in runs]
 
 
@@ -421,7 +480,7 @@ def main(argv=None):
 
     def runs_of(name, spec):
         return expand(name, spec, args.root, args.obs, args.episodes, args.seeds, args.tiny,
-                      args.device)
+                      args.device, records=Path(args.results) / "runs")
     everything = [r for n in experiment_names(args.spec)
                   for r in runs_of(n, specs.get(n) or load_spec(n, args.spec))]
     runs = {name: share_twins(runs_of(name, specs[name]), everything) for name in names}
@@ -431,9 +490,15 @@ def main(argv=None):
             raise SystemExit(f"sweep.py: {run.name}: {run.script} refuses its flags "
                              f"({' '.join(run.args)}): {refused}; mend the spec's flags for it "
                              "(or the override given)")
+    unique = one_per_folder([r for rs in runs.values() for r in rs])
+    backfill = [r for r in unique if (r.folder / "DONE").exists() and r.saved_record() is None]
+    for run in backfill:  # finished by a sweep of before records (or one that crashed after DONE)
+        run.write_record()
+    if backfill:
+        print(f"wrote the records of {len(backfill)} finished runs to "
+              f"{Path(args.results) / 'runs'}: commit them to keep the runs", file=sys.stderr)
     if args.status:
         print("\n".join(line for rs in runs.values() for line in progress.status(rs)))
-        unique = one_per_folder([r for rs in runs.values() for r in rs])
         done = sum(r.done for r in unique)
         begun = sum(not r.done and r.run_dir() is not None for r in unique)
         print(f"{done} of {len(unique)} runs done, {begun} begun, "
@@ -445,20 +510,22 @@ def main(argv=None):
         for field, (saved, now) in contradictions(run).items():
             raise SystemExit(
                 f"sweep.py: {run.folder} started with {field}={saved!r} but the spec and this "
-                f"code now give {field}={now!r}; delete that folder to run it afresh, or pass "
-                "another --root")
+                f"code now give {field}={now!r}; delete that folder (and {run.record}) to run "
+                "it afresh, or pass another --root and --results")
     for name, rs in runs.items():
         shared = sum(r.folder.parent.name != r.experiment for r in rs)
         print(f"{name}: {len(rs)} runs, {sum(not r.done for r in rs)} to run, in "
               f"{Path(args.root) / name}" + (f" ({shared} of them another experiment's, the "
                                              "same run)" if shared else ""), file=sys.stderr)
     written = set()
+    # a tiny or pixel sweep's summary lies beside the states' one, never over it
+    stem = "".join(["_pixels" if args.obs == "pixels" else "", "_tiny" if args.tiny else ""])
 
     def summarise_finished(_run=None):  # every experiment whose runs are all done, once
         for name, rs in runs.items():
             if name not in written and all(r.done for r in rs):
                 written.add(name)
-                print(verdicts.summarise(name, specs[name], rs, Path(args.results)))
+                print(verdicts.summarise(name, specs[name], rs, Path(args.results), stem))
     summarise_finished()  # those finished before this command
     every = [r for rs in runs.values() for r in rs]
     try:

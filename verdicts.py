@@ -91,16 +91,19 @@ def verdicts(name, final):
             for task, text, ok, pairs in checks], numbers
 
 
-def summarise(name, spec, runs, results):
-    """results/NAME.{csv,png} and NAME.md once every run is done."""
+def summarise(name, spec, runs, results, suffix=""):
+    """results/NAME{suffix}.{csv,png} and NAME{suffix}.md once every run is done (suffix:
+    "_tiny", "_pixels" for sweeps beside the states' one)."""
     results.mkdir(parents=True, exist_ok=True)
-    dirs = [r.run_dir() for r in runs]
-    plot.plot(dirs, results / f"{name}.png", x="episode", expert=spec.get("expert_line"))
-    plot.write_csv(dirs, results / f"{name}.csv", x="episode")
+    sources = [r.results() for r in runs]  # run directories, else records
+    out = results / f"{name}{suffix}"
+    plot.plot(sources, out.with_suffix(".png"), x="episode", expert=spec.get("expert_line"))
+    plot.write_csv(sources, out.with_suffix(".csv"), x="episode")
     lines, numbers = verdicts(name, final_returns(runs))
+    flags = suffix.replace("_pixels", " --obs pixels").replace("_tiny", " --tiny")
     text = [f"# {name}: Sec. {spec['section']}", "", f"Claim: {spec['claim']}.", "",
             f"Runs: {len(runs)} ({', '.join(spec['agents'])} on {', '.join(spec['tasks'])}); "
             f"final test return, mean over seeds (each seed): {numbers}.", "", *lines, "",
-            f"Written by `python sweep.py {name}` on {time.strftime('%Y-%m-%d')}."]
-    (results / f"{name}.md").write_text("\n".join(text) + "\n")
-    return results / f"{name}.md"
+            f"Written by `python sweep.py {name}{flags}` on {time.strftime('%Y-%m-%d')}."]
+    out.with_suffix(".md").write_text("\n".join(text) + "\n")
+    return out.with_suffix(".md")

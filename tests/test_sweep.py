@@ -18,11 +18,14 @@ def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_p
     folders = {r.agent: r.folder for r in sweep.expand("two", sweep.load_spec("two", spec),
                                                        tmp_path / "sweeps", tiny=True)}
     assert all((f / "DONE").exists() for f in folders.values())
-    for suffix in (".csv", ".png", ".md"):
-        assert (tmp_path / "results" / f"two{suffix}").exists()
-    assert "Claim: a test." in (tmp_path / "results" / "two.md").read_text()
+    for suffix in (".csv", ".png", ".md"):  # a tiny sweep's, never over the states' two.*
+        assert (tmp_path / "results" / f"two_tiny{suffix}").exists()
+        assert not (tmp_path / "results" / f"two{suffix}").exists()
+    assert "Claim: a test." in (tmp_path / "results" / "two_tiny.md").read_text()
+    assert "`python sweep.py two --tiny`" in (tmp_path / "results" / "two_tiny.md").read_text()
     # as if the sweep had been stopped during the PlaNet run: it alone runs again, resumed
     (folders["planet"] / "DONE").unlink()
+    (tmp_path / "results" / "runs" / "two_tiny" / "planet_cheetah_run_s0.json").unlink()
     capsys.readouterr()
     sweep.main(args(tmp_path, spec))
     bar = capsys.readouterr().err  # the bar's time left, by the PlaNet run's own logged times
@@ -213,10 +216,10 @@ def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_d
     assert sorted(p.name for p in root.glob("*/*")) == sorted([shared.name, planet.name])
     assert (shared / "log.txt").read_text().count("\n# ") == 1  # run once, not twice
     # one core, queued in the order given: "one" was summarised before "two"'s run ended
-    assert (results / "one.md").stat().st_mtime <= (planet / "DONE").stat().st_mtime
-    assert (results / "two.md").stat().st_mtime >= (planet / "DONE").stat().st_mtime
-    assert "fenet_rl_only" in (results / "one.md").read_text()
-    assert "fenet_rl_only" in (results / "two.md").read_text()  # its twin's return
+    assert (results / "one_tiny.md").stat().st_mtime <= (planet / "DONE").stat().st_mtime
+    assert (results / "two_tiny.md").stat().st_mtime >= (planet / "DONE").stat().st_mtime
+    assert "fenet_rl_only" in (results / "one_tiny.md").read_text()
+    assert "fenet_rl_only" in (results / "two_tiny.md").read_text()  # its twin's return
     capsys.readouterr()
     sweep.main(["two", "--status", *argv])
     assert ("two_tiny/fenet_rl_only_cheetah_run_s0: done (the run of "
@@ -241,7 +244,8 @@ def test_a_twin_that_is_done_or_started_is_taken_over_the_specs_first(tmp_path):
 def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
     import json
     spec = make_sweep_spec(tmp_path)
-    runs = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps", tiny=True)
+    runs = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps", tiny=True,
+                        records=tmp_path / "results" / "runs")
     fenet, planet = runs  # fenet_rl_only: done; planet: interrupted after its first episode
     for run, rows in ((fenet, [{"episode": 2, "test/return_mean": 12.3,
                                 "test/prior_return_mean": 4.0}]), (planet, [{"episode": 1}])):
@@ -256,7 +260,48 @@ def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
                              "episode 2 (policy prior 4); last wrote ")
     assert out[1].startswith("two_tiny/planet_cheetah_run_s0: episode 1 of 2; last wrote ")
     assert out[2] == "1 of 2 runs done, 1 begun, 0 not started"
-    assert not planet.done and not (tmp_path / "results").exists()  # nothing ran
+    assert not planet.done and not (tmp_path / "results" / "two_tiny.md").exists()  # nothing ran
+    # the finished run's record, kept to commit, was written for it
+    assert fenet.saved_record()["metrics"] == [{"episode": 2, "test/return_mean": 12.3,
+                                                "test/prior_return_mean": 4.0}]
     (planet.folder / "some_run" / "config.json").unlink()
     (planet.folder / "some_run" / "metrics.jsonl").unlink()
     assert progress.status([planet]) == ["two_tiny/planet_cheetah_run_s0: not started"]
+
+
+def test_a_run_finished_elsewhere_is_done_and_summarised_from_its_committed_record(
+        tmp_path, capsys):
+    import json, shutil
+    spec = make_sweep_spec(tmp_path)
+    sweep.main(args(tmp_path, spec))
+    records = tmp_path / "results" / "runs"
+    runs = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps", tiny=True,
+                        records=records)
+    assert sorted(p.relative_to(records).as_posix() for p in records.rglob("*.json")) == [
+        "two_tiny/fenet_rl_only_cheetah_run_s0.json", "two_tiny/planet_cheetah_run_s0.json"]
+    kept = {r.name: r.metrics() for r in runs}
+    assert all(any("test/return_mean" in x for x in rows) for rows in kept.values())
+    csv = (tmp_path / "results" / "two_tiny.csv").read_text()
+    # another machine's checkout: sweeps/ is gone, only the committed records are there
+    shutil.rmtree(tmp_path / "sweeps")
+    (tmp_path / "results" / "two_tiny.csv").unlink()
+    assert all(r.done and r.run_dir() is None for r in runs)
+    assert {r.name: r.metrics() for r in runs} == kept
+    sweep.main(args(tmp_path, spec))  # runs nothing, summarises from the records
+    assert not (tmp_path / "sweeps").exists()
+    assert (tmp_path / "results" / "two_tiny.csv").read_text() == csv
+    capsys.readouterr()
+    sweep.main(args(tmp_path, spec) + ["--status"])
+    out = capsys.readouterr().out
+    assert "two_tiny/planet_cheetah_run_s0: done; test return" in out and "(its record)" in out
+    # a record of other settings than the spec's now stops the sweep, naming the record
+    record = runs[1].record
+    saved = json.loads(record.read_text())
+    saved["config"]["free_nats"] = 2.0
+    record.write_text(json.dumps(saved))
+    with pytest.raises(SystemExit, match=r"started with free_nats=2.0 .*planet_cheetah_run_s0"
+                                         r"\.json"):
+        sweep.main(args(tmp_path, spec))
+    # a record for fewer episodes than asked is not done: the run runs again, afresh
+    assert not sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps", tiny=True,
+                            episodes=3, records=records)[0].done
