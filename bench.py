@@ -409,8 +409,8 @@ def main(argv=None):
               f"{1000 * limit:.0f} ms: {100 * limit / seconds:.0f}% of it reached")
         amp_s = timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)
         print(f"CEM action --amp: {1000 * amp_s:.0f} ms")
-        import sweep
-        cpu = sweep.load_spec("sparse")["planner"]["cpu"]
+        import experiments
+        cpu = experiments.load_spec("sparse")["planner"]["cpu"]
         state = {name: timed(planet_act(tiny, (24,), device, planner=flags), args.repeats)
                  for name, flags in (("paper", []), ("cpu", cpu))}
         print(f"CEM action (walker state model): paper planner {1000 * state['paper']:.0f} ms, "

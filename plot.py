@@ -57,7 +57,7 @@ def is_run(path):
 
 def read_run(path):
     """(config dict, metrics rows) of a run directory, or of a sweep's record of a finished
-    run: one JSON file holding the two as "config" and "metrics" (sweep.Run.write_record)."""
+    run: one JSON file holding the two as "config" and "metrics" (experiments.Run.write_record)."""
     path = Path(path)
     if path.is_file():
         record = json.loads(path.read_text())

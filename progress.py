@@ -1,5 +1,5 @@
 """Where a sweep stands (sweep.py --status and its bar): each run's progress, and the core-hours
-its runs have left by the logged times of runs of their kind. Runs are sweep.Run objects."""
+its runs have left by the logged times of runs of their kind. Runs are experiments.Run objects."""
 import time
 
 import numpy as np

@@ -1,5 +1,6 @@
 """A sweep's results: each claim of Sec. 4.1-4.4 checked on the runs' final test returns, and
-results/NAME.{csv,png,md} once every run of experiment NAME is done. Runs are sweep.Run objects."""
+results/NAME.{csv,png,md} once every run of experiment NAME is done. Runs are experiments.Run
+objects."""
 import time
 
 import numpy as np

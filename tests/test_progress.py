@@ -4,17 +4,17 @@ import json
 import pytest
 
 import progress
-import sweep
+import experiments
 from helpers import make_sweep_spec
 
 
 def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path):
-    run = sweep.Run("x", "fenet", "cheetah_run", "train.py",
+    run = experiments.Run("x", "fenet", "cheetah_run", "train.py",
                     ["--task", "cheetah_run", "--seed", "1", "--sparse", "--expert", "suboptimal",
                      "--episodes", "3", "--threads", "1"], 3, tmp_path)
     assert progress.kind(run) == ("train.py", ("--task", "cheetah_run", "--threads", "1"))
     spec = make_sweep_spec(tmp_path)
-    runs = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps", seeds=2,
+    runs = experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps", seeds=2,
                         tiny=True)  # 2 episodes, an evaluation after the 2nd (tiny: 1 test)
     fenet0, fenet1, planet0, planet1 = runs
 
@@ -54,7 +54,7 @@ def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path)
 def test_a_kind_untimed_on_its_task_goes_by_its_times_on_another_scaled_by_episode_length(
         tmp_path):
     spec = make_sweep_spec(tmp_path, tasks='["cheetah_run", "walker_walk"]')
-    runs = sweep.expand("two", sweep.load_spec("two", spec), tmp_path / "sweeps")  # 2 episodes
+    runs = experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps")  # 2 episodes
     fenet_cheetah, planet_cheetah, fenet_walker, planet_walker = runs
     for done in (fenet_cheetah, fenet_walker):
         done.folder.mkdir(parents=True)
@@ -73,7 +73,7 @@ def test_a_kind_untimed_on_its_task_goes_by_its_times_on_another_scaled_by_episo
     assert seconds == pytest.approx(30 + 500 + 2 * (5 + 0.1 * 500) + 0.2 * 500 * 10)
     assert untimed == [] and scaled == [planet_walker]
     # a CEM of half the candidates (500 x 10 iterations x 12 steps): half the acting time
-    half = sweep.Run("half", "planet", "cheetah_run", "baselines.py",
+    half = experiments.Run("half", "planet", "cheetah_run", "baselines.py",
                      [*planet_cheetah.args, "--candidates", "500"], 2, tmp_path / "half")
     more, untimed, scaled = progress.seconds_left([half], pool=runs)
     assert more == pytest.approx(2 * (5 + 0.1 * 250 / 2) + 0.2 * 250 / 2 * 10)
