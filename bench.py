@@ -34,11 +34,12 @@ import platform
 import resource
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
+
+import kaixhin
 
 PARTS = ("update", "cycle", "cem", "env", "kaixhin")
 
@@ -271,69 +272,6 @@ def planet_act(tiny, obs_shape, device, amp=False, planner=()):
     return lambda: agent.act(obs, False, np.random.default_rng(0))
 
 
-# -- Kaixhin/PlaNet, imported from a directory at run time: none of its code is in fenet --------
-def load_kaixhin(directory):
-    # its modules are TorchScript, which torch 2.13 calls deprecated on every construction
-    warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.jit")
-    mods = {}
-    for name in ("models", "planner"):
-        path = Path(directory) / f"{name}.py"
-        if not path.is_file():
-            sys.exit(f"bench.py: --kaixhin {directory}: no {name}.py there; give the folder "
-                     "holding Kaixhin/PlaNet's models.py and planner.py")
-        mods[name] = load_module(path, f"kaixhin_{name}")
-    return mods["models"], mods["planner"]
-
-
-def kaixhin_update(models, obs_shape, B, L, device):
-    """Its world-model step as its main.py computes it: encoder over o_1:L, the transition with
-    posterior, observation MSE summed over dims, reward MSE, KL floored at 3 free nats, Adam
-    (lr 1e-3, eps 1e-4), gradient-norm clip 1000. Time-major (L, B, ...)."""
-    from torch.distributions import Normal, kl_divergence
-    symbolic = len(obs_shape) == 1
-    size = obs_shape[0] if symbolic else None
-    enc = models.Encoder(symbolic, size, 1024).to(device)
-    trans = models.TransitionModel(200, 30, 6, 200, 1024).to(device)
-    dec = models.ObservationModel(symbolic, size, 200, 30, 1024).to(device)
-    rew = models.RewardModel(200, 30, 200).to(device)
-    params = [p for m in (enc, trans, dec, rew) for p in m.parameters()]
-    opt = torch.optim.Adam(params, lr=1e-3, eps=1e-4)
-    shape = obs_shape if symbolic else (3, 64, 64)
-    obs = torch.randn(L, B, *shape, device=device)
-    act = torch.rand(L, B, 6, device=device) * 2 - 1
-    reward = torch.rand(L, B, device=device)
-    nonterminals = torch.ones(L, B, 1, device=device)
-    free_nats = torch.full((1,), 3.0, device=device)
-    dims = 2 if symbolic else (2, 3, 4)
-
-    def step():
-        belief, state = torch.zeros(B, 200, device=device), torch.zeros(B, 30, device=device)
-        beliefs, _, prior_m, prior_s, post, post_m, post_s = trans(
-            state, act[:-1], belief, models.bottle(enc, (obs[1:],)), nonterminals[:-1])
-        obs_loss = ((models.bottle(dec, (beliefs, post)) - obs[1:]) ** 2).sum(dim=dims).mean()
-        rew_loss = ((models.bottle(rew, (beliefs, post)) - reward[:-1]) ** 2).mean()
-        kl = kl_divergence(Normal(post_m, post_s), Normal(prior_m, prior_s)).sum(dim=2)
-        loss = obs_loss + rew_loss + torch.max(kl, free_nats).mean()
-        opt.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1000, norm_type=2)
-        opt.step()
-    return step
-
-
-def kaixhin_planner(models, planner, device, tiny):
-    trans = models.TransitionModel(200, 30, 6, 200, 1024).to(device)
-    rew = models.RewardModel(200, 30, 200).to(device)
-    J, K = (50, 5) if tiny else (1000, 100)
-    plan = planner.MPCPlanner(6, 12, 2 if tiny else 10, J, K, trans, rew, -1.0, 1.0)
-    belief, state = torch.zeros(1, 200, device=device), torch.zeros(1, 30, device=device)
-
-    def act():
-        with torch.no_grad():
-            plan(belief, state)
-    return act
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -357,7 +295,7 @@ def main(argv=None):
     if parts - set(PARTS):
         p.error(f"--parts: unknown {sorted(parts - set(PARTS))}; choose from {', '.join(PARTS)}")
     if "kaixhin" in parts and args.kaixhin:
-        kaixhin = load_kaixhin(args.kaixhin)  # a bad folder fails before any timing
+        theirs_modules = kaixhin.load(args.kaixhin)  # a bad folder fails before any timing
     else:
         parts.discard("kaixhin")
     for flag, folder in (("--code", args.code), ("--against", args.against)):
@@ -421,11 +359,12 @@ def main(argv=None):
         print(f"env {args.task} R={R}: {ours:.1f} agent steps/s with fast 64x64 pixels; raw "
               f"simulator + default render {raw:.1f}/s")
     if "kaixhin" in parts:
-        models, planner = kaixhin
+        models, planner = theirs_modules
         note = "  (--tiny: our networks are tiny, theirs full: no ratio to read)" if tiny else ""
         for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
             B, L = (6, 8) if tiny else (50, 50)
-            theirs = timed(kaixhin_update(models, shape, B, L, device), args.repeats)
+            theirs = timed(kaixhin.world_model_update(models, shape, B, L, device),
+                           args.repeats)
             for amp in (False, True) if obs == "pixels" else (False,):
                 cfg = dataclasses.replace(base, obs=obs, amp=amp)
                 agent, cfg = fenet_agent(cfg, shape, B, L, device)
@@ -433,7 +372,7 @@ def main(argv=None):
                 print(f"world-model update {obs}{' --amp' if amp else ''} B={B} L={L}: fenet "
                       f"{ours:.3f} s, Kaixhin/PlaNet {theirs:.3f} s (fp32): x{ours / theirs:.2f}"
                       f"{note}")
-        theirs = timed(kaixhin_planner(models, planner, device, tiny), args.repeats)
+        theirs = timed(kaixhin.planner_action(models, planner, device, tiny), args.repeats)
         for amp in (False, True):
             ours = timed(planet_act(tiny, (64, 64, 3), device, amp), args.repeats)
             print(f"CEM action{' --amp' if amp else ''}: fenet {1000 * ours:.0f} ms, "
