@@ -288,6 +288,7 @@ def plot_beliefs(run_dir, out, episode=0):
     import torch
 
     import beliefs
+    import demonstrations
     import train
     from config import Config, saved_config
     from fenet import FENet
@@ -301,7 +302,7 @@ def plot_beliefs(run_dir, out, episode=0):
     key = train.obs_key(cfg)
     agent = FENet(cfg, train.observation_shape(env, key), env.action_dim)
     agent.load_state_dict(torch.load(run_dir / "checkpoint.pt", weights_only=False)["agent"])
-    ep = train.expert_dataset(cfg, key).episode(episode)
+    ep = demonstrations.expert_dataset(cfg, key).episode(episode)
     belief = beliefs.believe_episode(agent, ep, cfg.chunk_length, key)
     if key == "state":
         return [beliefs.plot_state_beliefs(belief, env.state_names(), out)]

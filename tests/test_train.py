@@ -14,7 +14,7 @@ import plot
 import rundir
 import schedule
 import train
-import config as config_lib
+import demonstrations
 from config import MODES
 from data import record_random
 
@@ -313,7 +313,7 @@ def test_recording_the_demonstrations_leaves_the_run_generators_alone(expert_dir
     for recording in (False, True):
         rundir.seed_everything(0)
         if recording:
-            train.expert_dataset(cfg, "state")
+            demonstrations.expert_dataset(cfg, "state")
         draws.append((torch.rand(2).tolist(), np.random.rand(2).tolist(), random.random()))
     assert draws[0] == draws[1]
 
