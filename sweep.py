@@ -22,6 +22,7 @@ results/NAME.{csv,png} (plot.py) and results/NAME.md, a verdict line per claim (
 import argparse
 import ctypes
 import fcntl
+import fnmatch
 import logging
 import os
 import signal
@@ -158,6 +159,19 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
     return failed
 
 
+def selected(runs, patterns):
+    """The runs whose name matches one of the shell patterns, in the patterns' order (each run
+    once); all runs, in their order, without patterns."""
+    if not patterns:
+        return runs
+    chosen = {}
+    for pattern in patterns:
+        for r in runs:
+            if fnmatch.fnmatchcase(r.name, pattern):
+                chosen.setdefault(id(r), r)
+    return list(chosen.values())
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -179,6 +193,11 @@ def main(argv=None):
     p.add_argument("--tiny", action="store_true", help="--tiny runs: checks the machinery")
     p.add_argument("--status", action="store_true", help="print each run's progress and last "
                    "test return, and run nothing")
+    p.add_argument("--only", action="append", metavar="PATTERN",
+                   help="run only the runs whose name (AGENT_TASK_sSEED) matches this shell "
+                        "pattern, e.g. 'planet_walker*' (repeatable); they queue in the order "
+                        "of the patterns; the experiment is still summarised only when all its "
+                        "runs are done")
     args = p.parse_args(argv)
     for flag, value in (("--episodes", args.episodes), ("--seeds", args.seeds)):
         if value is not None and value < 1:
@@ -243,7 +262,10 @@ def main(argv=None):
                 written.add(name)
                 print(verdicts.summarise(name, specs[name], rs, Path(args.results), stem))
     summarise_finished()  # those finished before this command
-    every = [r for rs in runs.values() for r in rs]
+    every = selected([r for rs in runs.values() for r in rs], args.only)
+    if not every:
+        raise SystemExit(f"sweep.py: --only {' '.join(args.only)} matches none of the runs of "
+                         f"{', '.join(names)}; --status lists their names")
     try:
         failed = run_all(every, args.address, args.gpus, cpus=args.cpus,
                          finished=summarise_finished)

@@ -306,3 +306,17 @@ def test_a_run_finished_elsewhere_is_done_and_summarised_from_its_committed_reco
     # a record for fewer episodes than asked is not done: the run runs again, afresh
     assert not experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps", tiny=True,
                             episodes=3, records=records)[0].done
+
+
+def test_only_runs_the_matching_runs_queued_in_the_patterns_order(tmp_path):
+    spec = make_sweep_spec(tmp_path, '["cheetah_run", "walker_walk"]')
+    runs = experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps",
+                              tiny=True)
+    assert [r.name for r in sweep.selected(runs, ["planet_w*", "*cheetah*"])] == [
+        "planet_walker_walk_s0", "fenet_rl_only_cheetah_run_s0", "planet_cheetah_run_s0"]
+    assert sweep.selected(runs, None) == runs
+    with pytest.raises(SystemExit, match="--only nothing_\\* matches none of the runs of two"):
+        sweep.main(args(tmp_path, spec) + ["--only", "nothing_*"])
+    sweep.main(args(tmp_path, spec) + ["--only", "planet_cheetah*"])
+    assert [r.name for r in runs if (r.folder / "DONE").exists()] == ["planet_cheetah_run_s0"]
+    assert not (tmp_path / "results" / "two_tiny.md").exists()  # not all of two is done
