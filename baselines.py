@@ -13,7 +13,9 @@
 They reuse rssm.py, losses.py, envs.py, replay.py and train.py's loop, run directory, logging,
 evaluation, checkpoints and plots, so their curves overlay FENet's in plot.py.
 """
+import copy
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -38,6 +40,9 @@ class BaselineConfig(Config):
     optimisation_iters: int = doc("CEM iterations I (PlaNet 10)", default=10)
     candidates: int = doc("CEM candidates J (PlaNet 1000)", default=1000)
     top_candidates: int = doc("CEM elites K (PlaNet 100)", default=100)
+    compile: bool = doc("torch.compile the CEM rollout (Rollout): the same returns up to float "
+                        "rounding, the same draws; compiling takes a minute once; pays with "
+                        "--amp on a CPU with AMX (NOTES.md section 8)", default=False)
 
     @staticmethod
     def tiny_overrides():
@@ -78,16 +83,65 @@ def cem(objective, horizon, action_dim, iters, candidates, top, device=None, gen
     return mean
 
 
-def imagined_return(nets, state, actions):
+def imagined_return(nets, state, actions, plain_step=False):
     """Sum of the reward likelihood's means along the prior rollout p_theta(u|h) of `actions`,
-    in float32 also under bfloat16 autocast (--amp), so near-equal returns still rank apart."""
+    in float32 also under bfloat16 autocast (--amp), so near-equal returns still rank apart.
+    plain_step: RSSM.img_step, for torch.compile, instead of img_step_planning, whose in-place
+    gates are faster in eager mode but compile into copies (NOTES.md section 8)."""
     J, H, _ = actions.shape
     s = State(*(x.expand(J, -1) for x in state))
     total = torch.zeros(J, device=actions.device)
+    step = nets.rssm.img_step if plain_step else nets.rssm.img_step_planning  # equal
     for t in range(H):
-        s = nets.rssm.img_step_planning(s, actions[:, t])  # = img_step, faster
+        s = step(s, actions[:, t])
         total = total + nets.reward_mean(get_feat(s)).float()
     return total
+
+
+class _RolloutHeads(nn.Module):
+    """What imagined_return reads of rssm.Networks: the RSSM and the reward head."""
+
+    def __init__(self, rssm, reward):
+        super().__init__()
+        self.rssm, self.reward = rssm, reward
+
+    reward_mean = Networks.reward_mean  # the same head, the same function
+
+
+class Rollout:
+    """CEM's objective for PlaNetAgent.act: imagined_return through the agent's networks.
+    With --amp it rolls out a bfloat16 copy of the RSSM and the reward head, refreshed from the
+    float32 ones before each plan: under autocast every product then finds its weights in
+    bfloat16 instead of casting them again (1,000 products an action), so the returns are
+    the same to the bit. With --compile the rollout runs through torch.compile, drawing u_t
+    from torch's own generator (inductor's fallback_random), so that it returns what the plain
+    one does up to float rounding and CEM picks the same plan (tests/test_baselines.py)."""
+
+    def __init__(self, nets, amp=False, compiled=False):
+        self.source = nets
+        self.nets = (_RolloutHeads(copy.deepcopy(nets.rssm), copy.deepcopy(nets.reward))
+                     .to(torch.bfloat16).requires_grad_(False)) if amp else nets
+        self.compiled = compiled
+        if compiled:
+            self.fn = torch.compile(functools.partial(imagined_return, plain_step=True),
+                                    dynamic=False)
+        else:
+            self.fn = imagined_return
+
+    @torch.no_grad()
+    def refresh(self):
+        """The copy's weights := the agent's (a no-op without a copy)."""
+        if self.nets is not self.source:
+            theirs = [*self.source.rssm.parameters(), *self.source.reward.parameters()]
+            for mine, src in zip(self.nets.parameters(), theirs, strict=True):
+                mine.copy_(src)
+
+    def __call__(self, state, actions):  # (J, H, A) -> (J,), as imagined_return
+        if not self.compiled:
+            return self.fn(self.nets, state, actions)
+        import torch._inductor.config as inductor
+        with inductor.patch(fallback_random=True):
+            return self.fn(self.nets, state, actions)
 
 
 class PlaNetAgent(Agent):
@@ -100,6 +154,7 @@ class PlaNetAgent(Agent):
         model = [p for p in groups["theta"] if all(p is not q for q in
                                                   nets.policy_prior.parameters())]
         super().__init__(cfg, nets, {"model": model + groups["phi"]}, device)
+        self.rollout = Rollout(self.nets, cfg.amp, cfg.compile)
 
     def losses(self, expert_batch, agent_batch, datasets):
         """PlaNet's loss on each replay it draws from: -ln p(o) - ln p(r) + max(KL, free nats)."""
@@ -119,8 +174,9 @@ class PlaNetAgent(Agent):
     def act(self, obs, explore_, rng=None):
         """Filter q(u_t|h_t, o_t), plan with CEM, take the first action, add noise if exploring."""
         state, c = self.filter(obs), self.cfg
+        self.rollout.refresh()
         with autocast(state.deter, c.amp):  # --amp: the rollout's dense layers in bfloat16
-            plan = cem(lambda a: imagined_return(self.nets, state, a), c.planning_horizon,
+            plan = cem(lambda a: self.rollout(state, a), c.planning_horizon,
                        self.nets.action_dim, c.optimisation_iters, c.candidates,
                        c.top_candidates, self.device)
         self._action = explore(plan[:1], c.expl_noise if explore_ else 0.0, rng)

@@ -264,8 +264,9 @@ def planet_act(tiny, obs_shape, device, amp=False, planner=()):
     import train
     from baselines import BaselineConfig, PlaNetAgent
     argv = [*planner, *(["--tiny"] if tiny else []), *(["--amp"] if amp else [])]
-    cfg, _, _, given = train.parse(argv, BaselineConfig)  # the planner's flags, as a run reads them
-    cfg = cfg.resolved(given)
+    parsed = train.parse(argv, BaselineConfig)  # the planner's flags, as a run reads them
+    # (cfg, run_dir, parser) in checkouts of before the flags given were kept (--code DIR)
+    cfg = parsed[0].resolved(parsed[3]) if len(parsed) == 4 else parsed[0].resolved()
     agent = PlaNetAgent(cfg, obs_shape, 6, device)
     agent.reset()
     obs = np.zeros(obs_shape, np.uint8 if len(obs_shape) == 3 else np.float32)
@@ -288,6 +289,8 @@ def main(argv=None):
     p.add_argument("--against", metavar="DIR", help="the update and cycle parts: this code and "
                    "the checkout in DIR built in one process, timed in --rounds alternating rounds")
     p.add_argument("--rounds", type=int, default=4, help="rounds of --against (after a warm-up)")
+    p.add_argument("--compile", action="store_true", help="the cem and kaixhin parts: also time "
+                   "PlaNet's rollout through torch.compile (--compile; a minute to compile)")
     p.add_argument("--tiny", action="store_true", help="tiny sizes: checks the script runs")
     p.add_argument("--task", default="cheetah_run", help="the env part's task")
     args = p.parse_args(argv)
@@ -347,6 +350,10 @@ def main(argv=None):
               f"{1000 * limit:.0f} ms: {100 * limit / seconds:.0f}% of it reached")
         amp_s = timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)
         print(f"CEM action --amp: {1000 * amp_s:.0f} ms")
+        for amp in (False, True) if args.compile else ():  # the first action compiles
+            s = timed(planet_act(tiny, (64, 64, 3), device, amp, ["--compile"]), args.repeats)
+            print(f"CEM action{' --amp' if amp else ''} --compile: {1000 * s:.0f} ms "
+                  f"(x{s / (amp_s if amp else seconds):.2f} of the same without --compile)")
         import experiments
         cpu = experiments.load_spec("sparse")["planner"]["cpu"]
         state = {name: timed(planet_act(tiny, (24,), device, planner=flags), args.repeats)
@@ -373,10 +380,12 @@ def main(argv=None):
                       f"{ours:.3f} s, Kaixhin/PlaNet {theirs:.3f} s (fp32): x{ours / theirs:.2f}"
                       f"{note}")
         theirs = timed(kaixhin.planner_action(models, planner, device, tiny), args.repeats)
-        for amp in (False, True):
-            ours = timed(planet_act(tiny, (64, 64, 3), device, amp), args.repeats)
-            print(f"CEM action{' --amp' if amp else ''}: fenet {1000 * ours:.0f} ms, "
-                  f"Kaixhin/PlaNet {1000 * theirs:.0f} ms (fp32): x{ours / theirs:.2f}{note}")
+        for amp, flags in ((False, []), (True, []),
+                           *([(True, ["--compile"])] if args.compile else [])):
+            ours = timed(planet_act(tiny, (64, 64, 3), device, amp, flags), args.repeats)
+            print(f"CEM action{' --amp' if amp else ''}{''.join(' ' + f for f in flags)}: fenet "
+                  f"{1000 * ours:.0f} ms, Kaixhin/PlaNet {1000 * theirs:.0f} ms (fp32): "
+                  f"x{ours / theirs:.2f}{note}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     cuda = (f", CUDA {torch.cuda.max_memory_allocated() / 2**20:.0f} MiB"
             if torch.cuda.is_available() else "")

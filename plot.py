@@ -95,7 +95,7 @@ def label_of(cfg):
 # settings that never split runs into separate lines: seeds are averaged, the rest does not
 # change what a curve measures (a shorter run is a shorter curve)
 NOT_SPLIT = {"seed", "logdir", "device", "threads", "video", "checkpoint_every", "episodes",
-             "eval_every", "eval_episodes", "expert_dir"}
+             "eval_every", "eval_episodes", "expert_dir", "compile"}
 
 
 def settings_that_differ(cfgs):

@@ -229,7 +229,10 @@ class RSSM(nn.Module):
         # softplus plus a minimum, as PlaNet; on contiguous memory: on the strided half of
         # `out` torch's CPU softplus ran 10x slower (1000 x 30, 1 thread, 2026-12-14)
         std = F.softplus(std.contiguous()) + self.min_std
-        return State(mean, std, mean + std * torch.randn_like(std), deter)
+        # drawn in float32, then rounded: the numbers of a bfloat16 draw (--amp's CEM rollout),
+        # whose CPU kernel ran 2.7x slower (1000 x 30, 1 thread, 2026-12-14)
+        noise = torch.randn_like(std, dtype=torch.float32).to(std.dtype)
+        return State(mean, std, mean + std * noise, deter)
 
     def img_step(self, prev, prev_action):
         """Prior step: h_t = f(h_{t-1}, u_{t-1}, a_{t-1}), u_t ~ p_theta(u_t|h_t)."""

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 import baselines
-from baselines import AGENTS, BaselineConfig, BCAgent, cem, imagined_return
+from baselines import AGENTS, BaselineConfig, BCAgent, Rollout, cem, imagined_return
 from data import record_random
 from helpers import random_batch
 from rssm import Networks, State
@@ -138,10 +138,44 @@ def test_the_planner_picks_the_plan_of_a_plain_reference():
         return total
 
     plans = []
-    for objective in (plain_return, lambda a: imagined_return(nets, start, a)):
+    compiled = Rollout(nets, compiled=True)  # --compile: through torch.compile, the plain step
+    for objective in (plain_return, lambda a: imagined_return(nets, start, a),
+                      lambda a: compiled(start, a)):
         torch.manual_seed(2)  # the draws of u_t
         with torch.no_grad():
             plans.append(cem(objective, 6, 2, iters=5, candidates=200, top=20,
                              generator=torch.Generator().manual_seed(3)))
     assert plans[0].abs().sum() > 0
-    assert torch.allclose(plans[0], plans[1], atol=1e-5), (plans[0] - plans[1]).abs().max()
+    for plan in plans[1:]:
+        assert torch.allclose(plans[0], plan, atol=1e-5), (plans[0] - plan).abs().max()
+
+
+def test_the_amp_rollout_of_bfloat16_copies_returns_what_autocast_does_to_the_bit():
+    # --amp: Rollout keeps the RSSM and reward head in bfloat16 (no weight casts in the 1,000
+    # products an action); under autocast the returns equal those of the float32 networks
+    # exactly, as long as the copy is refreshed after the networks change
+    torch.manual_seed(0)
+    cfg = BaselineConfig(tiny=True, obs="state").resolved()
+    nets = Networks(cfg, (5,), 2)
+    start = State(*(x + 0.3 * torch.randn_like(x) for x in nets.rssm.initial(1)))
+    actions = torch.rand(64, 5, 2) * 2 - 1
+    rollout = Rollout(nets, amp=True)
+
+    def both():
+        out = []
+        for fn in (lambda: imagined_return(nets, start, actions), lambda: rollout(start, actions)):
+            torch.manual_seed(1)
+            with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+                out.append(fn())
+        return out
+    rollout.refresh()
+    a, b = both()
+    assert a.dtype == b.dtype == torch.float32 and torch.equal(a, b)
+    assert next(rollout.nets.parameters()).dtype == torch.bfloat16
+    with torch.no_grad():  # as an update moves the weights
+        nets.reward[0].weight.add_(0.5)
+    a, b = both()
+    assert not torch.equal(a, b)  # the stale copy
+    rollout.refresh()
+    a, b = both()
+    assert torch.equal(a, b)

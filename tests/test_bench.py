@@ -25,10 +25,12 @@ def test_bench_rejects_an_unknown_part_and_a_folder_without_the_code(tmp_path):
 
 @pytest.mark.skipif(not KAIXHIN.is_dir(), reason="Kaixhin/PlaNet anchors not in this checkout")
 def test_bench_times_kaixhin_planet_beside_ours(capsys):
-    bench.main(["--tiny", "--repeats", "1", "--parts", "kaixhin", "--kaixhin", str(KAIXHIN)])
+    bench.main(["--tiny", "--repeats", "1", "--parts", "kaixhin", "--kaixhin", str(KAIXHIN),
+                "--compile"])
     out = capsys.readouterr().out
     assert "Kaixhin/PlaNet" in out and "world-model update state" in out
     assert "CEM action: fenet" in out and "CEM action --amp: fenet" in out
+    assert "CEM action --amp --compile: fenet" in out
 
 
 def test_bench_against_a_checkout_times_both_in_one_process_and_restores_the_imports(capsys):

@@ -238,3 +238,17 @@ def test_stride_2_deconvolution_as_a_shuffled_convolution(ci, co, k, h, w):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
     with pytest.raises(AssertionError):  # odd kernels have no 4-parity split of equal size
         deconv_as_conv(x, torch.nn.ConvTranspose2d(ci, co, 5, 2))
+
+
+def test_a_bfloat16_state_draw_is_torchs_own_bfloat16_draw():
+    # _gaussian draws u_t's noise in float32 and rounds it (faster on a CPU): under --amp's
+    # autocast the same numbers as torch's bfloat16 draw from the same generator state
+    from rssm import RSSM
+    r = RSSM(action_dim=3, embed_size=10, stoch=4, deter=8, hidden=16)
+    out = torch.randn(500, 8).to(torch.bfloat16)
+    torch.manual_seed(4)
+    s = r._gaussian(out, None)
+    assert s.stoch.dtype == torch.bfloat16
+    torch.manual_seed(4)
+    noise = torch.randn(500, 4, dtype=torch.bfloat16)
+    assert torch.equal(s.stoch, s.mean + s.std * noise)
