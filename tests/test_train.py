@@ -280,7 +280,7 @@ def test_resume_reads_a_field_the_saved_config_predates_as_the_run_began(expert_
     saved = json.loads((run_dir / "config.json").read_text())
     assert saved["start_chunk_weight"] == 6 and saved["policy_kl_at_filtered"]  # tiny defaults
     for name in train.config_lib.BEFORE:
-        del saved[name]
+        saved.pop(name, None)  # (compile is a baseline's field)
     (run_dir / "config.json").write_text(json.dumps(saved))
     cfg, _, _, given = train.parse(["--resume", str(run_dir), "--episodes", "3"])
     cfg = cfg.resolved(given)
