@@ -320,3 +320,15 @@ def test_only_runs_the_matching_runs_queued_in_the_patterns_order(tmp_path):
     sweep.main(args(tmp_path, spec) + ["--only", "planet_cheetah*"])
     assert [r.name for r in runs if (r.folder / "DONE").exists()] == ["planet_cheetah_run_s0"]
     assert not (tmp_path / "results" / "two_tiny.md").exists()  # not all of two is done
+
+
+def test_the_records_are_not_ignored_by_git_so_they_can_be_committed():
+    # .gitignore keeps run directories (runs/, sweeps/) out of git, but not results/runs/
+    import shutil, subprocess
+    root = experiments.ROOT
+    if shutil.which("git") is None or not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    for path in ("results/runs/sparse/planet_walker_walk_s0.json", "results/sparse.md"):
+        assert subprocess.run(["git", "check-ignore", "-q", path], cwd=root).returncode == 1, path
+    for path in ("runs/some_run/config.json", "sweeps/sparse/planet_walker_walk_s0/log.txt"):
+        assert subprocess.run(["git", "check-ignore", "-q", path], cwd=root).returncode == 0, path
