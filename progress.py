@@ -99,11 +99,19 @@ def per_action_times(rows, steps, tests_per_evaluation, work=1):
 
 def seconds_left(runs, pool=None):
     """(seconds the runs not done have left, the runs not done with no times to go by, the
-    runs counted by others' times, scaled). A run goes by the median logged times of the runs
-    of its kind among `pool` (default: `runs`); without those, by the runs of its kind on
-    another task or with another CEM (kind(exact=False)), per update and per action, scaled to
-    its own episodes' length, planning work and test episodes; without those either, it is not
-    counted."""
+    runs counted by others' times, scaled): estimates() summed."""
+    left = estimates(runs, pool)
+    untimed = [r for r in runs if r.folder in left and left[r.folder][0] is None]
+    scaled = [r for r in runs if r.folder in left and left[r.folder][1]]
+    return sum(t for t, _ in left.values() if t is not None), untimed, scaled
+
+
+def estimates(runs, pool=None):
+    """{run folder: (seconds it has left or None, whether by others' times, scaled)} of each
+    run not done. A run goes by the median logged times of the runs of its kind among `pool`
+    (default: `runs`); without those, by the runs of its kind on another task or with another
+    CEM (kind(exact=False)), per update and per action, scaled to its own episodes' length,
+    planning work and test episodes; without those either, its time is None."""
     import fenet  # torch: only once a time is asked for
     import schedule
     read = {r.folder: (r.metrics(), r.config()) for r in [*(pool or runs), *runs]}
@@ -124,23 +132,24 @@ def seconds_left(runs, pool=None):
                  per_action_times(rows, steps_of(cfg), n, planning_work(cfg)))):
             for into, new in zip(lists, logged):  # each kind's lists gather every run's
                 into += new
-    total, untimed, scaled = 0.0, [], []
+    left = {}
     for r in (x for x in runs if not x.done):
         rows, cfg = read[r.folder]
         done = max((x["episode"] for x in rows if "episode" in x), default=0)
         collect, tests = times.get(kind(r), ([], []))
-        if not collect or not tests:
+        by_others = not collect or not tests
+        if by_others:
             updates, acting, per_test = elsewhere.get(kind(r, exact=False), ([], [], []))
             if not updates:
-                untimed.append(r)
+                left[r.folder] = (None, False)
                 continue
-            scaled.append(r)
             actions = steps_of(cfg) * planning_work(cfg)  # in units of per_action_times
             collect = [float(np.median(updates)) + float(np.median(acting)) * actions]
             tests = [float(np.median(per_test)) * actions * tests_per_evaluation(r, cfg)]
-        total += ((r.episodes - done) * float(np.median(collect))
-                  + schedule.evaluations_left(cfg, done) * float(np.median(tests)))
-    return total, untimed, scaled
+        left[r.folder] = ((r.episodes - done) * float(np.median(collect))
+                          + schedule.evaluations_left(cfg, done) * float(np.median(tests)),
+                          by_others)
+    return left
 
 
 def time_left_line(runs, pool=None, cores=None, short=False):

@@ -6,6 +6,8 @@
     python sweep.py dense --address HEAD_IP:6379 --obs pixels --device cuda --gpus 1
     python sweep.py ablation --tiny --seeds 1       # tiny runs: checks the machinery
     python sweep.py sparse dense --status           # each run's progress; runs nothing
+    python sweep.py sparse --only 'planet_*'        # only these runs, in the patterns' order
+    python sweep.py sparse dense --hours 2.5        # start only the runs that end in time
 
 experiments.toml names each experiment's agents, tasks, flags, episodes and seeds (one entry per
 paper figure). Runs live in sweeps/NAME/AGENT_TASK_sSEED/ with their output in log.txt; a
@@ -46,26 +48,32 @@ def _die_with_parent():
 
 
 BUSY = "busy"  # execute's answer for a run that another sweep is running
+NO_TIME = "no time"  # and for one that would not finish before the sweep's deadline
+STOPPED = "stopped at the deadline"  # and for one that was still going at the deadline
 
 
-def execute(argv, log, cwd, stop):
+def execute(argv, log, cwd, stop, deadline=None, estimate=None):
     """Run one command, its output to `log`; returns its exit status, or BUSY (running nothing)
     while another sweep runs it: the run's folder holds a LOCK that its runner keeps locked
     (flock; the lock dies with the process), so two sweeps never run one run at once. If the
     file `stop` appears (the sweep was interrupted; a shared file system on a cluster), the run
-    gets SIGTERM, saves its checkpoint and stops."""
+    gets SIGTERM, saves its checkpoint and stops. With a deadline (time.time() seconds), a run
+    that starts after it, or whose estimate (seconds; None: unknown) would end after it,
+    returns NO_TIME unstarted, and a run still going at the deadline is stopped so."""
     if stop.exists():  # the sweep was stopped while this task waited in Ray's queue
         return 130
+    if deadline is not None and time.time() + (estimate or 0) > deadline:
+        return NO_TIME
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log.parent / "LOCK", "a") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             return BUSY
-        return _run_to_log(argv, log, cwd, stop)
+        return _run_to_log(argv, log, cwd, stop, deadline)
 
 
-def _run_to_log(argv, log, cwd, stop):
+def _run_to_log(argv, log, cwd, stop, deadline=None):
     with open(log, "a") as f:
         f.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(argv)}\n")
         f.flush()
@@ -76,10 +84,11 @@ def _run_to_log(argv, log, cwd, stop):
                                 preexec_fn=_die_with_parent)
         try:
             while proc.poll() is None:
-                if stop.exists():
+                late = deadline is not None and time.time() > deadline
+                if stop.exists() or late:
                     proc.terminate()
                     proc.wait()
-                    break
+                    return STOPPED if late else proc.returncode
                 time.sleep(0.5)
             return proc.returncode
         finally:
@@ -88,10 +97,13 @@ def _run_to_log(argv, log, cwd, stop):
                 proc.wait()
 
 
-def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=None):
+def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=None,
+            deadline=None, pool=None):
     """Every run not DONE as a Ray task (one CPU each; a local Ray gets `cpus` of this
     machine's cores, all by default), queued in the order of `runs`, twins once.
-    finished(run): called when a run ends well. Returns the runs that failed."""
+    finished(run): called when a run ends well. deadline (time.time() seconds): start no run
+    that its time estimate (progress.estimates, from the runs of `pool`, with a 10% margin)
+    says would end after it, and stop those still going then. Returns the runs that failed."""
     import ray
     from tqdm import tqdm
     distinct = experiments.one_per_folder(runs)  # twins queued once, where the first of them stands
@@ -109,8 +121,13 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
     for run in todo:  # a STOP left by an earlier, stopped sweep
         (run.folder / "STOP").unlink(missing_ok=True)
     task = ray.remote(execute).options(num_cpus=1, num_gpus=gpus)
+    left = progress.estimates(todo, pool) if deadline is not None else {}
+
+    def margin(folder):  # the estimate with 10% to spare; None: no run of its kind timed yet
+        seconds = left.get(folder, (None, False))[0]
+        return None if seconds is None else 1.1 * seconds
     pending = {task.remote(r.argv(), r.folder / "log.txt", str(experiments.ROOT),
-                           r.folder / "STOP"): r
+                           r.folder / "STOP", deadline, margin(r.folder)): r
                for r in todo}
     # tqdm's own ETA would count every run alike, but a PlaNet run takes 6x a FENet one
     bar = tqdm(total=len(distinct), initial=len(distinct) - len(todo), unit="run", desc="sweep",
@@ -135,6 +152,14 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
                 run.mark_done()
                 if finished:
                     finished(run)
+            elif status == STOPPED:
+                bar.write(f"stopped at the deadline: {run.name} (its checkpoint saved; the same "
+                          "command resumes it)")
+            elif status == NO_TIME:
+                bar.write(f"not started: {run.name}: " + (
+                    "the deadline had come" if time.time() >= deadline else
+                    f"its estimated {margin(run.folder) / 60:.0f} min would end after the "
+                    "deadline"))
             elif status == BUSY:
                 bar.write(f"skipped: {run.name} is being run by another sweep (its "
                           f"{run.folder / 'LOCK'} is held); it is left to that one")
@@ -193,6 +218,10 @@ def main(argv=None):
     p.add_argument("--tiny", action="store_true", help="--tiny runs: checks the machinery")
     p.add_argument("--status", action="store_true", help="print each run's progress and last "
                    "test return, and run nothing")
+    p.add_argument("--hours", type=float, metavar="H",
+                   help="a deadline H hours from now (a job's time limit): start no run that "
+                        "its estimate from logged times says would end later, and stop those "
+                        "still going then (each saves its checkpoint)")
     p.add_argument("--only", action="append", metavar="PATTERN",
                    help="run only the runs whose name (AGENT_TASK_sSEED) matches this shell "
                         "pattern, e.g. 'planet_walker*' (repeatable); they queue in the order "
@@ -207,6 +236,9 @@ def main(argv=None):
     if args.cpus is not None and not 1 <= args.cpus <= (os.cpu_count() or 1):
         p.error(f"--cpus {args.cpus}: this machine has {os.cpu_count()} cores; give 1 to "
                 f"{os.cpu_count()}")
+    if args.hours is not None and args.hours <= 0:
+        p.error(f"--hours {args.hours}: give the hours the sweep may run, more than 0")
+    deadline = None if args.hours is None else time.time() + 3600 * args.hours
     stop_on_sigterm()
     names = list(dict.fromkeys(args.experiments))  # each once, in the order given
     specs = {name: experiments.load_spec(name, args.spec)  # a bad name fails here
@@ -268,7 +300,9 @@ def main(argv=None):
                          f"{', '.join(names)}; --status lists their names")
     try:
         failed = run_all(every, args.address, args.gpus, cpus=args.cpus,
-                         finished=summarise_finished)
+                         finished=summarise_finished, deadline=deadline,
+                         pool=experiments.one_per_folder(
+                             experiments.share_twins(everything, everything)))
     except KeyboardInterrupt:
         sys.exit(130)
     if failed:

@@ -158,6 +158,41 @@ def test_a_stopped_sweep_sends_each_run_sigterm_so_it_checkpoints(tmp_path):
     assert not (tmp_path / "late.txt").exists()
 
 
+def test_a_deadline_starts_no_run_that_would_end_after_it_and_stops_those_going(tmp_path):
+    import time
+    script = tmp_path / "run.py"
+    script.write_text("import signal, sys, time\n"
+                      "signal.signal(signal.SIGTERM, lambda *a: (print('saved'), sys.exit(130)))\n"
+                      "time.sleep(60)\n")
+    stop, now = tmp_path / "STOP", time.time()
+    for deadline, estimate in ((now + 3600, 7200.0), (now - 1, None)):  # too long; too late
+        log = tmp_path / f"never_{estimate}.txt"
+        assert sweep.execute([str(script)], log, str(tmp_path), stop, deadline,
+                             estimate) == sweep.NO_TIME
+        assert not log.exists()
+    log = tmp_path / "log.txt"  # an estimate that fits, or none: it runs until the deadline
+    t = time.time()
+    assert sweep.execute([str(script)], log, str(tmp_path), stop, time.time() + 1.5,
+                         None) == sweep.STOPPED
+    assert time.time() - t < 10 and "saved" in log.read_text()
+
+
+def test_a_sweep_with_hours_runs_what_fits_and_leaves_the_rest_unfailed(tmp_path, capsys):
+    spec = make_sweep_spec(tmp_path)
+    sweep.main(args(tmp_path, spec) + ["--only", "fenet_rl_only*"])  # now fenet's kind is timed
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        sweep.main(args(tmp_path, spec) + ["--hours", "0"])
+    assert "--hours 0.0: give the hours the sweep may run" in capsys.readouterr().err
+    # planet's kind has no times: it would start; with 0.1 s to go the deadline comes first
+    sweep.main(args(tmp_path, spec) + ["--hours", str(0.1 / 3600)])
+    out = capsys.readouterr()
+    said = out.out + out.err
+    assert "not started: planet_cheetah_run_s0: the deadline had come" in said, said
+    assert "failed" not in said
+    assert not (tmp_path / "sweeps" / "two_tiny" / "planet_cheetah_run_s0" / "DONE").exists()
+
+
 def test_tiny_pixel_and_longer_sweeps_never_take_a_run_for_done(tmp_path):
     spec = experiments.load_spec("sparse")
     real = experiments.expand("sparse", spec, tmp_path)
