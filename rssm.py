@@ -230,7 +230,7 @@ class RSSM(nn.Module):
         # `out` torch's CPU softplus ran 10x slower (1000 x 30, 1 thread, 2026-12-14)
         std = F.softplus(std.contiguous()) + self.min_std
         # drawn in float32, then rounded: the numbers of a bfloat16 draw (--amp's CEM rollout),
-        # whose CPU kernel ran 2.7x slower (1000 x 30, 1 thread, 2026-12-14)
+        # whose CPU kernel ran 2.7x slower (1000 x 30, 1 thread, beside two runs, 2026-12-14)
         noise = torch.randn_like(std, dtype=torch.float32).to(std.dtype)
         return State(mean, std, mean + std * noise, deter)
 
