@@ -18,6 +18,7 @@ pytestmark = pytest.mark.skipif(not torch.cuda.is_available(),
                                 reason="no CUDA device visible to torch")
 GPU = "cuda"
 A = 2  # action dimensions
+RANDN_LIKE = torch.randn_like  # same_arithmetic replaces it; Dynamo traces only the real one
 
 
 @pytest.fixture(autouse=True)
@@ -100,5 +101,29 @@ def test_planets_planning_objective_on_the_gpu_equals_the_cpus_and_it_plans(amp)
     tol = dict(rtol=5e-2, atol=5e-2) if amp else {}  # bfloat16 rounds differently per device
     assert close(returns[0], returns[1], **tol), (returns[0], returns[1])
     gpu.reset()
+    action = gpu.act(np.zeros(5, np.float32), False)
+    assert action.shape == (A,) and np.all(np.abs(action) <= 1) and np.isfinite(action).all()
+
+
+@pytest.mark.parametrize("amp", [False, True])
+def test_the_compiled_planner_on_the_gpu_returns_what_the_plain_one_does(amp, monkeypatch):
+    # --compile on a GPU: inductor's kernels (triton) in place of the eager rollout, u_t from
+    # torch's own generator (fallback_random): one device, one seed, the same draws
+    pytest.importorskip("triton")
+    monkeypatch.setattr(torch, "randn_like", RANDN_LIKE)
+    cfg = BaselineConfig(tiny=True, obs="state", amp=amp, compile=True).resolved()
+    _, gpu = twins(PlaNetAgent, cfg, (5,))
+    gpu.reset()
+    state = gpu.filter(np.zeros(5, np.float32))
+    plans = torch.rand(16, cfg.planning_horizon, A,
+                       generator=torch.Generator().manual_seed(0)).to(GPU)
+    gpu.rollout.refresh()
+    with torch.no_grad(), baselines.autocast(state.deter, amp):
+        torch.manual_seed(1)
+        plain = baselines.imagined_return(gpu.nets, state, plans)
+        torch.manual_seed(1)
+        fast = gpu.rollout(state, plans)
+    tol = dict(rtol=5e-2, atol=5e-2) if amp else dict(rtol=1e-4, atol=1e-4)
+    assert fast.device.type == GPU and close(plain, fast, **tol), (plain, fast)
     action = gpu.act(np.zeros(5, np.float32), False)
     assert action.shape == (A,) and np.all(np.abs(action) <= 1) and np.isfinite(action).all()
