@@ -26,7 +26,6 @@ this code and of the checkout in DIR side by side in one process and times them 
 rounds, printing the ratio of each round, which that noise leaves nearly untouched.
 """
 import argparse
-import contextlib
 import dataclasses
 import importlib.util
 import inspect
@@ -40,24 +39,9 @@ import numpy as np
 import torch
 
 import kaixhin
+import timing
 
 PARTS = ("update", "cycle", "cem", "env", "kaixhin")
-
-
-def sync():
-    if torch.cuda.is_available():
-        torch.cuda.synchronize()
-
-
-def timed(fn, repeats):
-    """Seconds per call of fn, after one warm-up call."""
-    fn()
-    sync()
-    t = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    sync()
-    return (time.perf_counter() - t) / repeats
 
 
 def load_module(path, name):
@@ -97,7 +81,7 @@ def update_steps(cfg, obs_shape, B, L, device):
 def bench_updates(cfg, obs_shape, B, L, device, repeats):
     """Seconds per call of each of update_steps: (FENet update, world-model update)."""
     steps = update_steps(cfg, obs_shape, B, L, device)
-    return timed(steps["fenet"], repeats), timed(steps["wm"], repeats)
+    return timing.timed(steps["fenet"], repeats), timing.timed(steps["wm"], repeats)
 
 
 def world_model_update(agent, cfg, obs_shape, B, L, device):
@@ -121,66 +105,21 @@ def world_model_update(agent, cfg, obs_shape, B, L, device):
     return step
 
 
-@contextlib.contextmanager
-def imports_from(directory):
-    """Inside: this project's modules import afresh from `directory` (a checkout), so what is
-    built there keeps that checkout's code (a function holds its own module's globals). After:
-    sys.modules holds again exactly the project modules it held before."""
-    names = {p.stem for p in Path(__file__).parent.glob("*.py")} - {"bench"}
-    saved = {n: sys.modules[n] for n in names if n in sys.modules}
-
-    def drop():
-        for n in names:
-            sys.modules.pop(n, None)
-    drop()
-    sys.path.insert(0, str(directory))
-    try:
-        yield
-    finally:
-        sys.path.remove(str(directory))
-        drop()
-        sys.modules.update(saved)
-
-
 def updates_of(directory, obs, shape, B, L, device, tiny):
     """update_steps built from the modules of the checkout in `directory`, at that checkout's
     Config defaults."""
-    with imports_from(directory):
+    with timing.imports_from(directory):
         import config
         cfg = dataclasses.replace(config.Config(tiny=tiny).resolved(), obs=obs)
         return update_steps(cfg, shape, B, L, device)
 
 
-def interleaved(works, rounds):
-    """works: {label: fn}. rounds + 1 rounds, each calling every fn once, the order reversed
-    every other round; the first round warms up and is dropped. Returns {label: [seconds]}."""
-    seconds = {label: [] for label in works}
-    for r in range(rounds + 1):
-        for label in (list(works) if r % 2 == 0 else list(works)[::-1]):
-            sync()
-            t = time.perf_counter()
-            works[label]()
-            sync()
-            if r:
-                seconds[label].append(time.perf_counter() - t)
-    return seconds
-
-
 def cycle_from(directory, device, tiny, updates):
     """One episode cycle (cycle_of) built from the checkout in `directory`."""
-    with imports_from(directory):
+    with timing.imports_from(directory):
         import config
         return cycle_of(config.Config(tiny=tiny).resolved(), device, updates,
                         20 if tiny else None)[0]
-
-
-def report_against(what, name, rounds, this, other, mine, theirs):
-    import statistics
-    ratios = [m / t for m, t in zip(mine, theirs)]
-    print(f"{what}, {name}, {rounds} interleaved rounds: this code min {min(mine):.3f} s, median "
-          f"{statistics.median(mine):.3f} s; {other} min {min(theirs):.3f} s, median "
-          f"{statistics.median(theirs):.3f} s; this / that per round: median "
-          f"x{statistics.median(ratios):.2f} (range {min(ratios):.2f}-{max(ratios):.2f})")
 
 
 def bench_against(parts, this, other, device, tiny, rounds, sizes, updates):
@@ -192,14 +131,14 @@ def bench_against(parts, this, other, device, tiny, rounds, sizes, updates):
             B, L = sizes[0]
             works = {(code, kind): fn for code in (this, other)
                      for kind, fn in updates_of(code, obs, shape, B, L, device, tiny).items()}
-            seconds = interleaved(works, rounds)
+            seconds = timing.interleaved(works, rounds)
             for kind, name in (("fenet", "FENet imitation RL"), ("wm", "world model alone")):
-                report_against(f"update {obs} B={B}+{B} L={L}", name, rounds, this, other,
+                timing.report_against(f"update {obs} B={B}+{B} L={L}", name, rounds, this, other,
                                seconds[this, kind], seconds[other, kind])
     if "cycle" in parts:
         works = {code: cycle_from(code, device, tiny, updates) for code in (this, other)}
-        seconds = interleaved(works, rounds)
-        report_against("cycle walker_walk state", f"{updates} imitation-RL updates plus one "
+        seconds = timing.interleaved(works, rounds)
+        timing.report_against("cycle walker_walk state", f"{updates} imitation-RL updates plus one "
                        "exploring episode", rounds, this, other, seconds[this], seconds[other])
 
 
@@ -224,7 +163,7 @@ def cycle_of(cfg, device, updates, max_steps):
         t = time.perf_counter()
         for _ in range(updates):
             agent.update(e, a, {"expert", "agent"})
-        sync()
+        timing.sync()
         t_updates = time.perf_counter() - t
         t = time.perf_counter()
         episode, _ = train.run_episode(env, agent, True, rng)
@@ -240,22 +179,7 @@ def bench_cycle(cfg, device, updates, max_steps):
     t_updates, t_act, steps = cycle()
     t = time.perf_counter()
     test()
-    return t_updates, t_act, time.perf_counter() - t, steps, flops_of(update)
-
-
-def matmul_gflops(device, repeats=50):
-    """This machine's fp32 rate on the CEM's typical product, (1000x200) @ (200x600)."""
-    x, w = torch.randn(1000, 200, device=device), torch.randn(200, 600, device=device)
-    seconds = timed(lambda: x @ w, repeats)
-    return 2 * 1000 * 200 * 600 / seconds / 1e9
-
-
-def flops_of(work):
-    """FLOPs of one call of work() as torch counts them (matmuls: the dense work)."""
-    from torch.utils.flop_counter import FlopCounterMode
-    with FlopCounterMode(display=False) as counter:
-        work()
-    return counter.get_total_flops()
+    return t_updates, t_act, time.perf_counter() - t, steps, timing.flops_of(update)
 
 
 def planet_act(tiny, obs_shape, device, amp=False, planner=()):
@@ -335,7 +259,7 @@ def main(argv=None):
     if "cycle" in parts:
         C = 2 if tiny else args.updates
         up, act, test, steps, flops = bench_cycle(base, device, C, 20 if tiny else None)
-        rate = matmul_gflops(device)
+        rate = timing.matmul_gflops(device)
         print(f"cycle walker_walk state: {C} imitation-RL updates {up:.1f} s + one {steps}-step "
               f"episode of acting {act:.1f} s = {up + act:.1f} s per episode cycle; a test "
               f"episode {test:.1f} s; an update is {flops / 1e9:.2f} GFLOP, so at the fp32 "
@@ -343,20 +267,20 @@ def main(argv=None):
               f"{C * flops / (rate * 1e9):.1f} s")
     if "cem" in parts:
         act = planet_act(tiny, (64, 64, 3), device)
-        seconds, flops, rate = timed(act, args.repeats), flops_of(act), matmul_gflops(device)
+        seconds, flops, rate = timing.timed(act, args.repeats), timing.flops_of(act), timing.matmul_gflops(device)
         limit = flops / (rate * 1e9)
         print(f"CEM action (pixels model): {1000 * seconds:.0f} ms; {flops / 1e9:.1f} GFLOP; "
               f"matmul (1000x200)@(200x600) fp32 {rate:.0f} GFLOPS, so the fp32 limit is "
               f"{1000 * limit:.0f} ms: {100 * limit / seconds:.0f}% of it reached")
-        amp_s = timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)
+        amp_s = timing.timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)
         print(f"CEM action --amp: {1000 * amp_s:.0f} ms")
         for amp in (False, True) if args.compile else ():  # the first action compiles
-            s = timed(planet_act(tiny, (64, 64, 3), device, amp, ["--compile"]), args.repeats)
+            s = timing.timed(planet_act(tiny, (64, 64, 3), device, amp, ["--compile"]), args.repeats)
             print(f"CEM action{' --amp' if amp else ''} --compile: {1000 * s:.0f} ms "
                   f"(x{s / (amp_s if amp else seconds):.2f} of the same without --compile)")
         import experiments
         cpu = experiments.load_spec("sparse")["planner"]["cpu"]
-        state = {name: timed(planet_act(tiny, (24,), device, planner=flags), args.repeats)
+        state = {name: timing.timed(planet_act(tiny, (24,), device, planner=flags), args.repeats)
                  for name, flags in (("paper", []), ("cpu", cpu))}
         print(f"CEM action (walker state model): paper planner {1000 * state['paper']:.0f} ms, "
               f"experiments.toml's cpu preset ({' '.join(cpu)}) {1000 * state['cpu']:.0f} ms: "
@@ -370,19 +294,19 @@ def main(argv=None):
         note = "  (--tiny: our networks are tiny, theirs full: no ratio to read)" if tiny else ""
         for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
             B, L = (6, 8) if tiny else (50, 50)
-            theirs = timed(kaixhin.world_model_update(models, shape, B, L, device),
+            theirs = timing.timed(kaixhin.world_model_update(models, shape, B, L, device),
                            args.repeats)
             for amp in (False, True) if obs == "pixels" else (False,):
                 cfg = dataclasses.replace(base, obs=obs, amp=amp)
                 agent, cfg = fenet_agent(cfg, shape, B, L, device)
-                ours = timed(world_model_update(agent, cfg, shape, B, L, device), args.repeats)
+                ours = timing.timed(world_model_update(agent, cfg, shape, B, L, device), args.repeats)
                 print(f"world-model update {obs}{' --amp' if amp else ''} B={B} L={L}: fenet "
                       f"{ours:.3f} s, Kaixhin/PlaNet {theirs:.3f} s (fp32): x{ours / theirs:.2f}"
                       f"{note}")
-        theirs = timed(kaixhin.planner_action(models, planner, device, tiny), args.repeats)
+        theirs = timing.timed(kaixhin.planner_action(models, planner, device, tiny), args.repeats)
         for amp, flags in ((False, []), (True, []),
                            *([(True, ["--compile"])] if args.compile else [])):
-            ours = timed(planet_act(tiny, (64, 64, 3), device, amp, flags), args.repeats)
+            ours = timing.timed(planet_act(tiny, (64, 64, 3), device, amp, flags), args.repeats)
             print(f"CEM action{' --amp' if amp else ''}{''.join(' ' + f for f in flags)}: fenet "
                   f"{1000 * ours:.0f} ms, Kaixhin/PlaNet {1000 * theirs:.0f} ms (fp32): "
                   f"x{ours / theirs:.2f}{note}")
