@@ -213,7 +213,9 @@ def main(argv=None):
                                             "each (default: all)")
     p.add_argument("--root", default=str(experiments.ROOT / "sweeps"),
                    help="where the runs live")
-    p.add_argument("--results", default=str(experiments.ROOT / "results"))
+    p.add_argument("--results", default=str(experiments.ROOT / "results"),
+                   help="where the summaries (NAME.csv, .png, .md) and the finished runs' "
+                        "records (runs/NAME/RUN.json, to commit) go")
     p.add_argument("--spec", default=str(experiments.SPEC))
     p.add_argument("--tiny", action="store_true", help="--tiny runs: checks the machinery")
     p.add_argument("--status", action="store_true", help="print each run's progress and last "
