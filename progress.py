@@ -58,6 +58,25 @@ def kind(run, exact=True):
     return run.script, tuple(flags)
 
 
+# An agent that no run has timed yet goes by another's times: PlaNet with demonstrations acts as
+# PlaNet does, and its updates draw B chunks from each of its two replays (D_A and D_E), so they
+# take about twice PlaNet's. agent: (the agent it goes by, the factor on that one's updates).
+PROXIES = {"planet_demos": ("planet", 2.0)}
+
+
+def proxy_kind(run):
+    """(kind(run, exact=False) of the agent that PROXIES names for the run's, the factor on its
+    updates' time), or None where the run's agent has no proxy."""
+    script, flags = kind(run, exact=False)
+    flags = list(flags)
+    if "--agent" in flags[:-1]:
+        i = flags.index("--agent") + 1
+        if flags[i] in PROXIES:
+            flags[i], factor = PROXIES[flags[i]]
+            return (script, tuple(flags)), factor
+    return None
+
+
 def planning_work(cfg):
     """Candidates x iterations x horizon of PlaNet's CEM (1 for an agent that does not plan): a
     planned action's products scale with it, so its time does (NOTES.md section 8)."""
@@ -111,7 +130,8 @@ def estimates(runs, pool=None):
     run not done. A run goes by the median logged times of the runs of its kind among `pool`
     (default: `runs`); without those, by the runs of its kind on another task or with another
     CEM (kind(exact=False)), per update and per action, scaled to its own episodes' length,
-    planning work and test episodes; without those either, its time is None."""
+    planning work and test episodes; without those, by the agent that PROXIES names for its
+    own, so scaled too; without those either, its time is None."""
     import fenet  # torch: only once a time is asked for
     import schedule
     read = {r.folder: (r.metrics(), r.config()) for r in [*(pool or runs), *runs]}
@@ -140,6 +160,10 @@ def estimates(runs, pool=None):
         by_others = not collect or not tests
         if by_others:
             updates, acting, per_test = elsewhere.get(kind(r, exact=False), ([], [], []))
+            proxy = proxy_kind(r)
+            if not updates and proxy:  # its agent untimed: another agent's times, scaled
+                updates, acting, per_test = elsewhere.get(proxy[0], ([], [], []))
+                updates = [proxy[1] * u for u in updates]
             if not updates:
                 left[r.folder] = (None, False)
                 continue

@@ -82,3 +82,22 @@ def test_a_kind_untimed_on_its_task_goes_by_its_times_on_another_scaled_by_episo
         "for 2 runs, by the logged times of runs of their kind; 1 of them by their kind's times "
         "on another task or with another planner, scaled to their episodes' length and "
         "planning")
+
+
+def test_planet_with_demonstrations_untimed_goes_by_planets_times_its_updates_twice(tmp_path):
+    spec = make_sweep_spec(tmp_path)
+    spec.write_text(spec.read_text().replace('"planet"]', '"planet", "planet_demos"]'))
+    runs = experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps")
+    fenet, planet, demos = runs  # 2 episodes each, evaluated after the 2nd (10 test episodes)
+    started = planet.folder / "some_run"
+    started.mkdir(parents=True)
+    (started / "config.json").write_text("{}")
+    # cheetah: 250 actions an episode; 5 s of updates and 0.1 s an action
+    (started / "metrics.jsonl").write_text(json.dumps(
+        {"episode": 1, "update": 100, "updates_per_s": 20, "time/collect_s": 30.0,
+         "time/act_s": 25.0}) + "\n")
+    seconds, untimed, scaled = progress.seconds_left([demos], pool=runs)
+    # 2 episodes x (2 x 5 s of updates + 25 s of acting) + 10 test episodes acting as planet's
+    assert seconds == pytest.approx(2 * (2 * 5 + 25) + 10 * 25)
+    assert untimed == [] and scaled == [demos]
+    assert progress.proxy_kind(fenet) is None
