@@ -267,7 +267,8 @@ def main(argv=None):
               f"{C * flops / (rate * 1e9):.1f} s")
     if "cem" in parts:
         act = planet_act(tiny, (64, 64, 3), device)
-        seconds, flops, rate = timing.timed(act, args.repeats), timing.flops_of(act), timing.matmul_gflops(device)
+        seconds = timing.timed(act, args.repeats)
+        flops, rate = timing.flops_of(act), timing.matmul_gflops(device)
         limit = flops / (rate * 1e9)
         print(f"CEM action (pixels model): {1000 * seconds:.0f} ms; {flops / 1e9:.1f} GFLOP; "
               f"matmul (1000x200)@(200x600) fp32 {rate:.0f} GFLOPS, so the fp32 limit is "
@@ -275,7 +276,8 @@ def main(argv=None):
         amp_s = timing.timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)
         print(f"CEM action --amp: {1000 * amp_s:.0f} ms")
         for amp in (False, True) if args.compile else ():  # the first action compiles
-            s = timing.timed(planet_act(tiny, (64, 64, 3), device, amp, ["--compile"]), args.repeats)
+            compiled = planet_act(tiny, (64, 64, 3), device, amp, ["--compile"])
+            s = timing.timed(compiled, args.repeats)
             print(f"CEM action{' --amp' if amp else ''} --compile: {1000 * s:.0f} ms "
                   f"(x{s / (amp_s if amp else seconds):.2f} of the same without --compile)")
         import experiments
@@ -299,7 +301,8 @@ def main(argv=None):
             for amp in (False, True) if obs == "pixels" else (False,):
                 cfg = dataclasses.replace(base, obs=obs, amp=amp)
                 agent, cfg = fenet_agent(cfg, shape, B, L, device)
-                ours = timing.timed(world_model_update(agent, cfg, shape, B, L, device), args.repeats)
+                ours = timing.timed(world_model_update(agent, cfg, shape, B, L, device),
+                                    args.repeats)
                 print(f"world-model update {obs}{' --amp' if amp else ''} B={B} L={L}: fenet "
                       f"{ours:.3f} s, Kaixhin/PlaNet {theirs:.3f} s (fp32): x{ours / theirs:.2f}"
                       f"{note}")

@@ -314,8 +314,8 @@ def plot_beliefs(run_dir, out, episode=0):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("runs", nargs="+", help="run directories made by train.py or baselines.py, or a sweep's "
-                   "records of them (results/runs/NAME/RUN.json)")
+    p.add_argument("runs", nargs="+", help="run directories made by train.py or baselines.py, "
+                   "or a sweep's records of them (results/runs/NAME/RUN.json)")
     p.add_argument("--out", default="curves.png")
     p.add_argument("--csv", default=None, help="also write the curves as CSV here")
     p.add_argument("--x", choices=tuple(X_AXES), default="env_steps",

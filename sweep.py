@@ -259,6 +259,8 @@ def main(argv=None):
                              f"({' '.join(run.args)}): {refused}; mend the spec's flags for it "
                              "(or the override given)")
     unique = experiments.one_per_folder([r for rs in runs.values() for r in rs])
+    # every distinct run of the spec: whose logged times estimate the time left of each kind
+    pool = experiments.one_per_folder(experiments.share_twins(everything, everything))
     backfill = [r for r in unique if (r.folder / "DONE").exists() and r.saved_record() is None]
     for run in backfill:  # finished by a sweep of before records (or one that crashed after DONE)
         run.write_record()
@@ -271,8 +273,6 @@ def main(argv=None):
         begun = sum(not r.done and r.run_dir() is not None for r in unique)
         print(f"{done} of {len(unique)} runs done, {begun} begun, "
               f"{len(unique) - done - begun} not started")
-        # every kind's times
-        pool = experiments.one_per_folder(experiments.share_twins(everything, everything))
         print(progress.time_left_line(unique, pool, args.cpus or os.cpu_count()))
         return
     for run in (r for rs in runs.values() for r in rs):
@@ -302,9 +302,7 @@ def main(argv=None):
                          f"{', '.join(names)}; --status lists their names")
     try:
         failed = run_all(every, args.address, args.gpus, cpus=args.cpus,
-                         finished=summarise_finished, deadline=deadline,
-                         pool=experiments.one_per_folder(
-                             experiments.share_twins(everything, everything)))
+                         finished=summarise_finished, deadline=deadline, pool=pool)
     except KeyboardInterrupt:
         sys.exit(130)
     if failed:

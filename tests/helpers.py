@@ -35,3 +35,11 @@ def make_sweep_spec(tmp_path, tasks='["cheetah_run"]'):
     path = tmp_path / "spec.toml"
     path.write_text(SWEEP_SPEC.replace("TASKS", tasks))
     return path
+
+
+def expand_spec(name, root, spec=None, **kw):
+    """experiments.expand of experiment `name` as the spec file `spec` (default: the committed
+    experiments.toml) has it."""
+    import experiments
+    path = experiments.SPEC if spec is None else spec
+    return experiments.expand(name, experiments.load_spec(name, path), root, **kw)

@@ -5,7 +5,7 @@ import pytest
 
 import progress
 import experiments
-from helpers import make_sweep_spec
+from helpers import expand_spec, make_sweep_spec
 
 
 def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path):
@@ -14,8 +14,8 @@ def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path)
                      "--episodes", "3", "--threads", "1"], 3, tmp_path)
     assert progress.kind(run) == ("train.py", ("--task", "cheetah_run", "--threads", "1"))
     spec = make_sweep_spec(tmp_path)
-    runs = experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps", seeds=2,
-                        tiny=True)  # 2 episodes, an evaluation after the 2nd (tiny: 1 test)
+    # 2 episodes, an evaluation after the 2nd (tiny: 1 test)
+    runs = expand_spec("two", tmp_path / "sweeps", spec, seeds=2, tiny=True)
     fenet0, fenet1, planet0, planet1 = runs
 
     def write(run, rows):
@@ -54,7 +54,7 @@ def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path)
 def test_a_kind_untimed_on_its_task_goes_by_its_times_on_another_scaled_by_episode_length(
         tmp_path):
     spec = make_sweep_spec(tmp_path, tasks='["cheetah_run", "walker_walk"]')
-    runs = experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps")  # 2 episodes
+    runs = expand_spec("two", tmp_path / "sweeps", spec)  # 2 episodes
     fenet_cheetah, planet_cheetah, fenet_walker, planet_walker = runs
     for done in (fenet_cheetah, fenet_walker):
         done.folder.mkdir(parents=True)
@@ -87,7 +87,7 @@ def test_a_kind_untimed_on_its_task_goes_by_its_times_on_another_scaled_by_episo
 def test_planet_with_demonstrations_untimed_goes_by_planets_times_its_updates_twice(tmp_path):
     spec = make_sweep_spec(tmp_path)
     spec.write_text(spec.read_text().replace('"planet"]', '"planet", "planet_demos"]'))
-    runs = experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps")
+    runs = expand_spec("two", tmp_path / "sweeps", spec)
     fenet, planet, demos = runs  # 2 episodes each, evaluated after the 2nd (10 test episodes)
     started = planet.folder / "some_run"
     started.mkdir(parents=True)

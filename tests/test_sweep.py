@@ -5,7 +5,7 @@ import pytest
 import progress
 import experiments
 import sweep
-from helpers import SWEEP_SPEC, make_sweep_spec
+from helpers import SWEEP_SPEC, expand_spec, make_sweep_spec
 
 
 def args(tmp_path, spec):
@@ -16,8 +16,8 @@ def args(tmp_path, spec):
 def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_path, capsys):
     spec = make_sweep_spec(tmp_path)
     sweep.main(args(tmp_path, spec))
-    folders = {r.agent: r.folder for r in experiments.expand("two", experiments.load_spec("two", spec),
-                                                       tmp_path / "sweeps", tiny=True)}
+    folders = {r.agent: r.folder
+               for r in expand_spec("two", tmp_path / "sweeps", spec, tiny=True)}
     assert all((f / "DONE").exists() for f in folders.values())
     for suffix in (".csv", ".png", ".md"):  # a tiny sweep's, never over the states' two.*
         assert (tmp_path / "results" / f"two_tiny{suffix}").exists()
@@ -53,7 +53,7 @@ def test_a_run_that_another_sweep_holds_is_left_to_it(tmp_path, capsys):
     import fcntl
     spec = tmp_path / "spec.toml"
     spec.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]').replace(', "planet"', ""))
-    run, = experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps", tiny=True)
+    run, = expand_spec("two", tmp_path / "sweeps", spec, tiny=True)
     run.folder.mkdir(parents=True)
     with open(run.folder / "LOCK", "a") as lock:  # as the runner of another sweep holds it
         fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -106,7 +106,7 @@ def test_bad_budgets_and_flags_are_refused_before_ray_naming_the_fix(tmp_path, c
 
 
 def test_the_committed_experiments_expand_to_the_paper_comparisons():
-    runs = {name: experiments.expand(name, experiments.load_spec(name), "/tmp/x")
+    runs = {name: expand_spec(name, "/tmp/x")
             for name in ("dense", "sparse", "suboptimal", "ablation")}
     assert len(runs["dense"]) == 3 * 3 * 3 and len(runs["ablation"]) == 4 * 2 * 3
     assert all("--sparse" in r.args for r in runs["sparse"])
@@ -115,18 +115,19 @@ def test_the_committed_experiments_expand_to_the_paper_comparisons():
     pretrain = {r.agent: r.args[r.args.index("--pretrain-episodes") + 1]
                 for r in runs["ablation"] if "--pretrain-episodes" in r.args}
     assert pretrain == {"fenet_imitation_pretrained_rl": "10"}  # leaves F_IL within 30 episodes
-    assert int(pretrain["fenet_imitation_pretrained_rl"]) < experiments.load_spec("ablation")["episodes"]
+    episodes = experiments.load_spec("ablation")["episodes"]
+    assert int(pretrain["fenet_imitation_pretrained_rl"]) < episodes
 
 
 def test_planet_plans_with_the_experiments_planner_preset(tmp_path):
     cpu = ["--candidates", "300", "--top-candidates", "30", "--optimisation-iters", "5"]
-    sparse = experiments.expand("sparse", experiments.load_spec("sparse"), tmp_path)
+    sparse = expand_spec("sparse", tmp_path)
     planned = [r for r in sparse if r.agent in ("planet", "planet_demos")]
     assert planned and all(r.args[2:8] == cpu for r in planned)
     assert not any("--candidates" in r.args for r in sparse if r.agent == "fenet")
     assert not any("--candidates" in r.args  # --tiny keeps the tiny planner of baselines.py
-                   for r in experiments.expand("sparse", experiments.load_spec("sparse"), tmp_path, tiny=True))
-    both = experiments.expand("planner", experiments.load_spec("planner"), tmp_path)
+                   for r in expand_spec("sparse", tmp_path, tiny=True))
+    both = expand_spec("planner", tmp_path)
     names = {r.name: r for r in both}
     assert {"planet_cpu_walker_walk_s0", "planet_paper_walker_walk_s0"} <= set(names)
     assert "--candidates" not in names["planet_paper_walker_walk_s0"].args
@@ -213,8 +214,8 @@ def test_a_run_started_under_other_flags_stops_the_sweep_before_ray(tmp_path):
     from baselines import BaselineConfig
     spec = make_sweep_spec(tmp_path)
     spec.write_text(spec.read_text().replace("flags = []", 'flags = ["--free-nats", "2"]'))
-    run = [r for r in experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps",
-                                   tiny=True) if r.agent == "planet"][0]
+    run = [r for r in expand_spec("two", tmp_path / "sweeps", spec, tiny=True)
+           if r.agent == "planet"][0]
     assert experiments.contradictions(run) == {}  # not started
     i = run.args.index("--free-nats")
     old = run.args[:i] + run.args[i + 2:]  # as the spec read before
@@ -231,7 +232,8 @@ def test_a_run_started_under_other_flags_stops_the_sweep_before_ray(tmp_path):
     saved["free_nats"] = 2.0
     del saved["start_chunk_weight"]
     (started / "config.json").write_text(json.dumps(saved))
-    assert experiments.contradictions(run) == {"start_chunk_weight": (1.0, 6.0)}  # tiny: L 8 - burn-in 2
+    # tiny: L 8 - burn-in 2
+    assert experiments.contradictions(run) == {"start_chunk_weight": (1.0, 6.0)}
 
 
 def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_done(
@@ -267,21 +269,22 @@ def test_a_twin_that_is_done_or_started_is_taken_over_the_specs_first(tmp_path):
     spec.write_text(SWEEP_SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
                     + SWEEP_SPEC.replace("TASKS", '["cheetah_run"]'))
     everything = [r for n in experiments.experiment_names(spec)
-                  for r in experiments.expand(n, experiments.load_spec(n, spec), tmp_path, tiny=True)]
+                  for r in expand_spec(n, tmp_path, spec, tiny=True)]
     one, two = everything[:2], everything[2:]
     assert [r.folder for r in experiments.share_twins(two, everything)] == [r.folder for r in one]
     two[1].folder.mkdir(parents=True)
     two[1].mark_done()  # two's planet finished before the twins were shared (an older sweep)
-    assert [r.folder for r in experiments.share_twins(one, everything)] == [one[0].folder, two[1].folder]
-    differ = experiments.expand("two", experiments.load_spec("two", spec), tmp_path, episodes=3, tiny=True)
+    assert [r.folder for r in experiments.share_twins(one, everything)] == [one[0].folder,
+                                                                            two[1].folder]
+    differ = expand_spec("two", tmp_path, spec, episodes=3, tiny=True)
     assert experiments.share_twins(differ, everything) == differ  # another budget: another run
 
 
 def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
     import json
     spec = make_sweep_spec(tmp_path)
-    runs = experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps", tiny=True,
-                        records=tmp_path / "results" / "runs")
+    runs = expand_spec("two", tmp_path / "sweeps", spec, tiny=True,
+                       records=tmp_path / "results" / "runs")
     fenet, planet = runs  # fenet_rl_only: done; planet: interrupted after its first episode
     for run, rows in ((fenet, [{"episode": 2, "test/return_mean": 12.3,
                                 "test/prior_return_mean": 4.0}]), (planet, [{"episode": 1}])):
@@ -311,8 +314,7 @@ def test_a_run_finished_elsewhere_is_done_and_summarised_from_its_committed_reco
     spec = make_sweep_spec(tmp_path)
     sweep.main(args(tmp_path, spec))
     records = tmp_path / "results" / "runs"
-    runs = experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps", tiny=True,
-                        records=records)
+    runs = expand_spec("two", tmp_path / "sweeps", spec, tiny=True, records=records)
     assert sorted(p.relative_to(records).as_posix() for p in records.rglob("*.json")) == [
         "two_tiny/fenet_rl_only_cheetah_run_s0.json", "two_tiny/planet_cheetah_run_s0.json"]
     kept = {r.name: r.metrics() for r in runs}
@@ -339,14 +341,13 @@ def test_a_run_finished_elsewhere_is_done_and_summarised_from_its_committed_reco
                                          r"\.json"):
         sweep.main(args(tmp_path, spec))
     # a record for fewer episodes than asked is not done: the run runs again, afresh
-    assert not experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps", tiny=True,
-                            episodes=3, records=records)[0].done
+    assert not expand_spec("two", tmp_path / "sweeps", spec, tiny=True, episodes=3,
+                           records=records)[0].done
 
 
 def test_only_runs_the_matching_runs_queued_in_the_patterns_order(tmp_path):
     spec = make_sweep_spec(tmp_path, '["cheetah_run", "walker_walk"]')
-    runs = experiments.expand("two", experiments.load_spec("two", spec), tmp_path / "sweeps",
-                              tiny=True)
+    runs = expand_spec("two", tmp_path / "sweeps", spec, tiny=True)
     assert [r.name for r in sweep.selected(runs, ["planet_w*", "*cheetah*"])] == [
         "planet_walker_walk_s0", "fenet_rl_only_cheetah_run_s0", "planet_cheetah_run_s0"]
     assert sweep.selected(runs, None) == runs
