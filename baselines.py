@@ -26,7 +26,7 @@ import train
 from config import TINY, Config, doc
 from fenet import Agent, explore
 from rssm import (ConvDecoder, ConvEncoder, DenseDecoder, DenseEncoder, Networks, Standardize,
-                  State, autocast, get_feat, mlp)
+                  State, autocast, get_feat, mlp, unfused)
 
 AGENTS = ("planet", "planet_demos", "bc_rnn", "bc_rnn_decoder")
 
@@ -83,18 +83,18 @@ def cem(objective, horizon, action_dim, iters, candidates, top, device=None, gen
     return mean
 
 
-def imagined_return(nets, state, actions, plain_step=False):
+def imagined_return(nets, state, actions, compiled=False):
     """Sum of the reward likelihood's means along the prior rollout p_theta(u|h) of `actions`,
     in float32 also under bfloat16 autocast (--amp), so near-equal returns still rank apart.
-    plain_step: RSSM.img_step, for torch.compile, instead of img_step_planning, whose in-place
-    gates are faster in eager mode but compile into copies (NOTES.md section 8)."""
+    compiled: RSSM.img_step_planning's and the reward head's form for torch.compile."""
     J, H, _ = actions.shape
     s = State(*(x.expand(J, -1) for x in state))
     total = torch.zeros(J, device=actions.device)
-    step = nets.rssm.img_step if plain_step else nets.rssm.img_step_planning  # equal
     for t in range(H):
-        s = step(s, actions[:, t])
-        total = total + nets.reward_mean(get_feat(s)).float()
+        s = nets.rssm.img_step_planning(s, actions[:, t], compiled)
+        feat = get_feat(s)
+        reward = unfused(nets.reward, feat).squeeze(-1) if compiled else nets.reward_mean(feat)
+        total = total + reward.float()
     return total
 
 
@@ -115,16 +115,24 @@ class Rollout:
     bfloat16 instead of casting them again (1,000 products an action), so the returns are
     the same to the bit. With --compile the rollout runs through torch.compile, drawing u_t
     from torch's own generator (inductor's fallback_random), so that it returns what the plain
-    one does up to float rounding and CEM picks the same plan (tests/test_baselines.py)."""
+    one does up to float rounding and CEM picks the same plan (tests/test_baselines.py); with
+    both, the copy keeps its biases in float32, so that each is added in the fused pass of
+    what follows its product (rssm.unfused)."""
 
     def __init__(self, nets, amp=False, compiled=False):
         self.source = nets
-        self.nets = (_RolloutHeads(copy.deepcopy(nets.rssm), copy.deepcopy(nets.reward))
-                     .to(torch.bfloat16).requires_grad_(False)) if amp else nets
+        self.nets = nets
+        if amp:
+            self.nets = (_RolloutHeads(copy.deepcopy(nets.rssm), copy.deepcopy(nets.reward))
+                         .to(torch.bfloat16).requires_grad_(False))
+            for name, p in self.nets.named_parameters() if compiled else ():
+                if name.rsplit(".", 1)[-1].startswith("bias"):  # Linear's bias, GRUCell's bias_*
+                    p.data = p.data.float()
         self.compiled = compiled
         if compiled:
-            self.fn = torch.compile(functools.partial(imagined_return, plain_step=True),
-                                    dynamic=False)
+            # cpp_wrapper: the compiled graph's calls made from C++, not Python (0.94-0.96x)
+            self.fn = torch.compile(functools.partial(imagined_return, compiled=True),
+                                    dynamic=False, options={"cpp_wrapper": True})
         else:
             self.fn = imagined_return
 

@@ -3,7 +3,7 @@
     python bench.py --threads 1 --parts cycle     # the unit of every CPU experiment
     python bench.py --kaixhin ../shared/anchors/kaixhin-planet   # Kaixhin/PlaNet, same process
     python bench.py --code /tmp/old --parts cycle # another checkout's modules: commits back to back
-    python bench.py --against /tmp/old --parts update,cycle  # both in one process, interleaved
+    python bench.py --against /tmp/old --parts update,cycle,cem  # both in one process, interleaved
     python bench.py --device cuda
     python bench.py --tiny                        # seconds; checks the script itself runs
 
@@ -21,8 +21,8 @@ Parts (--parts, comma-separated; default all):
              it) and its planner, imported from DIR at run time, beside ours, with the ratio
 Timings vary across machines and sessions: compare only numbers printed by one run (or runs
 back to back on one machine), never against numbers written down elsewhere. On a shared VM even
-runs back to back differ by 10-50%: `--against DIR` builds the update and cycle parts' agents of
-this code and of the checkout in DIR side by side in one process and times them in alternating
+runs back to back differ by 10-50%: `--against DIR` builds the update, cycle and cem parts' agents
+of this code and of the checkout in DIR side by side in one process and times them in alternating
 rounds, printing the ratio of each round, which that noise leaves nearly untouched.
 """
 import argparse
@@ -122,10 +122,18 @@ def cycle_from(directory, device, tiny, updates):
                         20 if tiny else None)[0]
 
 
-def bench_against(parts, this, other, device, tiny, rounds, sizes, updates):
+def cem_from(directory, tiny, device, amp, flags=()):
+    """planet_act (the pixels model, the paper's planner) built from the checkout in
+    `directory`, with --amp and any other of its flags (e.g. --compile)."""
+    with timing.imports_from(directory):
+        return planet_act(tiny, (64, 64, 3), device, amp, list(flags))
+
+
+def bench_against(parts, this, other, device, tiny, rounds, sizes, updates, compiled=False):
     """Print this code's and the other checkout's times of the update part (per observation
-    kind) and of the cycle part from interleaved rounds in one process, with the ratio this /
-    other of each round."""
+    kind), of the cycle part and of a CEM action (fp32, --amp; with `compiled` also this code's
+    --amp --compile against the other's fp32, issue 12's target) from interleaved rounds in one
+    process, with the ratio this / other of each round."""
     if "update" in parts:
         for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
             B, L = sizes[0]
@@ -140,6 +148,19 @@ def bench_against(parts, this, other, device, tiny, rounds, sizes, updates):
         seconds = timing.interleaved(works, rounds)
         timing.report_against("cycle walker_walk state", f"{updates} imitation-RL updates plus one "
                        "exploring episode", rounds, this, other, seconds[this], seconds[other])
+    if "cem" in parts:
+        works = {(code, name): cem_from(code, tiny, device, name == "--amp")
+                 for code in (this, other) for name in ("fp32", "--amp")}
+        if compiled:  # the first round, a warm-up, compiles
+            works[this, "--amp --compile"] = cem_from(this, tiny, device, True, ["--compile"])
+        seconds = timing.interleaved(works, rounds)
+        for name in ("fp32", "--amp"):
+            timing.report_against("CEM action (pixels model)", name, rounds, this, other,
+                                  seconds[this, name], seconds[other, name])
+        if compiled:
+            timing.report_against("CEM action (pixels model)", "this code --amp --compile, that "
+                                  "fp32", rounds, this, other, seconds[this, "--amp --compile"],
+                                  seconds[other, "fp32"])
 
 
 def cycle_of(cfg, device, updates, max_steps):
@@ -210,8 +231,8 @@ def main(argv=None):
                    "planner.py (e.g. ../shared/anchors/kaixhin-planet), timed beside ours")
     p.add_argument("--code", metavar="DIR", help="import fenet's modules from this checkout "
                    "instead (time another commit back to back with this one)")
-    p.add_argument("--against", metavar="DIR", help="the update and cycle parts: this code and "
-                   "the checkout in DIR built in one process, timed in --rounds alternating rounds")
+    p.add_argument("--against", metavar="DIR", help="the update, cycle and cem parts: this code "
+                   "and the checkout in DIR built in one process, timed in --rounds alternating rounds")
     p.add_argument("--rounds", type=int, default=4, help="rounds of --against (after a warm-up)")
     p.add_argument("--compile", action="store_true", help="the cem and kaixhin parts: also time "
                    "PlaNet's rollout through torch.compile (--compile; a minute to compile)")
@@ -228,8 +249,8 @@ def main(argv=None):
     for flag, folder in (("--code", args.code), ("--against", args.against)):
         if folder and not (Path(folder) / "fenet.py").is_file():
             p.error(f"{flag} {folder}: no fenet.py there; give a checkout of this project")
-    if args.against and not parts & {"update", "cycle"}:
-        p.error("--against times the update and cycle parts: add one of them to --parts")
+    if args.against and not parts & {"update", "cycle", "cem"}:
+        p.error("--against times the update, cycle and cem parts: add one of them to --parts")
     if args.code:
         sys.path.insert(0, str(Path(args.code).resolve()))
     if args.threads:
@@ -245,8 +266,8 @@ def main(argv=None):
     sizes = [(3, 8)] if tiny else [(25, 50), (8, 20)]
     if args.against:
         bench_against(parts, Path(envs.__file__).resolve().parent, Path(args.against).resolve(),
-                      device, tiny, args.rounds, sizes, 2 if tiny else args.updates)
-        parts -= {"update", "cycle"}
+                      device, tiny, args.rounds, sizes, 2 if tiny else args.updates, args.compile)
+        parts -= {"update", "cycle", "cem"}
     if "update" in parts:
         for obs, shape, amp in (("pixels", (64, 64, 3), False), ("pixels", (64, 64, 3), True),
                                 ("state", (17,), False)):

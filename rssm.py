@@ -44,6 +44,21 @@ def get_feat(s):
     return torch.cat([s.stoch, s.deter], -1)
 
 
+def unfused(layers, x):
+    """An nn.Sequential of Linear and ReLU layers applied to x, each bias added after its
+    product: the same function. For the compiled CEM rollout (--compile): with --amp's float32
+    biases beside bfloat16 weights, torch.compile then adds each bias in the pass of the ReLU
+    that follows, where a fused product first copies its bias into the output (NOTES.md
+    section 8)."""
+    for layer in layers:
+        if isinstance(layer, nn.Linear):
+            x = F.linear(x, layer.weight) + layer.bias
+        else:
+            assert isinstance(layer, nn.ReLU), layer
+            x = F.relu(x)
+    return x
+
+
 def mlp(inp, out, hidden, layers=3):
     """`layers` dense layers of `hidden` units with ReLU, then a linear output (Appendix A)."""
     mods, size = [], inp
@@ -241,21 +256,32 @@ class RSSM(nn.Module):
         return self._gaussian(self.prior_net(deter), deter)
 
     @torch.no_grad()
-    def img_step_planning(self, prev, prev_action):
+    def img_step_planning(self, prev, prev_action, compiled=False):
         """img_step for rollouts without gradients (PlaNet's CEM: 1000 candidates x 12 steps x
         10 iterations an action), the same function faster on a CPU (NOTES.md section 8, Speed):
-        nn.GRUCell's gates written out in place, in weight_ih's order (r, z, n), and
-        tanh(x) = 2 sigmoid(2x) - 1, as torch's CPU tanh ran 4x slower than its sigmoid.
-        Equal to img_step within float rounding, the same draw of u_t (tests/test_rssm.py)."""
+        nn.GRUCell's gates written out, in weight_ih's order (r, z, n), and
+        tanh(x) = 2 sigmoid(2x) - 1, as torch's CPU tanh ran 4x slower than its sigmoid (2.5x
+        under torch.compile). Eager: the gates in place. compiled: the form for torch.compile,
+        which turns in-place ops on views into copies: out of place, each layer's bias added
+        after its product (unfused). Equal to img_step within float rounding, the same draw of
+        u_t (tests/test_rssm.py)."""
         D, cell = self.deter_size, self.cell
-        x = self.transition_in(torch.cat([prev.stoch, prev_action], -1))
-        gi = F.linear(x, cell.weight_ih, cell.bias_ih)            # (..., 3D): W_i x + b_i
-        gh = F.linear(prev.deter, cell.weight_hh, cell.bias_hh)   # (..., 3D): W_h h + b_h
-        rz = gi[..., :2 * D].add_(gh[..., :2 * D]).sigmoid_()     # reset r, update z
-        n = gh[..., 2 * D:].mul_(rz[..., :D]).add_(gi[..., 2 * D:])  # r(W_hn h+b) + W_in x+b
-        n = n.mul_(2).sigmoid_().mul_(2).sub_(1)                  # n = tanh of that
+        if compiled:
+            x = unfused(self.transition_in, torch.cat([prev.stoch, prev_action], -1))
+            gi = F.linear(x, cell.weight_ih) + cell.bias_ih                    # W_i x + b_i
+            gh = F.linear(prev.deter, cell.weight_hh) + cell.bias_hh           # W_h h + b_h
+            rz = torch.sigmoid(gi[..., :2 * D] + gh[..., :2 * D])              # reset r, update z
+            n = 2 * torch.sigmoid(2 * (gh[..., 2 * D:] * rz[..., :D] + gi[..., 2 * D:])) - 1
+        else:
+            x = self.transition_in(torch.cat([prev.stoch, prev_action], -1))
+            gi = F.linear(x, cell.weight_ih, cell.bias_ih)            # (..., 3D): W_i x + b_i
+            gh = F.linear(prev.deter, cell.weight_hh, cell.bias_hh)   # (..., 3D): W_h h + b_h
+            rz = gi[..., :2 * D].add_(gh[..., :2 * D]).sigmoid_()     # reset r, update z
+            n = gh[..., 2 * D:].mul_(rz[..., :D]).add_(gi[..., 2 * D:])  # r(W_hn h+b) + W_in x+b
+            n = n.mul_(2).sigmoid_().mul_(2).sub_(1)                  # n = tanh of that
         deter = torch.addcmul(n, rz[..., D:], prev.deter - n)     # (1 - z) n + z h
-        return self._gaussian(self.prior_net(deter), deter)
+        prior = unfused(self.prior_net, deter) if compiled else self.prior_net(deter)
+        return self._gaussian(prior, deter)
 
     # The posterior's first layer is W [h_t; e_t] + b = W_h h_t + W_e e_t + b. The W_e e_t part
     # does not depend on the recurrence: the posterior takes it ready-made, `obs_in`, computed for

@@ -64,7 +64,8 @@ class IdentityModel:
     def img_step(self, prev, action):
         return State(action, torch.ones_like(action), action, action)
 
-    img_step_planning = img_step
+    def img_step_planning(self, prev, action, compiled=False):
+        return self.img_step(prev, action)
 
     def reward_mean(self, feat):
         return -((feat[..., :self.target.shape[-1]] - self.target) ** 2).sum(-1)
@@ -138,7 +139,7 @@ def test_the_planner_picks_the_plan_of_a_plain_reference():
         return total
 
     plans = []
-    compiled = Rollout(nets, compiled=True)  # --compile: through torch.compile, the plain step
+    compiled = Rollout(nets, compiled=True)  # --compile: through torch.compile, its form
     for objective in (plain_return, lambda a: imagined_return(nets, start, a),
                       lambda a: compiled(start, a)):
         torch.manual_seed(2)  # the draws of u_t
@@ -171,7 +172,7 @@ def test_the_amp_rollout_of_bfloat16_copies_returns_what_autocast_does_to_the_bi
     rollout.refresh()
     a, b = both()
     assert a.dtype == b.dtype == torch.float32 and torch.equal(a, b)
-    assert next(rollout.nets.parameters()).dtype == torch.bfloat16
+    assert {p.dtype for p in rollout.nets.parameters()} == {torch.bfloat16}
     with torch.no_grad():  # as an update moves the weights
         nets.reward[0].weight.add_(0.5)
     a, b = both()
@@ -179,3 +180,28 @@ def test_the_amp_rollout_of_bfloat16_copies_returns_what_autocast_does_to_the_bi
     rollout.refresh()
     a, b = both()
     assert torch.equal(a, b)
+
+
+def test_the_compiled_amp_rollout_returns_what_the_eager_one_does_within_bfloat16_rounding():
+    # --amp --compile: the compiled form adds each float32 bias after its bfloat16 product
+    # (rssm.unfused), one rounding more per layer than the eager --amp rollout's fused
+    # products; its returns stay within bfloat16's rounding of those, the same draws of u_t
+    torch.manual_seed(0)
+    cfg = BaselineConfig(tiny=True, obs="state").resolved()
+    nets = Networks(cfg, (5,), 2)
+    start = State(*(x + 0.3 * torch.randn_like(x) for x in nets.rssm.initial(1)))
+    actions = torch.rand(64, 5, 2) * 2 - 1
+    returns, rollouts = [], (Rollout(nets, amp=True), Rollout(nets, amp=True, compiled=True))
+    dtypes = {n: p.dtype for n, p in rollouts[1].nets.named_parameters()}
+    assert {d for n, d in dtypes.items() if "weight" in n} == {torch.bfloat16}
+    assert {d for n, d in dtypes.items() if "bias" in n} == {torch.float32}
+    for rollout in rollouts:
+        torch.manual_seed(1)
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+            returns.append(rollout(start, actions))
+    eager, compiled = returns
+    assert compiled.dtype == torch.float32 and not torch.equal(eager, compiled)
+    scale = eager.abs().mean()
+    assert torch.allclose(eager, compiled, rtol=0.02, atol=0.02 * scale), \
+        ((eager - compiled).abs().max(), scale)
+

@@ -47,8 +47,19 @@ def test_bench_against_a_checkout_times_both_in_one_process_and_restores_the_imp
     import sys
     assert sys.modules["rssm"] is rssm  # the modules built for the rounds are gone again
     with pytest.raises(SystemExit):
-        bench.main(["--tiny", "--parts", "cem", "--against", str(here)])
+        bench.main(["--tiny", "--parts", "env", "--against", str(here)])
     assert "add one of them to --parts" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         bench.main(["--tiny", "--parts", "update", "--against", str(here / "tests")])
     assert "--against" in (err := capsys.readouterr().err) and "no fenet.py there" in err
+
+
+def test_bench_against_times_cem_of_both_checkouts_and_this_ones_compiled_planner(capsys):
+    here = Path(bench.__file__).resolve().parent
+    bench.main(["--tiny", "--parts", "cem", "--against", str(here), "--rounds", "1", "--compile"])
+    out = capsys.readouterr().out
+    for name in ("fp32", "--amp", "this code --amp --compile, that fp32"):
+        assert f"CEM action (pixels model), {name}, 1 interleaved rounds" in out
+    assert out.count("this / that per round: median x") == 3
+    assert "CEM action (walker state model)" not in out  # the cem part ran interleaved only
+

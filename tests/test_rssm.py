@@ -185,11 +185,13 @@ def test_state_encoder_projection_in_either_order_equals_the_plain_one(rows):
         assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
 
 
+@pytest.mark.parametrize("compiled", [False, True])  # eager's in-place gates; compile's form
 @pytest.mark.parametrize("sizes", [dict(stoch=4, deter=8, hidden=16), dict()])  # tiny; paper
-def test_planning_step_equals_the_plain_prior_step(sizes):
+def test_planning_step_equals_the_plain_prior_step(sizes, compiled):
     # RSSM.img_step_planning (PlaNet's CEM rollout) writes nn.GRUCell's gates out by hand and
-    # tanh as 2 sigmoid(2x) - 1: the same h_t, the same p_theta(u_t|h_t) and, drawn with the
-    # same generator state, the same u_t as img_step, up to float rounding
+    # tanh as 2 sigmoid(2x) - 1, in place, or out of place with each bias added apart
+    # (rssm.unfused): the same h_t, the same p_theta(u_t|h_t) and, drawn with the same
+    # generator state, the same u_t as img_step, up to float rounding
     from rssm import RSSM
     torch.manual_seed(0)
     r = RSSM(action_dim=3, embed_size=10, **sizes)
@@ -201,7 +203,7 @@ def test_planning_step_equals_the_plain_prior_step(sizes):
     with torch.no_grad():
         plain = r.img_step(prev, action)
     torch.manual_seed(1)
-    fast = r.img_step_planning(prev, action)
+    fast = r.img_step_planning(prev, action, compiled)
     for name, a, b in zip(State._fields, plain, fast):
         assert a.shape == b.shape, name
         assert torch.allclose(a, b, atol=1e-5, rtol=1e-5), (name, (a - b).abs().max())
