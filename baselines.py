@@ -16,6 +16,7 @@ evaluation, checkpoints and plots, so their curves overlay FENet's in plot.py.
 import copy
 import dataclasses
 import functools
+import sys
 from dataclasses import dataclass
 
 import torch
@@ -40,9 +41,12 @@ class BaselineConfig(Config):
     optimisation_iters: int = doc("CEM iterations I (PlaNet 10)", default=10)
     candidates: int = doc("CEM candidates J (PlaNet 1000)", default=1000)
     top_candidates: int = doc("CEM elites K (PlaNet 100)", default=100)
+    plan_amp: bool = doc("bfloat16 autocast in the CEM rollout only (Rollout; --amp also puts "
+                         "it there, and the convolutions too): plans within bfloat16's rounding "
+                         "of float32's (NOTES.md section 8); off: float32", default=False)
     compile: bool = doc("torch.compile the CEM rollout (Rollout): the same returns up to float "
                         "rounding, the same draws; compiling takes a minute once; pays with "
-                        "--amp on a CPU with AMX (NOTES.md section 8)", default=False)
+                        "--plan-amp on a CPU with AMX (NOTES.md section 8)", default=False)
 
     @staticmethod
     def tiny_overrides():
@@ -110,14 +114,15 @@ class _RolloutHeads(nn.Module):
 
 class Rollout:
     """CEM's objective for PlaNetAgent.act: imagined_return through the agent's networks.
-    With --amp it rolls out a bfloat16 copy of the RSSM and the reward head, refreshed from the
+    With --amp or --plan-amp it rolls out a bfloat16 copy of the RSSM and the reward head, refreshed from the
     float32 ones before each plan: under autocast every product then finds its weights in
     bfloat16 instead of casting them again (1,000 products an action), so the returns are
     the same to the bit. With --compile the rollout runs through torch.compile, drawing u_t
     from torch's own generator (inductor's fallback_random), so that it returns what the plain
     one does up to float rounding and CEM picks the same plan (tests/test_baselines.py); with
     both, the copy keeps its biases in float32, so that each is added in the fused pass of
-    what follows its product (rssm.unfused)."""
+    what follows its product (rssm.unfused). Where torch.compile fails (its first call
+    compiles), it says so once and plans uncompiled."""
 
     def __init__(self, nets, amp=False, compiled=False):
         self.source = nets
@@ -128,7 +133,7 @@ class Rollout:
             for name, p in self.nets.named_parameters() if compiled else ():
                 if name.rsplit(".", 1)[-1].startswith("bias"):  # Linear's bias, GRUCell's bias_*
                     p.data = p.data.float()
-        self.compiled = compiled
+        self.compiled, self.compiled_once = compiled, False
         if compiled:
             # cpp_wrapper: the compiled graph's calls made from C++, not Python (0.94-0.96x)
             self.fn = torch.compile(functools.partial(imagined_return, compiled=True),
@@ -148,8 +153,19 @@ class Rollout:
         if not self.compiled:
             return self.fn(self.nets, state, actions)
         import torch._inductor.config as inductor
-        with inductor.patch(fallback_random=True):
+        try:
+            with inductor.patch(fallback_random=True):
+                out = self.fn(self.nets, state, actions)
+        except Exception as e:  # noqa: BLE001 - the first call compiles; a failure there falls back
+            if self.compiled_once:
+                raise
+            print(f"baselines.py: --compile: torch.compile failed on this machine "
+                  f"({type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}); "
+                  "planning uncompiled, the same plans", file=sys.stderr)
+            self.compiled, self.fn = False, imagined_return
             return self.fn(self.nets, state, actions)
+        self.compiled_once = True  # an error from now on is a real one
+        return out
 
 
 class PlaNetAgent(Agent):
@@ -162,7 +178,7 @@ class PlaNetAgent(Agent):
         model = [p for p in groups["theta"] if all(p is not q for q in
                                                   nets.policy_prior.parameters())]
         super().__init__(cfg, nets, {"model": model + groups["phi"]}, device)
-        self.rollout = Rollout(self.nets, cfg.amp, cfg.compile)
+        self.rollout = Rollout(self.nets, cfg.amp or cfg.plan_amp, cfg.compile)
 
     def losses(self, expert_batch, agent_batch, datasets):
         """PlaNet's loss on each replay it draws from: -ln p(o) - ln p(r) + max(KL, free nats)."""
@@ -183,7 +199,7 @@ class PlaNetAgent(Agent):
         """Filter q(u_t|h_t, o_t), plan with CEM, take the first action, add noise if exploring."""
         state, c = self.filter(obs), self.cfg
         self.rollout.refresh()
-        with autocast(state.deter, c.amp):  # --amp: the rollout's dense layers in bfloat16
+        with autocast(state.deter, c.amp or c.plan_amp):  # the rollout's products in bfloat16
             plan = cem(lambda a: self.rollout(state, a), c.planning_horizon,
                        self.nets.action_dim, c.optimisation_iters, c.candidates,
                        c.top_candidates, self.device)

@@ -302,12 +302,17 @@ def main(argv=None):
             print(f"CEM action{' --amp' if amp else ''} --compile: {1000 * s:.0f} ms "
                   f"(x{s / (amp_s if amp else seconds):.2f} of the same without --compile)")
         import experiments
-        cpu = experiments.load_spec("sparse")["planner"]["cpu"]
-        state = {name: timing.timed(planet_act(tiny, (24,), device, planner=flags), args.repeats)
-                 for name, flags in (("paper", []), ("cpu", cpu))}
-        print(f"CEM action (walker state model): paper planner {1000 * state['paper']:.0f} ms, "
-              f"experiments.toml's cpu preset ({' '.join(cpu)}) {1000 * state['cpu']:.0f} ms: "
-              f"x{state['paper'] / state['cpu']:.1f} less")
+        presets = experiments.load_spec("planner")["planner"]  # {"cpu": flags, "paper": flags}
+        from baselines import BaselineConfig  # (--code DIR: a checkout of before --plan-amp)
+        known = "plan_amp" in {f.name for f in dataclasses.fields(BaselineConfig)}
+        for precision in [("--plan-amp", "--compile")] * known + [()]:  # as sweeps plan; float32
+            state = {name: timing.timed(planet_act(tiny, (24,), device, planner=[
+                f for f in flags if f not in ("--plan-amp", "--compile") or f in precision]),
+                args.repeats) for name, flags in presets.items()}
+            print(f"CEM action (walker state model) {' '.join(precision) or 'float32'}: "
+                  f"experiments.toml's paper preset {1000 * state['paper']:.0f} ms, its cpu "
+                  f"preset ({' '.join(presets['cpu'])}) {1000 * state['cpu']:.0f} ms: "
+                  f"x{state['paper'] / state['cpu']:.1f} less")
     if "env" in parts:
         ours, raw, R = bench_env(args.task, 20 if tiny else 300)
         print(f"env {args.task} R={R}: {ours:.1f} agent steps/s with fast 64x64 pixels; raw "

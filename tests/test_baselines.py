@@ -1,6 +1,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -43,6 +44,23 @@ def test_planet_defaults():
     assert cfg.seed_episodes == 5 and cfg.batch_size == 50 and cfg.free_nats == 3
     with pytest.raises(ValueError, match="--agent 'x'"):
         BaselineConfig(agent="x").resolved()
+
+
+@pytest.mark.parametrize("flag", ["--plan-amp", "--amp"])
+def test_plan_amp_puts_only_the_cem_rollout_in_bfloat16_and_amp_the_convolutions_too(flag):
+    import train
+    parsed = train.parse(["--agent", "planet", "--tiny", flag], BaselineConfig)
+    cfg = parsed[0].resolved(parsed[3])
+    agent = baselines.PlaNetAgent(cfg, (64, 64, 3), 2)
+    assert {p.dtype for p in agent.rollout.nets.parameters()} == {torch.bfloat16}
+    assert {p.dtype for p in agent.nets.parameters()} == {torch.float32}  # what is trained
+    assert agent.nets.encoder.amp == agent.nets.decoder.amp == (flag == "--amp")
+    agent.reset()
+    action = agent.act(np.zeros((64, 64, 3), np.uint8), False, np.random.default_rng(0))
+    assert action.shape == (2,) and np.isfinite(action).all()
+    plain = baselines.PlaNetAgent(BaselineConfig(agent="planet", tiny=True).resolved(),
+                                  (64, 64, 3), 2)
+    assert plain.rollout.nets is plain.nets  # float32: no copy
 
 
 def test_cem_finds_optimum_of_quadratic():
@@ -204,4 +222,34 @@ def test_the_compiled_amp_rollout_returns_what_the_eager_one_does_within_bfloat1
     scale = eager.abs().mean()
     assert torch.allclose(eager, compiled, rtol=0.02, atol=0.02 * scale), \
         ((eager - compiled).abs().max(), scale)
+
+
+def test_a_compiler_that_fails_falls_back_to_the_plain_rollout_once(capsys):
+    # --compile on a machine where torch.compile cannot build the rollout (its first call):
+    # one line on stderr, then the uncompiled rollout's returns; later errors are not hidden
+    torch.manual_seed(0)
+    cfg = BaselineConfig(tiny=True, obs="state").resolved()
+    nets = Networks(cfg, (5,), 2)
+    start = State(*(x + 0.3 * torch.randn_like(x) for x in nets.rssm.initial(1)))
+    actions = torch.rand(16, 3, 2) * 2 - 1
+    rollout = Rollout(nets, compiled=True)
+
+    def broken(*args):
+        raise RuntimeError("no C++ compiler here\nmore")
+    rollout.fn = broken
+    torch.manual_seed(1)
+    with torch.no_grad():
+        got = rollout(start, actions)
+    torch.manual_seed(1)
+    with torch.no_grad():
+        assert torch.equal(got, imagined_return(nets, start, actions))
+    err = capsys.readouterr().err
+    assert "torch.compile failed" in err and "no C++ compiler here" in err and "more" not in err
+    assert rollout.fn is imagined_return and not rollout.compiled
+    ok = Rollout(nets, compiled=True)
+    ok.fn = lambda *args: torch.zeros(16)
+    ok(start, actions)
+    ok.fn = broken  # after a first call that compiled and ran
+    with pytest.raises(RuntimeError, match="no C"):
+        ok(start, actions)
 
