@@ -185,14 +185,15 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
 
 
 def selected(runs, patterns):
-    """The runs whose name matches one of the shell patterns, in the patterns' order (each run
-    once); all runs, in their order, without patterns."""
+    """The runs whose name, or EXPERIMENT/name as --status prints it, matches one of the shell
+    patterns, in the patterns' order (each run once); all runs, in their order, without
+    patterns."""
     if not patterns:
         return runs
     chosen = {}
     for pattern in patterns:
         for r in runs:
-            if fnmatch.fnmatchcase(r.name, pattern):
+            if any(fnmatch.fnmatchcase(n, pattern) for n in (r.name, f"{r.experiment}/{r.name}")):
                 chosen.setdefault(id(r), r)
     return list(chosen.values())
 
@@ -225,8 +226,9 @@ def main(argv=None):
                         "its estimate from logged times says would end later, and stop those "
                         "still going then (each saves its checkpoint)")
     p.add_argument("--only", action="append", metavar="PATTERN",
-                   help="run only the runs whose name (AGENT_TASK_sSEED) matches this shell "
-                        "pattern, e.g. 'planet_walker*' (repeatable); they queue in the order "
+                   help="run only the runs whose name (AGENT_TASK_sSEED, or EXPERIMENT/"
+                        "AGENT_TASK_sSEED) matches this shell pattern, e.g. 'planet_walker*' or "
+                        "'sparse/planet_*' (repeatable); they queue in the order "
                         "of the patterns; the experiment is still summarised only when all its "
                         "runs are done")
     args = p.parse_args(argv)

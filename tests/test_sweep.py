@@ -351,6 +351,10 @@ def test_only_runs_the_matching_runs_queued_in_the_patterns_order(tmp_path):
     assert [r.name for r in sweep.selected(runs, ["planet_w*", "*cheetah*"])] == [
         "planet_walker_walk_s0", "fenet_rl_only_cheetah_run_s0", "planet_cheetah_run_s0"]
     assert sweep.selected(runs, None) == runs
+    other = expand_spec("two", tmp_path / "other", spec)  # not tiny: experiment "two"
+    assert [f"{r.experiment}/{r.name}" for r in sweep.selected(
+        [*runs, *other], ["two/planet_w*", "two_tiny/planet_c*"])] == [
+        "two/planet_walker_walk_s0", "two_tiny/planet_cheetah_run_s0"]
     with pytest.raises(SystemExit, match="--only nothing_\\* matches none of the runs of two"):
         sweep.main(args(tmp_path, spec) + ["--only", "nothing_*"])
     sweep.main(args(tmp_path, spec) + ["--only", "planet_cheetah*"])
