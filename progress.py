@@ -39,7 +39,7 @@ def status(runs):
 # -- the time a sweep has left ------------------------------------------------------------------
 COST_NEUTRAL = {"--seed": 1, "--episodes": 1, "--expert": 1, "--sparse": 0}  # flag: its values
 SCALED = {"--task": 1, "--candidates": 1, "--top-candidates": 1, "--optimisation-iters": 1,
-          "--planning-horizon": 1}  # flags whose work per_action_times scales by
+          "--planning-horizon": 1, "--eval-episodes": 1}  # flags whose work estimates() scales by
 
 
 def kind(run, exact=True):

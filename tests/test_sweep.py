@@ -120,10 +120,11 @@ def test_the_committed_experiments_expand_to_the_paper_comparisons():
 
 
 def test_planet_plans_with_the_experiments_planner_preset(tmp_path):
-    cpu = ["--candidates", "300", "--top-candidates", "30", "--optimisation-iters", "5"]
+    cpu = ["--candidates", "300", "--top-candidates", "30", "--optimisation-iters", "5",
+           "--plan-amp", "--compile"]  # in bfloat16, compiled (NOTES.md section 5)
     sparse = expand_spec("sparse", tmp_path)
     planned = [r for r in sparse if r.agent in ("planet", "planet_demos")]
-    assert planned and all(r.args[2:8] == cpu for r in planned)
+    assert planned and all(r.args[2:10] == cpu for r in planned)
     assert not any("--candidates" in r.args for r in sparse if r.agent == "fenet")
     assert not any("--candidates" in r.args  # --tiny keeps the tiny planner of baselines.py
                    for r in expand_spec("sparse", tmp_path, tiny=True))
@@ -131,7 +132,10 @@ def test_planet_plans_with_the_experiments_planner_preset(tmp_path):
     names = {r.name: r for r in both}
     assert {"planet_cpu_walker_walk_s0", "planet_paper_walker_walk_s0"} <= set(names)
     assert "--candidates" not in names["planet_paper_walker_walk_s0"].args
-    assert names["planet_cpu_walker_walk_s0"].args[2:8] == cpu
+    assert names["planet_paper_walker_walk_s0"].args[2:4] == ["--plan-amp", "--compile"]
+    assert names["planet_cpu_walker_walk_s0"].args[2:10] == cpu
+    for r in both:  # both presets evaluate alike, on 5 test episodes
+        assert r.args[r.args.index("--eval-episodes") + 1] == "5"
     spec = make_sweep_spec(tmp_path)
     spec.write_text(spec.read_text() + 'planner = "fast"\n')
     with pytest.raises(SystemExit, match=r"planner \['fast'\] is not in \[planners\]; it has paper"):
