@@ -89,7 +89,7 @@ def cem(objective, horizon, action_dim, iters, candidates, top, device=None, gen
 
 def imagined_return(nets, state, actions, compiled=False):
     """Sum of the reward likelihood's means along the prior rollout p_theta(u|h) of `actions`,
-    in float32 also under bfloat16 autocast (--amp), so near-equal returns still rank apart.
+    in float32 also under bfloat16 autocast (--plan-amp), so near-equal returns still rank apart.
     compiled: RSSM.img_step_planning's and the reward head's form for torch.compile."""
     J, H, _ = actions.shape
     s = State(*(x.expand(J, -1) for x in state))
@@ -114,14 +114,14 @@ class _RolloutHeads(nn.Module):
 
 class Rollout:
     """CEM's objective for PlaNetAgent.act: imagined_return through the agent's networks.
-    With --amp or --plan-amp it rolls out a bfloat16 copy of the RSSM and the reward head, refreshed from the
-    float32 ones before each plan: under autocast every product then finds its weights in
-    bfloat16 instead of casting them again (1,000 products an action), so the returns are
-    the same to the bit. With --compile the rollout runs through torch.compile, drawing u_t
-    from torch's own generator (inductor's fallback_random), so that it returns what the plain
-    one does up to float rounding and CEM picks the same plan (tests/test_baselines.py); with
-    both, the copy keeps its biases in float32, so that each is added in the fused pass of
-    what follows its product (rssm.unfused). Where torch.compile fails (its first call
+    With --plan-amp (or --amp) it rolls out a bfloat16 copy of the RSSM and the reward head,
+    refreshed from the float32 ones before each plan: under autocast every product then finds
+    its weights in bfloat16 instead of casting them again (1,000 products an action), so the
+    returns are the same to the bit. With --compile the rollout runs through torch.compile,
+    drawing u_t from torch's own generator (inductor's fallback_random), so that it returns what
+    the plain one does up to float rounding and CEM picks the same plan
+    (tests/test_baselines.py); with both, the copy keeps its biases in float32, so that each is
+    added in the fused pass of what follows its product (rssm.unfused). Where torch.compile fails (its first call
     compiles), it says so once and plans uncompiled."""
 
     def __init__(self, nets, amp=False, compiled=False):

@@ -232,7 +232,8 @@ def main(argv=None):
     p.add_argument("--code", metavar="DIR", help="import fenet's modules from this checkout "
                    "instead (time another commit back to back with this one)")
     p.add_argument("--against", metavar="DIR", help="the update, cycle and cem parts: this code "
-                   "and the checkout in DIR built in one process, timed in --rounds alternating rounds")
+                   "and the checkout in DIR built in one process, timed in --rounds alternating "
+                   "rounds")
     p.add_argument("--rounds", type=int, default=4, help="rounds of --against (after a warm-up)")
     p.add_argument("--compile", action="store_true", help="the cem and kaixhin parts: also time "
                    "PlaNet's rollout through torch.compile (--compile; a minute to compile)")

@@ -46,10 +46,10 @@ def get_feat(s):
 
 def unfused(layers, x):
     """An nn.Sequential of Linear and ReLU layers applied to x, each bias added after its
-    product: the same function. For the compiled CEM rollout (--compile): with --amp's float32
-    biases beside bfloat16 weights, torch.compile then adds each bias in the pass of the ReLU
-    that follows, where a fused product first copies its bias into the output (NOTES.md
-    section 8)."""
+    product: the same function. For the compiled CEM rollout (--compile): with the float32
+    biases that baselines.Rollout keeps beside bfloat16 weights (--plan-amp), torch.compile then
+    adds each bias in the pass of the ReLU that follows, where a fused product first copies its
+    bias into the output (NOTES.md section 8)."""
     for layer in layers:
         if isinstance(layer, nn.Linear):
             x = F.linear(x, layer.weight) + layer.bias
@@ -268,10 +268,11 @@ class RSSM(nn.Module):
         D, cell = self.deter_size, self.cell
         if compiled:
             x = unfused(self.transition_in, torch.cat([prev.stoch, prev_action], -1))
-            gi = F.linear(x, cell.weight_ih) + cell.bias_ih                    # W_i x + b_i
-            gh = F.linear(prev.deter, cell.weight_hh) + cell.bias_hh           # W_h h + b_h
-            rz = torch.sigmoid(gi[..., :2 * D] + gh[..., :2 * D])              # reset r, update z
-            n = 2 * torch.sigmoid(2 * (gh[..., 2 * D:] * rz[..., :D] + gi[..., 2 * D:])) - 1
+            gi = F.linear(x, cell.weight_ih) + cell.bias_ih           # (..., 3D): W_i x + b_i
+            gh = F.linear(prev.deter, cell.weight_hh) + cell.bias_hh  # (..., 3D): W_h h + b_h
+            rz = torch.sigmoid(gi[..., :2 * D] + gh[..., :2 * D])     # reset r, update z
+            n = 2 * torch.sigmoid(2 * (gh[..., 2 * D:] * rz[..., :D]  # n = tanh(r(W_hn h + b)
+                                       + gi[..., 2 * D:])) - 1        #        + W_in x + b)
         else:
             x = self.transition_in(torch.cat([prev.stoch, prev_action], -1))
             gi = F.linear(x, cell.weight_ih, cell.bias_ih)            # (..., 3D): W_i x + b_i
