@@ -42,12 +42,15 @@ SCALED = {"--task": 1, "--candidates": 1, "--top-candidates": 1, "--optimisation
           "--planning-horizon": 1, "--eval-episodes": 1}  # flags whose work estimates() scales by
 
 
-def kind(run, exact=True):
+def kind(run, exact=True, same_planner=False):
     """What a run's time depends on: its script and flags less those that leave the work the
     same (seed, episodes, reward, expert quality). Runs of one kind take alike long. With
     exact=False the task and CEM's sizes are left out too: runs of one such kind differ in the
-    length of their episodes and the work of a planned action (per_action_times)."""
-    neutral = COST_NEUTRAL if exact else {**COST_NEUTRAL, **SCALED}
+    length of their episodes and the work of a planned action (per_action_times); with
+    same_planner as well, only the task (and the test episodes): CEM's sizes stay."""
+    scaled = ({k: SCALED[k] for k in ("--task", "--eval-episodes")} if same_planner
+              else SCALED)
+    neutral = COST_NEUTRAL if exact else {**COST_NEUTRAL, **scaled}
     flags, args = [], iter(run.args)
     for a in args:
         if a in neutral:
@@ -128,10 +131,13 @@ def seconds_left(runs, pool=None):
 def estimates(runs, pool=None):
     """{run folder: (seconds it has left or None, whether by others' times, scaled)} of each
     run not done. A run goes by the median logged times of the runs of its kind among `pool`
-    (default: `runs`); without those, by the runs of its kind on another task or with another
-    CEM (kind(exact=False)), per update and per action, scaled to its own episodes' length,
-    planning work and test episodes; without those, by the agent that PROXIES names for its
-    own, so scaled too; without those either, its time is None."""
+    (default: `runs`); without those, by the runs of its kind with the same CEM on another task
+    (kind(exact=False, same_planner=True)), else with another CEM (kind(exact=False)), per
+    update and per action, scaled to its own episodes' length, planning work and test
+    episodes (a compiled bfloat16 CEM's time grows slower than its work: the paper's planner
+    took 4.6x the cpu preset's for 6.7x the work, NOTES.md section 8, so the same planner's
+    times come first); without those, by the agent that PROXIES names for its own, so scaled
+    too; without those either, its time is None."""
     import fenet  # torch: only once a time is asked for
     import schedule
     read = {r.folder: (r.metrics(), r.config()) for r in [*(pool or runs), *runs]}
@@ -142,14 +148,17 @@ def estimates(runs, pool=None):
 
     def steps_of(cfg):  # the agent steps of the run's episodes, as its environment counts them
         return envs.episode_steps(cfg.task, cfg.action_repeat, cfg.max_episode_steps)
-    times, elsewhere = {}, {}
+    # per kind: its runs' logged times; per action, by kind(exact=False) and with the same CEM
+    times, elsewhere, same_cem = {}, {}, {}
     for r in pool or runs:
         rows, cfg = read[r.folder]
         n = tests_per_evaluation(r, cfg)
+        per_action = per_action_times(rows, steps_of(cfg), n, planning_work(cfg))
         for lists, logged in (
                 (times.setdefault(kind(r), ([], [])), logged_times(rows, n)),
-                (elsewhere.setdefault(kind(r, exact=False), ([], [], [])),
-                 per_action_times(rows, steps_of(cfg), n, planning_work(cfg)))):
+                (elsewhere.setdefault(kind(r, exact=False), ([], [], [])), per_action),
+                (same_cem.setdefault(kind(r, exact=False, same_planner=True), ([], [], [])),
+                 per_action)):
             for into, new in zip(lists, logged):  # each kind's lists gather every run's
                 into += new
     left = {}
@@ -159,7 +168,10 @@ def estimates(runs, pool=None):
         collect, tests = times.get(kind(r), ([], []))
         by_others = not collect or not tests
         if by_others:
-            updates, acting, per_test = elsewhere.get(kind(r, exact=False), ([], [], []))
+            updates, acting, per_test = same_cem.get(kind(r, exact=False, same_planner=True),
+                                                     ([], [], []))
+            if not updates:
+                updates, acting, per_test = elsewhere.get(kind(r, exact=False), ([], [], []))
             proxy = proxy_kind(r)
             if not updates and proxy:  # its agent untimed: another agent's times, scaled
                 updates, acting, per_test = elsewhere.get(proxy[0], ([], [], []))

@@ -82,6 +82,21 @@ def test_a_kind_untimed_on_its_task_goes_by_its_times_on_another_scaled_by_episo
         "for 2 runs, by the logged times of runs of their kind; 1 of them by their kind's times "
         "on another task or with another planner, scaled to their episodes' length and "
         "planning")
+    # with the same CEM timed on another task, that one's times come first: a compiled
+    # bfloat16 CEM's time grows slower than its work (NOTES.md section 8)
+    half_walker = experiments.Run("hw", "planet", "walker_walk", "baselines.py",
+                                  [*planet_walker.args, "--candidates", "500"], 2,
+                                  tmp_path / "hw")
+    started = half.folder / "some_run"
+    started.mkdir(parents=True)
+    (started / "config.json").write_text(json.dumps({"candidates": 500}))
+    rows = [{"episode": 1, "update": 100, "updates_per_s": 20, "time/collect_s": 25.0,
+             "time/act_s": 20.0}]  # cheetah, 500 candidates: 0.08 s an action, not 0.05
+    (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    walker, untimed, scaled = progress.seconds_left([half_walker], pool=[*runs, half])
+    # (its test episodes not yet timed: they act as its collecting does)
+    assert walker == pytest.approx(2 * (5 + 0.08 * 500) + 0.08 * 500 * 10)
+    assert untimed == [] and scaled == [half_walker]
 
 
 def test_planet_with_demonstrations_untimed_goes_by_planets_times_its_updates_twice(tmp_path):
