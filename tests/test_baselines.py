@@ -165,6 +165,7 @@ def test_the_planner_picks_the_plan_of_a_plain_reference():
             plans.append(cem(objective, 6, 2, iters=5, candidates=200, top=20,
                              generator=torch.Generator().manual_seed(3)))
     assert plans[0].abs().sum() > 0
+    assert compiled.compiled and compiled.compiled_once  # it compiled: no fallback
     for plan in plans[1:]:
         assert torch.allclose(plans[0], plan, atol=1e-5), (plans[0] - plan).abs().max()
 
@@ -218,6 +219,7 @@ def test_the_compiled_amp_rollout_returns_what_the_eager_one_does_within_bfloat1
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
             returns.append(rollout(start, actions))
     eager, compiled = returns
+    assert rollouts[1].compiled_once  # it compiled: no fallback
     assert compiled.dtype == torch.float32 and not torch.equal(eager, compiled)
     scale = eager.abs().mean()
     assert torch.allclose(eager, compiled, rtol=0.02, atol=0.02 * scale), \

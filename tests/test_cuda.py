@@ -125,5 +125,6 @@ def test_the_compiled_planner_on_the_gpu_returns_what_the_plain_one_does(amp, mo
         fast = gpu.rollout(state, plans)
     tol = dict(rtol=5e-2, atol=5e-2) if amp else dict(rtol=1e-4, atol=1e-4)
     assert fast.device.type == GPU and close(plain, fast, **tol), (plain, fast)
+    assert gpu.rollout.compiled and gpu.rollout.compiled_once  # compiled, not the fallback
     action = gpu.act(np.zeros(5, np.float32), False)
     assert action.shape == (A,) and np.all(np.abs(action) <= 1) and np.isfinite(action).all()
