@@ -122,13 +122,18 @@ def test_bc_memorises_a_tiny_dataset(agent):
         assert metrics["expert/BC/obs"] - float(const) < 0.05
 
 
+def tiny_world_model():
+    """A tiny state PlaNet's networks (seed 0) and a start state off the initial one: what the
+    rollout tests plan from."""
+    torch.manual_seed(0)
+    nets = Networks(BaselineConfig(tiny=True, obs="state").resolved(), (5,), 2)
+    return nets, State(*(x + 0.3 * torch.randn_like(x) for x in nets.rssm.initial(1)))
+
+
 def test_cem_rollout_under_bfloat16_autocast_stays_close_in_float32():
     # --amp runs PlaNet's CEM rollout under bfloat16 autocast; the returns that rank the
     # candidates stay float32 and close to the float32 rollout's
-    torch.manual_seed(0)
-    cfg = BaselineConfig(tiny=True, obs="state").resolved()
-    nets = Networks(cfg, (5,), 2)
-    start = State(*(x + 0.3 * torch.randn_like(x) for x in nets.rssm.initial(1)))
+    nets, start = tiny_world_model()
     with torch.no_grad():
         actions = torch.rand(64, 5, 2) * 2 - 1
         torch.manual_seed(1)
@@ -143,10 +148,7 @@ def test_cem_rollout_under_bfloat16_autocast_stays_close_in_float32():
 def test_the_planner_picks_the_plan_of_a_plain_reference():
     # imagined_return rolls out with RSSM.img_step_planning; a plain rollout with img_step and
     # the same seed ranks the candidates alike, so CEM returns the same plan (issue 12)
-    torch.manual_seed(0)
-    cfg = BaselineConfig(tiny=True, obs="state").resolved()
-    nets = Networks(cfg, (5,), 2)
-    start = State(*(x + 0.3 * torch.randn_like(x) for x in nets.rssm.initial(1)))
+    nets, start = tiny_world_model()
 
     def plain_return(actions):
         s = State(*(x.expand(actions.shape[0], -1) for x in start))
@@ -174,10 +176,7 @@ def test_the_amp_rollout_of_bfloat16_copies_returns_what_autocast_does_to_the_bi
     # --amp: Rollout keeps the RSSM and reward head in bfloat16 (no weight casts in the 1,000
     # products an action); under autocast the returns equal those of the float32 networks
     # exactly, as long as the copy is refreshed after the networks change
-    torch.manual_seed(0)
-    cfg = BaselineConfig(tiny=True, obs="state").resolved()
-    nets = Networks(cfg, (5,), 2)
-    start = State(*(x + 0.3 * torch.randn_like(x) for x in nets.rssm.initial(1)))
+    nets, start = tiny_world_model()
     actions = torch.rand(64, 5, 2) * 2 - 1
     rollout = Rollout(nets, amp=True)
 
@@ -205,10 +204,7 @@ def test_the_compiled_amp_rollout_returns_what_the_eager_one_does_within_bfloat1
     # --amp --compile: the compiled form adds each float32 bias after its bfloat16 product
     # (rssm.unfused), one rounding more per layer than the eager --amp rollout's fused
     # products; its returns stay within bfloat16's rounding of those, the same draws of u_t
-    torch.manual_seed(0)
-    cfg = BaselineConfig(tiny=True, obs="state").resolved()
-    nets = Networks(cfg, (5,), 2)
-    start = State(*(x + 0.3 * torch.randn_like(x) for x in nets.rssm.initial(1)))
+    nets, start = tiny_world_model()
     actions = torch.rand(64, 5, 2) * 2 - 1
     returns, rollouts = [], (Rollout(nets, amp=True), Rollout(nets, amp=True, compiled=True))
     dtypes = {n: p.dtype for n, p in rollouts[1].nets.named_parameters()}
@@ -229,10 +225,7 @@ def test_the_compiled_amp_rollout_returns_what_the_eager_one_does_within_bfloat1
 def test_a_compiler_that_fails_falls_back_to_the_plain_rollout_once(capsys):
     # --compile on a machine where torch.compile cannot build the rollout (its first call):
     # one line on stderr, then the uncompiled rollout's returns; later errors are not hidden
-    torch.manual_seed(0)
-    cfg = BaselineConfig(tiny=True, obs="state").resolved()
-    nets = Networks(cfg, (5,), 2)
-    start = State(*(x + 0.3 * torch.randn_like(x) for x in nets.rssm.initial(1)))
+    nets, start = tiny_world_model()
     actions = torch.rand(16, 3, 2) * 2 - 1
     rollout = Rollout(nets, compiled=True)
 
