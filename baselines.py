@@ -121,8 +121,8 @@ class Rollout:
     drawing u_t from torch's own generator (inductor's fallback_random), so that it returns what
     the plain one does up to float rounding and CEM picks the same plan
     (tests/test_baselines.py); with both, the copy keeps its biases in float32, so that each is
-    added in the fused pass of what follows its product (rssm.unfused). Where torch.compile fails (its first call
-    compiles), it says so once and plans uncompiled."""
+    added in the fused pass of what follows its product (rssm.unfused). Where torch.compile
+    fails (its first call compiles), it says so once and plans uncompiled."""
 
     def __init__(self, nets, amp=False, compiled=False):
         self.source = nets
@@ -130,9 +130,10 @@ class Rollout:
         if amp:
             self.nets = (_RolloutHeads(copy.deepcopy(nets.rssm), copy.deepcopy(nets.reward))
                          .to(torch.bfloat16).requires_grad_(False))
-            for name, p in self.nets.named_parameters() if compiled else ():
-                if name.rsplit(".", 1)[-1].startswith("bias"):  # Linear's bias, GRUCell's bias_*
-                    p.data = p.data.float()
+            if compiled:  # float32 biases: rssm.unfused adds them in the next pass
+                for name, p in self.nets.named_parameters():
+                    if name.rsplit(".", 1)[-1].startswith("bias"):  # Linear's, GRUCell's bias_*
+                        p.data = p.data.float()
         self.compiled, self.compiled_once = compiled, False
         if compiled:
             # cpp_wrapper: the compiled graph's calls made from C++, not Python (0.94-0.96x)

@@ -306,7 +306,8 @@ def main(argv=None):
         presets = experiments.load_spec("planner")["planner"]  # {"cpu": flags, "paper": flags}
         from baselines import BaselineConfig  # (--code DIR: a checkout of before --plan-amp)
         known = "plan_amp" in {f.name for f in dataclasses.fields(BaselineConfig)}
-        for precision in [("--plan-amp", "--compile")] * known + [()]:  # as sweeps plan; float32
+        # as the sweeps plan (where the checkout knows --plan-amp), then in float32
+        for precision in [("--plan-amp", "--compile"), ()] if known else [()]:
             state = {name: timing.timed(planet_act(tiny, (24,), device, planner=[
                 f for f in flags if f not in ("--plan-amp", "--compile") or f in precision]),
                 args.repeats) for name, flags in presets.items()}
