@@ -201,7 +201,8 @@ def contradictions(run):
 
 def load_spec(name, path=SPEC):
     """The experiment `name` of the spec, its `planner` (a preset name or a list of them)
-    resolved to {preset: flags} from the spec's [planners] table ("paper" when it names none)."""
+    resolved to {preset: flags} from the spec's [planners] table ("paper" when it names none),
+    each preset's flags followed by the experiment's `planner_flags` for it."""
     experiments = tomllib.loads(Path(path).read_text())
     presets = {"paper": [], **experiments.pop("planners", {})}
     if name not in experiments:
@@ -227,7 +228,12 @@ def load_spec(name, path=SPEC):
     if missing:
         raise SystemExit(f"sweep.py: {path} [{name}]: planner {missing} is not in [planners]; "
                          f"it has {', '.join(presets)}")
-    return {**spec, "planner": {p: presets[p] for p in planner}}
+    own = spec.get("planner_flags", {})  # flags of one preset's runs in this experiment only
+    strays = [p for p in own if p not in planner]
+    if strays:
+        raise SystemExit(f"sweep.py: {path} [{name}]: planner_flags for {strays}, which the "
+                         f"experiment does not plan with; its planner: {', '.join(planner)}")
+    return {**spec, "planner": {p: [*presets[p], *own.get(p, [])] for p in planner}}
 
 
 def variants(agent, spec, tiny=False):
@@ -275,7 +281,7 @@ def experiment_names(path=SPEC):
 def share_twins(runs, everything):
     """Runs that compute the same thing (the same script, flags and episodes: the ablation's
     imitation-RL FENet is the dense comparison's on cheetah and walker, the planner comparison's
-    CPU-preset PlaNet is dense's seed 0) are one run, run once and read by each experiment. Each
+    cpu-preset PlaNet is dense's seed 0) are one run, run once and read by each experiment. Each
     of `runs` takes the folder of its twin among `everything` (every run of the spec) that is
     done, else that has started, else of its first twin in the spec's order."""
     twins = {}

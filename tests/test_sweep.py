@@ -134,11 +134,20 @@ def test_planet_plans_with_the_experiments_planner_preset(tmp_path):
     assert "--candidates" not in names["planet_paper_walker_walk_s0"].args
     assert names["planet_paper_walker_walk_s0"].args[2:4] == ["--plan-amp", "--compile"]
     assert names["planet_cpu_walker_walk_s0"].args[2:10] == cpu
-    for r in both:  # both presets evaluate alike, on 5 test episodes
-        assert r.args[r.args.index("--eval-episodes") + 1] == "5"
+    # planner_flags: the paper preset's runs alone evaluate on 5 test episodes, so the cpu
+    # preset's are dense's seed 0, one run for both experiments
+    assert names["planet_paper_walker_walk_s0"].args[4:6] == ["--eval-episodes", "5"]
+    assert "--eval-episodes" not in names["planet_cpu_walker_walk_s0"].args
+    dense = {r.name: r for r in expand_spec("dense", tmp_path)}
+    assert names["planet_cpu_walker_walk_s0"].key == dense["planet_walker_walk_s0"].key
     spec = make_sweep_spec(tmp_path)
     spec.write_text(spec.read_text() + 'planner = "fast"\n')
     with pytest.raises(SystemExit, match=r"planner \['fast'\] is not in \[planners\]; it has paper"):
+        experiments.load_spec("two", spec)
+    spec.write_text(make_sweep_spec(tmp_path).read_text()
+                    + 'planner_flags = { cpu = ["--eval-episodes", "5"] }\n')
+    with pytest.raises(SystemExit, match=r"planner_flags for \['cpu'\], which the experiment does "
+                                         r"not plan with; its planner: paper"):
         experiments.load_spec("two", spec)
 
 
