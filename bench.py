@@ -33,6 +33,7 @@ import platform
 import resource
 import sys
 import time
+from statistics import median
 from pathlib import Path
 
 import numpy as np
@@ -234,7 +235,8 @@ def main(argv=None):
     p.add_argument("--against", metavar="DIR", help="the update, cycle and cem parts: this code "
                    "and the checkout in DIR built in one process, timed in --rounds alternating "
                    "rounds")
-    p.add_argument("--rounds", type=int, default=4, help="rounds of --against (after a warm-up)")
+    p.add_argument("--rounds", type=int, default=4, help="rounds of --against and of the kaixhin "
+                   "part (after a warm-up)")
     p.add_argument("--compile", action="store_true", help="the cem and kaixhin parts: also time "
                    "PlaNet's rollout through torch.compile (--compile; a minute to compile)")
     p.add_argument("--tiny", action="store_true", help="tiny sizes: checks the script runs")
@@ -319,28 +321,34 @@ def main(argv=None):
         ours, raw, R = bench_env(args.task, 20 if tiny else 300)
         print(f"env {args.task} R={R}: {ours:.1f} agent steps/s with fast 64x64 pixels; raw "
               f"simulator + default render {raw:.1f}/s")
-    if "kaixhin" in parts:
+    if "kaixhin" in parts:  # theirs and ours in alternating rounds, as --against
         models, planner = theirs_modules
         note = "  (--tiny: our networks are tiny, theirs full: no ratio to read)" if tiny else ""
+        rounds = 1 if tiny else args.rounds
+
+        def against_theirs(what, theirs, ours):  # ours: {label: fn}; each round's ratio
+            seconds = timing.interleaved({"theirs": theirs, **ours}, rounds)
+            for label in ours:
+                ratios = [m / t for m, t in zip(seconds[label], seconds["theirs"])]
+                print(f"{what}{label}: fenet {median(seconds[label]):.3f} s, Kaixhin/PlaNet "
+                      f"{median(seconds['theirs']):.3f} s (fp32; medians of {rounds} "
+                      f"interleaved rounds): x{median(ratios):.2f} per round (range "
+                      f"{min(ratios):.2f}-{max(ratios):.2f}){note}")
         for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
             B, L = (6, 8) if tiny else (50, 50)
-            theirs = timing.timed(kaixhin.world_model_update(models, shape, B, L, device),
-                           args.repeats)
+            ours = {}
             for amp in (False, True) if obs == "pixels" else (False,):
                 cfg = dataclasses.replace(base, obs=obs, amp=amp)
                 agent, cfg = fenet_agent(cfg, shape, B, L, device)
-                ours = timing.timed(world_model_update(agent, cfg, shape, B, L, device),
-                                    args.repeats)
-                print(f"world-model update {obs}{' --amp' if amp else ''} B={B} L={L}: fenet "
-                      f"{ours:.3f} s, Kaixhin/PlaNet {theirs:.3f} s (fp32): x{ours / theirs:.2f}"
-                      f"{note}")
-        theirs = timing.timed(kaixhin.planner_action(models, planner, device, tiny), args.repeats)
-        for amp, flags in ((False, []), (True, []),
-                           *([(True, ["--compile"])] if args.compile else [])):
-            ours = timing.timed(planet_act(tiny, (64, 64, 3), device, amp, flags), args.repeats)
-            print(f"CEM action{' --amp' if amp else ''}{''.join(' ' + f for f in flags)}: fenet "
-                  f"{1000 * ours:.0f} ms, Kaixhin/PlaNet {1000 * theirs:.0f} ms (fp32): "
-                  f"x{ours / theirs:.2f}{note}")
+                ours[" --amp" if amp else ""] = world_model_update(agent, cfg, shape, B, L,
+                                                                   device)
+            against_theirs(f"world-model update {obs} B={B} L={L}",
+                           kaixhin.world_model_update(models, shape, B, L, device), ours)
+        ours = {"".join(f" {f}" for f in (["--amp"] * amp + flags)):
+                planet_act(tiny, (64, 64, 3), device, amp, flags)
+                for amp, flags in ((False, []), (True, []),
+                                   *([(True, ["--compile"])] if args.compile else []))}
+        against_theirs("CEM action", kaixhin.planner_action(models, planner, device, tiny), ours)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     cuda = (f", CUDA {torch.cuda.max_memory_allocated() / 2**20:.0f} MiB"
             if torch.cuda.is_available() else "")

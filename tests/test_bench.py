@@ -31,6 +31,8 @@ def test_bench_times_kaixhin_planet_beside_ours(capsys):
     assert "Kaixhin/PlaNet" in out and "world-model update state" in out
     assert "CEM action: fenet" in out and "CEM action --amp: fenet" in out
     assert "CEM action --amp --compile: fenet" in out
+    # each of ours against theirs in alternating rounds: 3 world-model updates, 3 CEM actions
+    assert out.count("interleaved rounds): x") == 6
 
 
 def test_bench_against_a_checkout_times_both_in_one_process_and_restores_the_imports(capsys):
