@@ -344,10 +344,10 @@ def main(argv=None):
                                                                    device)
             against_theirs(f"world-model update {obs} B={B} L={L}",
                            kaixhin.world_model_update(models, shape, B, L, device), ours)
-        ours = {"".join(f" {f}" for f in (["--amp"] * amp + flags)):
-                planet_act(tiny, (64, 64, 3), device, amp, flags)
-                for amp, flags in ((False, []), (True, []),
-                                   *([(True, ["--compile"])] if args.compile else []))}
+        plans = [("", False, []), (" --amp", True, []),
+                 *([(" --amp --compile", True, ["--compile"])] if args.compile else [])]
+        ours = {label: planet_act(tiny, (64, 64, 3), device, amp, flags)
+                for label, amp, flags in plans}
         against_theirs("CEM action", kaixhin.planner_action(models, planner, device, tiny), ours)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     cuda = (f", CUDA {torch.cuda.max_memory_allocated() / 2**20:.0f} MiB"
