@@ -285,23 +285,11 @@ def plot_beliefs(run_dir, out, episode=0):
     (D_E as the run had it): for a state run the PNG train.py writes at each evaluation with
     --video; for a pixel run a still strip of frames (beliefs.pixel_strip) at `out` and the
     actions beside it (OUT_actions.png). Returns the paths written."""
-    import torch
-
     import beliefs
     import demonstrations
     import train
-    from config import Config, saved_config
-    from fenet import FENet
-    run_dir = Path(run_dir)
-    saved = json.loads((run_dir / "config.json").read_text())
-    if "agent" in saved:
-        raise SystemExit(f"error: {run_dir}: --beliefs draws FENet runs (train.py), not "
-                         f"baselines.py's {saved['agent']}")
-    cfg = Config(**saved_config(saved))  # as --resume reads it: fields it predates as then
-    env = train.make_env(cfg, cfg.seed)
+    cfg, env, agent = train.load_agent(run_dir)
     key = train.obs_key(cfg)
-    agent = FENet(cfg, train.observation_shape(env, key), env.action_dim)
-    agent.load_state_dict(torch.load(run_dir / "checkpoint.pt", weights_only=False)["agent"])
     ep = demonstrations.expert_dataset(cfg, key).episode(episode)
     belief = beliefs.believe_episode(agent, ep, cfg.chunk_length, key)
     if key == "state":

@@ -1,0 +1,84 @@
+"""handover.py: the posterior, the prior and the prior-then-posterior from the same start states."""
+import csv
+import json
+
+import pytest
+
+import handover
+import train
+from data import record_random
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    experts = record_random("cheetah_run", tmp_path_factory.mktemp("experts"), episodes=2)
+    return train.main(["--tiny", "--no-video", "--task", "cheetah_run", "--obs", "state",
+                       "--expert-dir", str(experts),
+                       "--logdir", str(tmp_path_factory.mktemp("runs"))])
+
+
+class Recorder:
+    """An agent that records which policy each act() asked for."""
+
+    def __init__(self):
+        self.asked, self.resets = [], 0
+
+    def reset(self):
+        self.resets += 1
+
+    def act(self, obs, explore, rng, policy="posterior"):
+        self.asked.append(policy)
+        return obs
+
+
+def test_the_controller_hands_over_after_k_policy_steps():
+    agent = Recorder()
+    c = handover.Controller(agent, 2)
+    for t in range(4):
+        c.act(t, False, None)
+    assert agent.asked == ["prior", "prior", "posterior", "posterior"]
+    c.reset()  # a new episode begins with the prior again
+    c.act(0, False, None)
+    assert agent.asked[-1] == "prior" and agent.resets == 1
+    assert handover.controllers([5, 9], 20) == {
+        "posterior": 0, "prior": 20, "prior 5, then posterior": 5, "prior 9, then posterior": 9}
+
+
+def test_columns_are_paired_by_start_state_and_draws(run_dir):
+    cfg, _, agent = train.load_agent(run_dir)
+    columns = handover.compare(cfg, agent, 2, handover=[3])
+    assert list(columns) == ["posterior", "prior", "prior 3, then posterior"]
+    assert all(len(v) == 2 for v in columns.values())
+    assert handover.compare(cfg, agent, 2, handover=[3]) == columns  # seeded: repeatable
+    assert columns["posterior"] != columns["prior"]  # the two heads act differently
+    # with the prior's head made the posterior's, every column must act alike: only if each
+    # episode i starts from the same state and draws the same u_t in every column
+    agent.nets.prior_action = agent.nets.posterior_action
+    same = handover.compare(cfg, agent, 2, handover=[3])
+    assert same["prior"] == same["prior 3, then posterior"] == same["posterior"] \
+        == columns["posterior"]
+
+
+def test_cli_prints_and_writes_the_rows(run_dir, tmp_path, capsys):
+    out = tmp_path / "h.csv"
+    handover.main([str(run_dir), "--episodes", "2", "--handover", "3", "--csv", str(out)])
+    printed = capsys.readouterr().out
+    assert "episode | posterior | prior | prior 3, then posterior" in printed
+    assert "mean ± std" in printed
+    rows = list(csv.reader(out.open()))
+    assert rows[0] == ["episode", "posterior", "prior", "prior 3, then posterior"]
+    assert len(rows) == 3
+
+
+def test_bad_input_is_refused_before_any_episode(run_dir, tmp_path, capsys):
+    with pytest.raises(SystemExit):  # --tiny episodes have 20 policy steps
+        handover.main([str(run_dir), "--handover", "20"])
+    assert "has 20 policy steps" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        handover.main([str(run_dir), "--episodes", "0"])
+    with pytest.raises(SystemExit, match="no .*checkpoint.pt"):
+        handover.main([str(tmp_path)])
+    (tmp_path / "checkpoint.pt").write_bytes(b"")
+    (tmp_path / "config.json").write_text(json.dumps({"agent": "planet"}))
+    with pytest.raises(SystemExit, match="baselines.py's planet"):
+        handover.main([str(tmp_path)])
