@@ -55,10 +55,10 @@ def compare(cfg, agent, episodes, handover=(), seed=SEED):
     columns = {}
     steps = envs.episode_steps(cfg.task, cfg.action_repeat, cfg.max_episode_steps)
     for name, k in controllers(handover, steps).items():
-        env, rng, returns = train.make_env(cfg, seed, render=False), np.random.default_rng(0), []
+        env, returns = train.make_env(cfg, seed, render=False), []
         for i in range(episodes):
             torch.manual_seed(seed + i)
-            _, ret = train.run_episode(env, Controller(agent, k), False, rng)
+            _, ret = train.run_episode(env, Controller(agent, k), False, None)  # no noise
             returns.append(ret)
         columns[name] = returns
     return columns
