@@ -27,7 +27,7 @@ import train
 from config import TINY, Config, doc
 from fenet import Agent, explore
 from rssm import (ConvDecoder, ConvEncoder, DenseDecoder, DenseEncoder, Networks, Standardize,
-                  State, autocast, get_feat, mlp, unfused)
+                  State, autocast, get_feat, mlp, native_bfloat16, unfused)
 
 AGENTS = ("planet", "planet_demos", "bc_rnn", "bc_rnn_decoder")
 
@@ -179,7 +179,16 @@ class PlaNetAgent(Agent):
         model = [p for p in groups["theta"] if all(p is not q for q in
                                                   nets.policy_prior.parameters())]
         super().__init__(cfg, nets, {"model": model + groups["phi"]}, device)
-        self.rollout = Rollout(self.nets, cfg.amp or cfg.plan_amp, cfg.compile)
+        # --plan-amp (or --amp) plans in bfloat16 only where the hardware multiplies in it
+        self.plan_bfloat16 = (cfg.amp or cfg.plan_amp) and native_bfloat16(self.device)
+        if (cfg.amp or cfg.plan_amp) and not self.plan_bfloat16:
+            print(f"baselines.py: --{'amp' if cfg.amp else 'plan-amp'}: {self.device.type} has "
+                  "no native bfloat16 (no AMX or AVX512_BF16), where planning in it is about 9x "
+                  "slower; CEM plans in float32 (logged as plan/bfloat16 = 0)", file=sys.stderr)
+        self.rollout = Rollout(self.nets, self.plan_bfloat16, cfg.compile)
+
+    def episode_scalars(self):
+        return {"plan/bfloat16": float(self.plan_bfloat16)}
 
     def losses(self, expert_batch, agent_batch, datasets):
         """PlaNet's loss on each replay it draws from: -ln p(o) - ln p(r) + max(KL, free nats)."""
@@ -200,7 +209,7 @@ class PlaNetAgent(Agent):
         """Filter q(u_t|h_t, o_t), plan with CEM, take the first action, add noise if exploring."""
         state, c = self.filter(obs), self.cfg
         self.rollout.refresh()
-        with autocast(state.deter, c.amp or c.plan_amp):  # the rollout's products in bfloat16
+        with autocast(state.deter, self.plan_bfloat16):  # the rollout's products in bfloat16
             plan = cem(lambda a: self.rollout(state, a), c.planning_horizon,
                        self.nets.action_dim, c.optimisation_iters, c.candidates,
                        c.top_candidates, self.device)

@@ -78,6 +78,11 @@ class Agent:
     def after_update(self):
         pass
 
+    def episode_scalars(self):
+        """What the agent adds to each collected episode's metrics row (PlaNet: its planning
+        precision)."""
+        return {}
+
     # -- online filtering, for agents built on the RSSM (FENet, PlaNet) -----------------------
     def reset(self):
         self._state = self.nets.rssm.initial(1, self.device)

@@ -107,6 +107,18 @@ def autocast(x, enabled):
     return torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=enabled)
 
 
+def native_bfloat16(device):
+    """Whether `device` multiplies in bfloat16 in hardware: a CUDA GPU that supports it, or a
+    CPU with AMX or AVX512_BF16. Elsewhere torch emulates bfloat16 and a CEM action in it took
+    9x float32's time (an AVX2-only AMD EPYC, NOTES.md section 8), so planning stays float32."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    cpu = torch.cpu  # private probes (torch 2.x); a torch without them: assume none
+    return any(getattr(cpu, probe, lambda: False)()
+               for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+
+
 class ConvEncoder(nn.Module):
     """World Models / PlaNet encoder: 32-64-128-256 channels, kernel 4, stride 2 -> 1024."""
 

@@ -312,7 +312,8 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             line.update({"train/return": ret, "train/dense_return": dense_return(episode),
                          "episode": n["episode"], "update": n["update"],
                          "updates_per_s": n_updates / max(now - t0, 1e-9),
-                         "time/collect_s": now - t0, "time/act_s": now - t_act})
+                         "time/collect_s": now - t0, "time/act_s": now - t_act,
+                         **agent.episode_scalars()})
             run.log(line)
             bar.set_postfix(episode=n["episode"], ret=f"{ret:.1f}")
             bar.write(summary_line(n, ret, line))

@@ -47,8 +47,10 @@ def test_planet_defaults():
 
 
 @pytest.mark.parametrize("flag", ["--plan-amp", "--amp"])
-def test_plan_amp_puts_only_the_cem_rollout_in_bfloat16_and_amp_the_convolutions_too(flag):
+def test_plan_amp_puts_only_the_cem_rollout_in_bfloat16_and_amp_the_convolutions_too(flag,
+                                                                                     monkeypatch):
     import train
+    monkeypatch.setattr(baselines, "native_bfloat16", lambda device: True)  # AMX, say
     parsed = train.parse(["--agent", "planet", "--tiny", flag], BaselineConfig)
     cfg = parsed[0].resolved(parsed[3])
     agent = baselines.PlaNetAgent(cfg, (64, 64, 3), 2)
@@ -61,6 +63,36 @@ def test_plan_amp_puts_only_the_cem_rollout_in_bfloat16_and_amp_the_convolutions
     plain = baselines.PlaNetAgent(BaselineConfig(agent="planet", tiny=True).resolved(),
                                   (64, 64, 3), 2)
     assert plain.rollout.nets is plain.nets  # float32: no copy
+
+
+def test_plan_amp_plans_in_float32_where_bfloat16_is_not_native(monkeypatch, capsys):
+    import train
+    monkeypatch.setattr(baselines, "native_bfloat16", lambda device: False)  # an AVX2-only CPU
+    parsed = train.parse(["--agent", "planet", "--tiny", "--plan-amp"], BaselineConfig)
+    agent = baselines.PlaNetAgent(parsed[0].resolved(parsed[3]), (24,), 2)
+    assert "no native bfloat16" in capsys.readouterr().err
+    assert agent.rollout.nets is agent.nets and agent.episode_scalars() == {"plan/bfloat16": 0.0}
+    plain = baselines.PlaNetAgent(BaselineConfig(agent="planet", tiny=True).resolved(), (24,), 2)
+    plain.nets.load_state_dict(agent.nets.state_dict())
+    obs = np.linspace(-1, 1, 24, dtype=np.float32)
+    actions = []
+    for a in (agent, plain):  # the same plan as float32's, to the bit
+        a.reset()
+        torch.manual_seed(0)
+        actions.append(a.act(obs, False, np.random.default_rng(0)))
+    np.testing.assert_array_equal(*actions)
+    monkeypatch.setattr(baselines, "native_bfloat16", lambda device: True)
+    amp = baselines.PlaNetAgent(parsed[0].resolved(parsed[3]), (24,), 2)
+    assert amp.episode_scalars() == {"plan/bfloat16": 1.0} and capsys.readouterr().err == ""
+
+
+def test_native_bfloat16_reads_the_cpu_flags_as_linux_lists_them():
+    from rssm import native_bfloat16
+    flags = Path("/proc/cpuinfo")
+    if not flags.exists():
+        pytest.skip("no /proc/cpuinfo")
+    words = set(flags.read_text().split())
+    assert native_bfloat16("cpu") == bool(words & {"amx_tile", "avx512_bf16"})
 
 
 def test_cem_finds_optimum_of_quadratic():
