@@ -13,9 +13,11 @@ Parts (--parts, comma-separated; default all):
     cycle    one episode cycle of a state run: C imitation-RL updates (B=25+25, L=50) plus one
              500-step walker_walk episode of acting, and one test episode apart; an update's
              FLOPs and the least time the C updates can take at this machine's matmul rate
-    cem      one CEM action of the PlaNet baseline (H=12, I=10, J=1000, K=100): its FLOPs, this
-             machine's matmul rate and the fraction of that limit reached; and a state-model
-             CEM action at the paper's planner against experiments.toml's cpu preset
+    cem      one CEM action of the PlaNet baseline (H=12, I=10, J=1000, K=100), fp32 (and with
+             --compile): its FLOPs, this machine's fp32 matmul rate timed in the same --rounds
+             and the fraction of that limit reached; --amp where bfloat16 is native (AMX,
+             AVX512_BF16, a GPU); and a state-model CEM action at the paper's planner against
+             experiments.toml's cpu preset
     env      agent steps/s against the raw simulator-plus-render rate
     kaixhin  with --kaixhin DIR: Kaixhin/PlaNet's world-model update (as its main.py computes
              it) and its planner, imported from DIR at run time, beside ours, with the ratio
@@ -150,17 +152,21 @@ def bench_against(parts, this, other, device, tiny, rounds, sizes, updates, comp
         timing.report_against("cycle walker_walk state", f"{updates} imitation-RL updates plus one "
                        "exploring episode", rounds, this, other, seconds[this], seconds[other])
     if "cem" in parts:
+        import rssm
+        native = rssm.native_bfloat16(device)  # else --amp plans in float32 (this code)
+        kinds = ("fp32", "--amp") if native else ("fp32",)
         works = {(code, name): cem_from(code, tiny, device, name == "--amp")
-                 for code in (this, other) for name in ("fp32", "--amp")}
+                 for code in (this, other) for name in kinds}
+        fast = "--amp --compile" if native else "--compile"
         if compiled:  # the first round, a warm-up, compiles
-            works[this, "--amp --compile"] = cem_from(this, tiny, device, True, ["--compile"])
+            works[this, fast] = cem_from(this, tiny, device, native, ["--compile"])
         seconds = timing.interleaved(works, rounds)
-        for name in ("fp32", "--amp"):
+        for name in kinds:
             timing.report_against("CEM action (pixels model)", name, rounds, this, other,
                                   seconds[this, name], seconds[other, name])
         if compiled:
-            timing.report_against("CEM action (pixels model)", "this code --amp --compile, that "
-                                  "fp32", rounds, this, other, seconds[this, "--amp --compile"],
+            timing.report_against("CEM action (pixels model)", f"this code {fast}, that fp32",
+                                  rounds, this, other, seconds[this, fast],
                                   seconds[other, "fp32"])
 
 
@@ -289,33 +295,49 @@ def main(argv=None):
               f"episode {test:.1f} s; an update is {flops / 1e9:.2f} GFLOP, so at the fp32 "
               f"matmul rate ({rate:.0f} GFLOPS) the {C} updates take at least "
               f"{C * flops / (rate * 1e9):.1f} s")
-    if "cem" in parts:
+    if "cem" in parts:  # the matmul rate measured in the same interleaved rounds as CEM
         act = planet_act(tiny, (64, 64, 3), device)
-        seconds = timing.timed(act, args.repeats)
-        flops, rate = timing.flops_of(act), timing.matmul_gflops(device)
-        limit = flops / (rate * 1e9)
-        print(f"CEM action (pixels model): {1000 * seconds:.0f} ms; {flops / 1e9:.1f} GFLOP; "
-              f"matmul (1000x200)@(200x600) fp32 {rate:.0f} GFLOPS, so the fp32 limit is "
-              f"{1000 * limit:.0f} ms: {100 * limit / seconds:.0f}% of it reached")
-        amp_s = timing.timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)
-        print(f"CEM action --amp: {1000 * amp_s:.0f} ms")
-        for amp in (False, True) if args.compile else ():  # the first action compiles
-            compiled = planet_act(tiny, (64, 64, 3), device, amp, ["--compile"])
-            s = timing.timed(compiled, args.repeats)
-            print(f"CEM action{' --amp' if amp else ''} --compile: {1000 * s:.0f} ms "
-                  f"(x{s / (amp_s if amp else seconds):.2f} of the same without --compile)")
+        flops = timing.flops_of(act)
+        works = {"matmul": timing.matmul_work(device), "fp32": act}
+        if args.compile:  # the warm-up round compiles
+            works["--compile"] = planet_act(tiny, (64, 64, 3), device, False, ["--compile"])
+        rounds = 1 if tiny else args.rounds
+        seconds = timing.interleaved(works, rounds)
+        rates = [timing.MATMUL_FLOP / t / 1e9 for t in seconds["matmul"]]
+        for name in [n for n in works if n != "matmul"]:
+            reached = [flops / (r * 1e9) / t for r, t in zip(rates, seconds[name])]
+            print(f"CEM action (pixels model){'' if name == 'fp32' else ' ' + name}: "
+                  f"{1000 * median(seconds[name]):.0f} ms; {flops / 1e9:.1f} GFLOP; matmul "
+                  f"(1000x200)@(200x600) fp32 {median(rates):.0f} GFLOPS, so the fp32 limit is "
+                  f"{1000 * flops / (median(rates) * 1e9):.0f} ms: {100 * median(reached):.0f}% "
+                  f"of it reached (medians of {rounds} interleaved rounds; per round "
+                  f"{100 * min(reached):.0f}-{100 * max(reached):.0f}%)")
+        seconds = median(seconds["fp32"])
+        import rssm  # (--code DIR: a checkout of before the probe planned in bfloat16 anywhere)
+        if getattr(rssm, "native_bfloat16", lambda d: True)(device):
+            amp_s = timing.timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)
+            print(f"CEM action --amp: {1000 * amp_s:.0f} ms")
+            if args.compile:
+                compiled = planet_act(tiny, (64, 64, 3), device, True, ["--compile"])
+                s = timing.timed(compiled, args.repeats)  # the first call compiles
+                print(f"CEM action --amp --compile: {1000 * s:.0f} ms (x{s / amp_s:.2f} of "
+                      f"--amp, x{s / seconds:.2f} of fp32)")
+        else:
+            print(f"CEM action --amp: not timed: this {device} has no native bfloat16, so --amp "
+                  "and --plan-amp plan in float32 (the lines above)")
         import experiments
         presets = experiments.load_spec("planner")["planner"]  # {"cpu": flags, "paper": flags}
         from baselines import BaselineConfig  # (--code DIR: a checkout of before --plan-amp)
         known = "plan_amp" in {f.name for f in dataclasses.fields(BaselineConfig)}
         # as the sweeps plan (where the checkout knows --plan-amp), then in float32
         for precision in [("--plan-amp", "--compile"), ()] if known else [()]:
-            state = {name: timing.timed(planet_act(tiny, (24,), device, planner=[
-                f for f in flags if f not in ("--plan-amp", "--compile") or f in precision]),
-                args.repeats) for name, flags in presets.items()}
+            flags = {name: [f for f in fs if f not in ("--plan-amp", "--compile") or
+                            f in precision] for name, fs in presets.items()}
+            state = {name: timing.timed(planet_act(tiny, (24,), device, planner=fs),
+                                        args.repeats) for name, fs in flags.items()}
             print(f"CEM action (walker state model) {' '.join(precision) or 'float32'}: "
                   f"experiments.toml's paper preset {1000 * state['paper']:.0f} ms, its cpu "
-                  f"preset ({' '.join(presets['cpu'])}) {1000 * state['cpu']:.0f} ms: "
+                  f"preset ({' '.join(flags['cpu'])}) {1000 * state['cpu']:.0f} ms: "
                   f"x{state['paper'] / state['cpu']:.1f} less")
     if "env" in parts:
         ours, raw, R = bench_env(args.task, 20 if tiny else 300)
@@ -344,8 +366,11 @@ def main(argv=None):
                                                                    device)
             against_theirs(f"world-model update {obs} B={B} L={L}",
                            kaixhin.world_model_update(models, shape, B, L, device), ours)
-        plans = [("", False, []), (" --amp", True, []),
-                 *([(" --amp --compile", True, ["--compile"])] if args.compile else [])]
+        import rssm
+        native = getattr(rssm, "native_bfloat16", lambda d: True)(device)  # else no bfloat16
+        plans = [("", False, []), *([(" --amp", True, [])] if native else []),
+                 *([(" --amp --compile" if native else " --compile", native, ["--compile"])]
+                   if args.compile else [])]
         ours = {label: planet_act(tiny, (64, 64, 3), device, amp, flags)
                 for label, amp, flags in plans}
         against_theirs("CEM action", kaixhin.planner_action(models, planner, device, tiny), ours)

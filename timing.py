@@ -70,11 +70,23 @@ def report_against(what, name, rounds, this, other, mine, theirs):
           f"x{statistics.median(ratios):.2f} (range {min(ratios):.2f}-{max(ratios):.2f})")
 
 
-def matmul_gflops(device, repeats=50):
-    """This machine's fp32 rate on the CEM's typical product, (1000x200) @ (200x600)."""
+MATMUL_FLOP = 50 * 2 * 1000 * 200 * 600  # what one call of matmul_work() does
+
+
+def matmul_work(device):
+    """50 fp32 products of the CEM's typical shape, (1000x200) @ (200x600): MATMUL_FLOP."""
     x, w = torch.randn(1000, 200, device=device), torch.randn(200, 600, device=device)
-    seconds = timed(lambda: x @ w, repeats)
-    return 2 * 1000 * 200 * 600 / seconds / 1e9
+    out = torch.empty(1000, 600, device=device)  # the product alone: no allocation, no faults
+
+    def work():
+        for _ in range(50):
+            torch.mm(x, w, out=out)
+    return work
+
+
+def matmul_gflops(device):
+    """This machine's fp32 rate on the CEM's typical product (matmul_work)."""
+    return MATMUL_FLOP / timed(matmul_work(device), 1) / 1e9
 
 
 def flops_of(work):

@@ -8,12 +8,26 @@ import bench
 KAIXHIN = Path(__file__).resolve().parents[2] / "shared" / "anchors" / "kaixhin-planet"
 
 
-def test_bench_tiny_runs_and_reports_every_number(capsys):
-    bench.main(["--tiny", "--repeats", "1", "--parts", "update,cycle,cem,env"])
+@pytest.fixture(params=[True, False], ids=["bfloat16-native", "no-bfloat16"])
+def native(request, monkeypatch):
+    """The machine as one with AMX (bfloat16 plans) and as an AVX2-only CPU (float32 plans)."""
+    import baselines
+    import rssm
+    for module in (rssm, baselines):
+        monkeypatch.setattr(module, "native_bfloat16", lambda device: request.param)
+    return request.param
+
+
+def test_bench_tiny_runs_and_reports_every_number(capsys, native):
+    bench.main(["--tiny", "--repeats", "1", "--parts", "update,cycle,cem,env", "--compile"])
     out = capsys.readouterr().out
     for text in ("update pixels", "update state", "per episode cycle", "CEM action", "GFLOP",
                  "% of it reached", "take at least", "agent steps/s", "peak memory"):
         assert text in out
+    # the fp32 limit's fraction for the eager and the compiled fp32 planner
+    assert out.count("% of it reached (medians of 1 interleaved rounds") == 2
+    assert ("CEM action --amp --compile:" in out) == native
+    assert ("no native bfloat16, so --amp" in out) == (not native)
 
 
 def test_bench_rejects_an_unknown_part_and_a_folder_without_the_code(tmp_path):
@@ -24,15 +38,16 @@ def test_bench_rejects_an_unknown_part_and_a_folder_without_the_code(tmp_path):
 
 
 @pytest.mark.skipif(not KAIXHIN.is_dir(), reason="Kaixhin/PlaNet anchors not in this checkout")
-def test_bench_times_kaixhin_planet_beside_ours(capsys):
+def test_bench_times_kaixhin_planet_beside_ours(capsys, native):
     bench.main(["--tiny", "--repeats", "1", "--parts", "kaixhin", "--kaixhin", str(KAIXHIN),
                 "--compile"])
     out = capsys.readouterr().out
     assert "Kaixhin/PlaNet" in out and "world-model update state" in out
-    assert "CEM action: fenet" in out and "CEM action --amp: fenet" in out
-    assert "CEM action --amp --compile: fenet" in out
-    # each of ours against theirs in alternating rounds: 3 world-model updates, 3 CEM actions
-    assert out.count("interleaved rounds): x") == 6
+    assert "CEM action: fenet" in out
+    assert ("CEM action --amp: fenet" in out) == native  # bfloat16 plans only where native
+    assert f"CEM action {'--amp ' if native else ''}--compile: fenet" in out
+    # each of ours against theirs in alternating rounds: 3 world-model updates, 2-3 CEM actions
+    assert out.count("interleaved rounds): x") == (6 if native else 5)
 
 
 def test_bench_against_a_checkout_times_both_in_one_process_and_restores_the_imports(capsys):
@@ -56,12 +71,15 @@ def test_bench_against_a_checkout_times_both_in_one_process_and_restores_the_imp
     assert "--against" in (err := capsys.readouterr().err) and "no fenet.py there" in err
 
 
-def test_bench_against_times_cem_of_both_checkouts_and_this_ones_compiled_planner(capsys):
+def test_bench_against_times_cem_of_both_checkouts_and_this_ones_compiled_planner(capsys,
+                                                                                    native):
     here = Path(bench.__file__).resolve().parent
     bench.main(["--tiny", "--parts", "cem", "--against", str(here), "--rounds", "1", "--compile"])
     out = capsys.readouterr().out
-    for name in ("fp32", "--amp", "this code --amp --compile, that fp32"):
+    names = (("fp32", "--amp", "this code --amp --compile, that fp32") if native else
+             ("fp32", "this code --compile, that fp32"))  # float32 plans only: no --amp rows
+    for name in names:
         assert f"CEM action (pixels model), {name}, 1 interleaved rounds" in out
-    assert out.count("this / that per round: median x") == 3
+    assert out.count("this / that per round: median x") == len(names)
     assert "CEM action (walker state model)" not in out  # the cem part ran interleaved only
 
