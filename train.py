@@ -29,7 +29,7 @@ import replay
 import rundir
 import schedule
 from fenet import FENet, NonFiniteLoss, phase_of
-from runtime import stop_on_sigterm
+from runtime import check_stop, stop_on_sigterm
 
 def resolve_device(name):
     if name == "auto":
@@ -74,6 +74,7 @@ def run_episode(env, agent, explore, rng, frames=None, policy="posterior"):
             a = agent.act(rows[-1][key], explore, rng, **kwargs)
         actions.append(a)
         rows.append(env.step(a))
+        check_stop()  # a stop that torch.compile swallowed while the first action compiled
     episode = replay.episode_from_rows(rows, actions, env.task, env.action_repeat)
     return episode, float(episode["reward"].sum())
 
@@ -301,6 +302,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
                     sums[k] += v
                 n["c"], n["update"], n_updates = n["c"] + 1, n["update"] + 1, n_updates + 1
                 bar.update(1)
+                check_stop()
             # Algorithm 1, "Environment interaction": u_t <- q_phi(u_t|h_t, o_t), a_t <- q_psi,
             # "Add exploration noise to actions", r_t, o_{t+1} <- env.step(a_t), t = 1..T
             t_act = time.time()
