@@ -356,18 +356,18 @@ def main(argv=None):
                       f"{median(seconds['theirs']):.3f} s (fp32; medians of {rounds} "
                       f"interleaved rounds): x{median(ratios):.2f} per round (range "
                       f"{min(ratios):.2f}-{max(ratios):.2f}){note}")
+        import rssm
+        native = getattr(rssm, "native_bfloat16", lambda d: True)(device)  # else no bfloat16
         for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
             B, L = (6, 8) if tiny else (50, 50)
             ours = {}
-            for amp in (False, True) if obs == "pixels" else (False,):
+            for amp in (False, True) if obs == "pixels" and native else (False,):
                 cfg = dataclasses.replace(base, obs=obs, amp=amp)
                 agent, cfg = fenet_agent(cfg, shape, B, L, device)
                 ours[" --amp" if amp else ""] = world_model_update(agent, cfg, shape, B, L,
                                                                    device)
             against_theirs(f"world-model update {obs} B={B} L={L}",
                            kaixhin.world_model_update(models, shape, B, L, device), ours)
-        import rssm
-        native = getattr(rssm, "native_bfloat16", lambda d: True)(device)  # else no bfloat16
         plans = [("", False, []), *([(" --amp", True, [])] if native else []),
                  *([(" --amp --compile" if native else " --compile", native, ["--compile"])]
                    if args.compile else [])]

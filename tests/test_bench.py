@@ -46,8 +46,9 @@ def test_bench_times_kaixhin_planet_beside_ours(capsys, native):
     assert "CEM action: fenet" in out
     assert ("CEM action --amp: fenet" in out) == native  # bfloat16 plans only where native
     assert f"CEM action {'--amp ' if native else ''}--compile: fenet" in out
-    # each of ours against theirs in alternating rounds: 3 world-model updates, 2-3 CEM actions
-    assert out.count("interleaved rounds): x") == (6 if native else 5)
+    # each of ours against theirs in alternating rounds: 2-3 world-model updates, 2-3 CEM actions
+    assert ("world-model update pixels B=6 L=8 --amp: fenet" in out) == native
+    assert out.count("interleaved rounds): x") == (6 if native else 4)
 
 
 def test_bench_against_a_checkout_times_both_in_one_process_and_restores_the_imports(capsys):
