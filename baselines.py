@@ -181,10 +181,11 @@ class PlaNetAgent(Agent):
         super().__init__(cfg, nets, {"model": model + groups["phi"]}, device)
         # --plan-amp (or --amp) plans in bfloat16 only where the hardware multiplies in it
         self.plan_bfloat16 = (cfg.amp or cfg.plan_amp) and native_bfloat16(self.device)
-        if (cfg.amp or cfg.plan_amp) and not self.plan_bfloat16:
-            print(f"baselines.py: --{'amp' if cfg.amp else 'plan-amp'}: {self.device.type} has "
-                  "no native bfloat16 (no AMX or AVX512_BF16), where planning in it is about 9x "
-                  "slower; CEM plans in float32 (logged as plan/bfloat16 = 0)", file=sys.stderr)
+        if cfg.plan_amp and not cfg.amp and not self.plan_bfloat16:  # --amp: Agent says so
+            print(f"--plan-amp: {self.device.type} has no native bfloat16 (no AMX or "
+                  "AVX512_BF16), where a CEM action in it took 9x float32's time (NOTES.md "
+                  "section 8); CEM plans in float32 (logged as plan/bfloat16 = 0)",
+                  file=sys.stderr)
         self.rollout = Rollout(self.nets, self.plan_bfloat16, cfg.compile)
 
     def episode_scalars(self):

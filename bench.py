@@ -278,7 +278,13 @@ def main(argv=None):
                       device, tiny, args.rounds, sizes, 2 if tiny else args.updates, args.compile)
         parts -= {"update", "cycle", "cem"}
     if "update" in parts:
-        for obs, shape, amp in (("pixels", (64, 64, 3), False), ("pixels", (64, 64, 3), True),
+        import rssm  # (--code DIR: a checkout of before the probe used bfloat16 anywhere)
+        native = getattr(rssm, "native_bfloat16", lambda d: True)(device)
+        if not native:
+            print(f"update pixels --amp: not timed: this {device} has no native bfloat16, so "
+                  "--amp runs the convolutions in float32")
+        for obs, shape, amp in (("pixels", (64, 64, 3), False),
+                                *([("pixels", (64, 64, 3), True)] if native else []),
                                 ("state", (17,), False)):
             cfg = dataclasses.replace(base, obs=obs, amp=amp)
             for B, L in sizes[:1] if amp else sizes:

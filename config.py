@@ -103,7 +103,8 @@ class Config:
                           default=1024)
     amp: bool = doc("bfloat16 autocast in the convolutional encoder and decoder (~1.5x faster "
                     "on a CPU with AMX, see NOTES.md) and in PlaNet's CEM rollout (returns summed "
-                    "in float32); off: float32 as the paper", default=False)
+                    "in float32); float32 where the hardware has no bfloat16 (it says so); "
+                    "off: float32 as the paper", default=False)
     standardize: bool = doc("feed and predict state vectors standardised by the mean and std of "
                             "D_E, or of the seed episodes without expert data (NOTES decision "
                             "17); --no-standardize: raw states. Pixels always scale to "

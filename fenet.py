@@ -8,12 +8,13 @@ Training modes (Sec. 4.4):
     imitation_pretrained_rl  F_IL for cfg.pretrain_episodes, then F_RL and L
 """
 import math
+import sys
 
 import numpy as np
 import torch
 
 import losses
-from rssm import Networks, get_feat
+from rssm import Networks, get_feat, native_bfloat16
 
 
 class NonFiniteLoss(FloatingPointError):
@@ -47,6 +48,13 @@ class Agent:
     def __init__(self, cfg, nets, groups, device):
         self.cfg, self.device = cfg, torch.device(device)
         self.nets = nets.to(self.device)
+        if getattr(cfg, "amp", False) and not native_bfloat16(self.device):
+            for m in self.nets.modules():  # ConvEncoder, ConvDecoder: their autocast off
+                if hasattr(m, "amp"):
+                    m.amp = False
+            print(f"--amp: {self.device.type} has no native bfloat16 (no AMX or AVX512_BF16): "
+                  "torch emulates it, a pixel update took 14x and a CEM action 9x float32's "
+                  "time (NOTES.md section 8); running in float32", file=sys.stderr)
         self.optims = {name: torch.optim.Adam(params, lr=cfg.lr) for name, params in groups.items()}
         self._state = self._action = None  # the online filter's (s_{t-1}, a_{t-1}); see filter
 

@@ -50,7 +50,9 @@ def test_planet_defaults():
 def test_plan_amp_puts_only_the_cem_rollout_in_bfloat16_and_amp_the_convolutions_too(flag,
                                                                                      monkeypatch):
     import train
-    monkeypatch.setattr(baselines, "native_bfloat16", lambda device: True)  # AMX, say
+    import fenet
+    for module in (baselines, fenet):
+        monkeypatch.setattr(module, "native_bfloat16", lambda device: True)  # AMX, say
     parsed = train.parse(["--agent", "planet", "--tiny", flag], BaselineConfig)
     cfg = parsed[0].resolved(parsed[3])
     agent = baselines.PlaNetAgent(cfg, (64, 64, 3), 2)
@@ -84,6 +86,24 @@ def test_plan_amp_plans_in_float32_where_bfloat16_is_not_native(monkeypatch, cap
     monkeypatch.setattr(baselines, "native_bfloat16", lambda device: True)
     amp = baselines.PlaNetAgent(parsed[0].resolved(parsed[3]), (24,), 2)
     assert amp.episode_scalars() == {"plan/bfloat16": 1.0} and capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("agent", ["planet", "bc_rnn_decoder"])
+def test_amp_runs_the_convolutions_in_float32_where_bfloat16_is_not_native(agent, monkeypatch,
+                                                                           capsys):
+    import fenet
+    for module in (baselines, fenet):
+        monkeypatch.setattr(module, "native_bfloat16", lambda device: False)
+    cfg = BaselineConfig(agent=agent, tiny=True, amp=True).resolved()
+    built = baselines.BaselineAgent(cfg, (64, 64, 3), 2)
+    convs = [m for m in built.nets.modules() if hasattr(m, "amp")]
+    assert convs and not any(m.amp for m in convs)
+    err = capsys.readouterr().err
+    assert err.count("no native bfloat16") == 1 and "running in float32" in err
+    for module in (baselines, fenet):
+        monkeypatch.setattr(module, "native_bfloat16", lambda device: True)
+    built = baselines.BaselineAgent(cfg, (64, 64, 3), 2)
+    assert all(m.amp for m in built.nets.modules() if hasattr(m, "amp"))
 
 
 def test_native_bfloat16_reads_the_cpu_flags_as_linux_lists_them():

@@ -12,8 +12,9 @@ KAIXHIN = Path(__file__).resolve().parents[2] / "shared" / "anchors" / "kaixhin-
 def native(request, monkeypatch):
     """The machine as one with AMX (bfloat16 plans) and as an AVX2-only CPU (float32 plans)."""
     import baselines
+    import fenet
     import rssm
-    for module in (rssm, baselines):
+    for module in (rssm, baselines, fenet):
         monkeypatch.setattr(module, "native_bfloat16", lambda device: request.param)
     return request.param
 
@@ -28,6 +29,7 @@ def test_bench_tiny_runs_and_reports_every_number(capsys, native):
     assert out.count("% of it reached (medians of 1 interleaved rounds") == 2
     assert ("CEM action --amp --compile:" in out) == native
     assert ("no native bfloat16, so --amp" in out) == (not native)
+    assert ("update pixels --amp B=" in out) == native
 
 
 def test_bench_rejects_an_unknown_part_and_a_folder_without_the_code(tmp_path):
