@@ -108,12 +108,12 @@ def autocast(x, enabled):
 
 
 def native_bfloat16(device):
-    """Whether `device` multiplies in bfloat16 in hardware: a CUDA GPU that supports it, or a
+    """Whether `device` multiplies in bfloat16 in hardware: a CUDA GPU from Ampere on, or a
     CPU with AMX or AVX512_BF16. Elsewhere torch emulates bfloat16 and a CEM action in it took
     9x float32's time (an AVX2-only AMD EPYC, NOTES.md section 8), so planning stays float32."""
     device = torch.device(device)
     if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
+        return torch.cuda.is_bf16_supported(including_emulation=False)  # Ampere on
     cpu = torch.cpu  # private probes (torch 2.x); a torch without them: assume none
     return any(getattr(cpu, probe, lambda: False)()
                for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
