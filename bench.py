@@ -318,7 +318,7 @@ def main(argv=None):
                   f"{1000 * flops / (median(rates) * 1e9):.0f} ms: {100 * median(reached):.0f}% "
                   f"of it reached (medians of {rounds} interleaved rounds; per round "
                   f"{100 * min(reached):.0f}-{100 * max(reached):.0f}%)")
-        seconds = median(seconds["fp32"])
+        fp32_s = median(seconds["fp32"])
         import rssm  # (--code DIR: a checkout of before the probe planned in bfloat16 anywhere)
         if getattr(rssm, "native_bfloat16", lambda d: True)(device):
             amp_s = timing.timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)
@@ -327,7 +327,7 @@ def main(argv=None):
                 compiled = planet_act(tiny, (64, 64, 3), device, True, ["--compile"])
                 s = timing.timed(compiled, args.repeats)  # the first call compiles
                 print(f"CEM action --amp --compile: {1000 * s:.0f} ms (x{s / amp_s:.2f} of "
-                      f"--amp, x{s / seconds:.2f} of fp32)")
+                      f"--amp, x{s / fp32_s:.2f} of fp32)")
         else:
             print(f"CEM action --amp: not timed: this {device} has no native bfloat16, so --amp "
                   "and --plan-amp plan in float32 (the lines above)")
