@@ -20,15 +20,14 @@ def native(request, monkeypatch):
 
 
 def test_bench_tiny_runs_and_reports_every_number(capsys, native):
-    bench.main(["--tiny", "--repeats", "1", "--parts", "update,cycle,cem,env", "--compile"])
+    bench.main(["--tiny", "--repeats", "1", "--parts", "update,cycle,cem,env"])
     out = capsys.readouterr().out
     for text in ("update pixels", "update state", "per episode cycle", "CEM action", "GFLOP",
                  "% of it reached", "take at least", "agent steps/s", "peak memory"):
         assert text in out
-    # the fp32 limit's fraction for the eager and the compiled fp32 planner
-    assert out.count("% of it reached (medians of 1 interleaved rounds") == 2
-    assert ("CEM action --amp --compile:" in out) == native
-    assert ("no native bfloat16, so --amp" in out) == (not native)
+    # the fp32 limit's fraction, timed with the matmul in the same rounds
+    assert out.count("% of it reached (medians of 1 interleaved rounds") == 1
+    assert ("CEM action --amp: not timed: this cpu has no native bfloat16" in out) == (not native)
     assert ("update pixels --amp B=" in out) == native
 
 
