@@ -223,7 +223,7 @@ def test_a_stop_whose_interrupt_was_swallowed_is_honoured_at_the_next_check(sig)
     # torch.compile swallows a KeyboardInterrupt raised while it compiles: the signal's mark
     # stays, and the next runtime.check_stop (each env step, each update) raises it again
     code = (f"import os, signal, runtime\n"
-            f"signal.signal(signal.SIGINT, signal.default_int_handler)\n"  # also in a background job
+            f"signal.signal(signal.SIGINT, signal.default_int_handler)\n"  # a background job's
             f"runtime.stop_on_sigterm()\n"
             f"runtime.check_stop()\n"  # no signal yet: no stop
             f"try:\n"
