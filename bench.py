@@ -125,6 +125,13 @@ def cycle_from(directory, device, tiny, updates):
                         20 if tiny else None)[0]
 
 
+def bfloat16_native(device):
+    """rssm.native_bfloat16 of the modules imported now; a checkout from before the probe
+    (--code DIR) planned in bfloat16 everywhere."""
+    import rssm
+    return getattr(rssm, "native_bfloat16", lambda d: True)(device)
+
+
 def cem_from(directory, tiny, device, amp, flags=()):
     """planet_act (the pixels model, the paper's planner) built from the checkout in
     `directory`, with --amp and any other of its flags (e.g. --compile)."""
@@ -152,8 +159,7 @@ def bench_against(parts, this, other, device, tiny, rounds, sizes, updates, comp
         timing.report_against("cycle walker_walk state", f"{updates} imitation-RL updates plus one "
                        "exploring episode", rounds, this, other, seconds[this], seconds[other])
     if "cem" in parts:
-        import rssm
-        native = rssm.native_bfloat16(device)  # else --amp plans in float32 (this code)
+        native = bfloat16_native(device)  # else --amp plans in float32 (this code)
         kinds = ("fp32", "--amp") if native else ("fp32",)
         works = {(code, name): cem_from(code, tiny, device, name == "--amp")
                  for code in (this, other) for name in kinds}
@@ -278,8 +284,7 @@ def main(argv=None):
                       device, tiny, args.rounds, sizes, 2 if tiny else args.updates, args.compile)
         parts -= {"update", "cycle", "cem"}
     if "update" in parts:
-        import rssm  # (--code DIR: a checkout of before the probe used bfloat16 anywhere)
-        native = getattr(rssm, "native_bfloat16", lambda d: True)(device)
+        native = bfloat16_native(device)
         if not native:
             print(f"update pixels --amp: not timed: this {device} has no native bfloat16, so "
                   "--amp runs the convolutions in float32")
@@ -319,8 +324,7 @@ def main(argv=None):
                   f"of it reached (medians of {rounds} interleaved rounds; per round "
                   f"{100 * min(reached):.0f}-{100 * max(reached):.0f}%)")
         fp32_s = median(seconds["fp32"])
-        import rssm  # (--code DIR: a checkout of before the probe planned in bfloat16 anywhere)
-        if getattr(rssm, "native_bfloat16", lambda d: True)(device):
+        if bfloat16_native(device):
             amp_s = timing.timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)
             print(f"CEM action --amp: {1000 * amp_s:.0f} ms")
             if args.compile:
@@ -362,8 +366,7 @@ def main(argv=None):
                       f"{median(seconds['theirs']):.3f} s (fp32; medians of {rounds} "
                       f"interleaved rounds): x{median(ratios):.2f} per round (range "
                       f"{min(ratios):.2f}-{max(ratios):.2f}){note}")
-        import rssm
-        native = getattr(rssm, "native_bfloat16", lambda d: True)(device)  # else no bfloat16
+        native = bfloat16_native(device)  # else no bfloat16 rows
         for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
             B, L = (6, 8) if tiny else (50, 50)
             ours = {}
