@@ -309,9 +309,11 @@ def main(argv=None):
     if "cem" in parts:  # the matmul rate measured in the same interleaved rounds as CEM
         act = planet_act(tiny, (64, 64, 3), device)
         flops = timing.flops_of(act)
+        products, count = timing.products_work(act)
         works = {"matmul": timing.matmul_work(device), "fp32": act}
         if args.compile:  # the warm-up round compiles
             works["--compile"] = planet_act(tiny, (64, 64, 3), device, False, ["--compile"])
+        works[f"products alone (its {count} products in its order, nothing between)"] = products
         rounds = 1 if tiny else args.rounds
         seconds = timing.interleaved(works, rounds)
         rates = [timing.MATMUL_FLOP / t / 1e9 for t in seconds["matmul"]]
@@ -323,6 +325,11 @@ def main(argv=None):
                   f"{1000 * flops / (median(rates) * 1e9):.0f} ms: {100 * median(reached):.0f}% "
                   f"of it reached (medians of {rounds} interleaved rounds; per round "
                   f"{100 * min(reached):.0f}-{100 * max(reached):.0f}%)")
+        alone = seconds[next(n for n in works if n.startswith("products alone"))]
+        over = {n: median(t / a for t, a in zip(seconds[n], alone)) for n in ("fp32", "--compile")
+                if n in works}
+        print("CEM action over its products alone (the time of all that is not a product): "
+              + ", ".join(f"{n} x{r:.2f}" for n, r in over.items()) + " (median per round)")
         fp32_s = median(seconds["fp32"])
         if bfloat16_native(device):
             amp_s = timing.timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)

@@ -95,3 +95,50 @@ def flops_of(work):
     with FlopCounterMode(display=False) as counter:
         work()
     return counter.get_total_flops()
+
+
+def products_work(work):
+    """The matrix products one call of work() makes (aten.mm, aten.addmm), replayed alone in
+    the same order: each with its shapes, dtype and operand layout, into a preallocated output,
+    with none of the work between them. An operand read more than once (a weight: each step
+    rereads the same memory) is one replay tensor; every other operand is one input buffer per
+    shape and every output one output buffer per shape, each hot where it recurs. Its time is
+    what the products cost where they come, so `FLOPs / that time` bounds what any fusion of the
+    rest can reach. Returns (replay, count)."""
+    from collections import Counter
+
+    from torch.utils._python_dispatch import TorchDispatchMode
+    aten = torch.ops.aten
+    order = []  # per product: (a, b, out), each (address, shape, stride, dtype, device, size)
+
+    def meta(t):
+        size = t.untyped_storage().nbytes() // t.element_size() - t.storage_offset()
+        return t.data_ptr(), tuple(t.shape), t.stride(), t.dtype, t.device, size
+
+    class Record(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            out = func(*args, **(kwargs or {}))
+            if func in (aten.mm.default, aten.addmm.default):
+                a, b = args[-2:] if func is aten.mm.default else args[1:3]
+                order.append((meta(a), meta(b), meta(out)))
+            return out
+
+    with Record():
+        work()
+    reads = Counter(m for a, b, _ in order for m in (a, b))
+    tensors = {}
+
+    def tensor(m, role):  # a weight (read again) by its address, anything else by its shape
+        k = m if role == "in" and reads[m] > 1 else (role, *m[1:])  # an output never an input
+        if k not in tensors:  # shape and layout as met: e.g. a Linear's weight transposed
+            _, shape, stride, dtype, device, size = m
+            tensors[k] = torch.randn(max(size, 1), dtype=dtype, device=device).as_strided(
+                shape, stride)
+        return tensors[k]
+
+    products = [(tensor(a, "in"), tensor(b, "in"), tensor(out, "out")) for a, b, out in order]
+
+    def replay():
+        for a, b, out in products:
+            torch.mm(a, b, out=out)
+    return replay, len(products)
