@@ -27,7 +27,7 @@ import train
 from config import TINY, Config, doc
 from fenet import Agent, explore
 from rssm import (ConvDecoder, ConvEncoder, DenseDecoder, DenseEncoder, Networks, Standardize,
-                  State, autocast, get_feat, mlp, native_bfloat16, unfused)
+                  State, autocast, get_feat, mlp, unfused)
 
 AGENTS = ("planet", "planet_demos", "bc_rnn", "bc_rnn_decoder")
 
@@ -180,7 +180,7 @@ class PlaNetAgent(Agent):
                                                   nets.policy_prior.parameters())]
         super().__init__(cfg, nets, {"model": model + groups["phi"]}, device)
         # --plan-amp (or --amp) plans in bfloat16 only where the hardware multiplies in it
-        self.plan_bfloat16 = (cfg.amp or cfg.plan_amp) and native_bfloat16(self.device)
+        self.plan_bfloat16 = (cfg.amp or cfg.plan_amp) and self.bfloat16
         if cfg.plan_amp and not cfg.amp and not self.plan_bfloat16:  # --amp: Agent says so
             print(f"--plan-amp: {self.device.type} has no native bfloat16 (no AMX or "
                   "AVX512_BF16), where a CEM action in it took 9x float32's time (NOTES.md "

@@ -48,7 +48,8 @@ class Agent:
     def __init__(self, cfg, nets, groups, device):
         self.cfg, self.device = cfg, torch.device(device)
         self.nets = nets.to(self.device)
-        if getattr(cfg, "amp", False) and not native_bfloat16(self.device):
+        self.bfloat16 = native_bfloat16(self.device)  # the hardware multiplies in bfloat16
+        if getattr(cfg, "amp", False) and not self.bfloat16:
             for m in self.nets.modules():  # ConvEncoder, ConvDecoder: their autocast off
                 if hasattr(m, "amp"):
                     m.amp = False

@@ -51,8 +51,7 @@ def test_plan_amp_puts_only_the_cem_rollout_in_bfloat16_and_amp_the_convolutions
                                                                                      monkeypatch):
     import train
     import fenet
-    for module in (baselines, fenet):
-        monkeypatch.setattr(module, "native_bfloat16", lambda device: True)  # AMX, say
+    monkeypatch.setattr(fenet, "native_bfloat16", lambda device: True)  # AMX, say
     parsed = train.parse(["--agent", "planet", "--tiny", flag], BaselineConfig)
     cfg = parsed[0].resolved(parsed[3])
     agent = baselines.PlaNetAgent(cfg, (64, 64, 3), 2)
@@ -69,7 +68,8 @@ def test_plan_amp_puts_only_the_cem_rollout_in_bfloat16_and_amp_the_convolutions
 
 def test_plan_amp_plans_in_float32_where_bfloat16_is_not_native(monkeypatch, capsys):
     import train
-    monkeypatch.setattr(baselines, "native_bfloat16", lambda device: False)  # an AVX2-only CPU
+    import fenet
+    monkeypatch.setattr(fenet, "native_bfloat16", lambda device: False)  # an AVX2-only CPU
     parsed = train.parse(["--agent", "planet", "--tiny", "--plan-amp"], BaselineConfig)
     agent = baselines.PlaNetAgent(parsed[0].resolved(parsed[3]), (24,), 2)
     assert "no native bfloat16" in capsys.readouterr().err
@@ -83,7 +83,7 @@ def test_plan_amp_plans_in_float32_where_bfloat16_is_not_native(monkeypatch, cap
         torch.manual_seed(0)
         actions.append(a.act(obs, False, np.random.default_rng(0)))
     np.testing.assert_array_equal(*actions)
-    monkeypatch.setattr(baselines, "native_bfloat16", lambda device: True)
+    monkeypatch.setattr(fenet, "native_bfloat16", lambda device: True)
     amp = baselines.PlaNetAgent(parsed[0].resolved(parsed[3]), (24,), 2)
     assert amp.episode_scalars() == {"plan/bfloat16": 1.0} and capsys.readouterr().err == ""
 
@@ -92,16 +92,14 @@ def test_plan_amp_plans_in_float32_where_bfloat16_is_not_native(monkeypatch, cap
 def test_amp_runs_the_convolutions_in_float32_where_bfloat16_is_not_native(agent, monkeypatch,
                                                                            capsys):
     import fenet
-    for module in (baselines, fenet):
-        monkeypatch.setattr(module, "native_bfloat16", lambda device: False)
+    monkeypatch.setattr(fenet, "native_bfloat16", lambda device: False)
     cfg = BaselineConfig(agent=agent, tiny=True, amp=True).resolved()
     built = baselines.BaselineAgent(cfg, (64, 64, 3), 2)
     convs = [m for m in built.nets.modules() if hasattr(m, "amp")]
     assert convs and not any(m.amp for m in convs)
     err = capsys.readouterr().err
     assert err.count("no native bfloat16") == 1 and "running in float32" in err
-    for module in (baselines, fenet):
-        monkeypatch.setattr(module, "native_bfloat16", lambda device: True)
+    monkeypatch.setattr(fenet, "native_bfloat16", lambda device: True)
     built = baselines.BaselineAgent(cfg, (64, 64, 3), 2)
     assert all(m.amp for m in built.nets.modules() if hasattr(m, "amp"))
 

@@ -11,10 +11,9 @@ KAIXHIN = Path(__file__).resolve().parents[2] / "shared" / "anchors" / "kaixhin-
 @pytest.fixture(params=[True, False], ids=["bfloat16-native", "no-bfloat16"])
 def native(request, monkeypatch):
     """The machine as one with AMX (bfloat16 plans) and as an AVX2-only CPU (float32 plans)."""
-    import baselines
     import fenet
     import rssm
-    for module in (rssm, baselines, fenet):
+    for module in (rssm, fenet):  # bench reads rssm's probe, an agent fenet's
         monkeypatch.setattr(module, "native_bfloat16", lambda device: request.param)
     return request.param
 
