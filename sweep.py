@@ -100,7 +100,8 @@ def _run_to_log(argv, log, cwd, stop, deadline=None):
 def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=None,
             deadline=None, pool=None):
     """Every run not DONE as a Ray task (one CPU each; a local Ray gets `cpus` of this
-    machine's cores, all by default), queued in the order of `runs`, twins once.
+    machine's cores, all by default; a Ray this process has started already is used and left
+    running), queued in the order of `runs`, twins once.
     finished(run): called when a run ends well. deadline (time.time() seconds): start no run
     that its time estimate (progress.estimates, from the runs of `pool`, with a 10% margin)
     says would end after it, and stop those still going then. Returns the runs that failed."""
@@ -112,7 +113,14 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
     if not todo:
         return failed
     quiet = {"log_to_driver": False, "logging_level": logging.WARNING}
-    if address:
+    own = not ray.is_initialized()  # else a Ray this process started (a notebook's, the tests')
+    if not own:
+        have = int(ray.cluster_resources().get("CPU", 0))
+        if address or (cpus is not None and cpus != have):
+            raise SystemExit(f"sweep.py: Ray is already running in this process, with {have} "
+                             f"CPUs; call ray.shutdown() first to sweep on "
+                             f"{'--address ' + address if address else f'--cpus {cpus}'}")
+    elif address:
         ray.init(address=address, **quiet)
     else:  # a new local Ray in this process, on this machine's cores, never another's
         ray.init(address="local", num_cpus=cpus or os.cpu_count(), include_dashboard=False,
@@ -180,7 +188,8 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
         raise
     finally:
         bar.close()
-        ray.shutdown()
+        if own:  # a Ray the caller started stays theirs
+            ray.shutdown()
     return failed
 
 

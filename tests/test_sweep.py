@@ -8,14 +8,29 @@ import sweep
 from helpers import SWEEP_SPEC, expand_spec, make_sweep_spec
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_ray():
+    """One local Ray for this file's sweeps, which use it as they would a notebook's: each
+    ray.init took 11 s here beside two runs, most of this file's time."""
+    import os
+    import ray
+    ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False,
+             log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
 def args(tmp_path, spec):
     return ["two", "--spec", str(spec), "--tiny", "--root", str(tmp_path / "sweeps"),
             "--results", str(tmp_path / "results")]
 
 
 def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_path, capsys):
+    import ray
     spec = make_sweep_spec(tmp_path)
+    node = ray.get_runtime_context().get_node_id()
     sweep.main(args(tmp_path, spec))
+    assert ray.get_runtime_context().get_node_id() == node  # this process's Ray, left running
     folders = {r.agent: r.folder
                for r in expand_spec("two", tmp_path / "sweeps", spec, tiny=True)}
     assert all((f / "DONE").exists() for f in folders.values())
@@ -198,8 +213,8 @@ def test_a_sweep_with_hours_runs_what_fits_and_leaves_the_rest_unfailed(tmp_path
     with pytest.raises(SystemExit):
         sweep.main(args(tmp_path, spec) + ["--hours", "0"])
     assert "--hours 0.0: give the hours the sweep may run" in capsys.readouterr().err
-    # planet's kind has no times: it would start; with 0.1 s to go the deadline comes first
-    sweep.main(args(tmp_path, spec) + ["--hours", str(0.1 / 3600)])
+    # planet's kind has no times: it would start; with 4 us to go the deadline comes first
+    sweep.main(args(tmp_path, spec) + ["--hours", "1e-9"])
     out = capsys.readouterr()
     said = out.out + out.err
     assert "not started: planet_cheetah_run_s0: the deadline had come" in said, said
@@ -259,7 +274,20 @@ def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_d
     results = tmp_path / "results"
     argv = ["--spec", str(spec), "--tiny", "--root", str(tmp_path / "sweeps"),
             "--results", str(results)]
-    sweep.main(["one", "two", "one", "--cpus", "1", *argv])
+    import os
+    import ray
+    if (os.cpu_count() or 1) > 1:  # the Ray of this process has another size: refused
+        with pytest.raises(SystemExit, match=r"Ray is already running in this process, with "
+                                             r"\d+ CPUs; call ray.shutdown\(\) first to sweep "
+                                             r"on --cpus 1"):
+            sweep.main(["one", "two", "one", "--cpus", "1", *argv])
+    ray.shutdown()
+    try:
+        sweep.main(["one", "two", "one", "--cpus", "1", *argv])
+        assert not ray.is_initialized()  # the Ray it started, it shut down
+    finally:
+        ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False,
+                 log_to_driver=False)  # this file's again
     root = tmp_path / "sweeps"
     shared = root / "one_tiny/fenet_rl_only_cheetah_run_s0"
     planet = root / "two_tiny/planet_cheetah_run_s0"
