@@ -1,7 +1,6 @@
 """How bench.py times: one call after a warm-up, rounds that alternate between codes, this
 machine's matmul rate, a call's FLOPs and its products replayed alone, and another checkout's
-modules imported for a while
-(`--code`, `--against`). Nothing here knows the agents."""
+modules imported for a while (`--code`, `--against`). Nothing here knows the agents."""
 import contextlib
 import statistics
 import sys
