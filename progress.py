@@ -137,10 +137,18 @@ def estimates(runs, pool=None):
     episodes (a compiled bfloat16 CEM's time grows slower than its work: the paper's planner
     took 4.6x the cpu preset's for 6.7x the work, NOTES.md section 8, so the same planner's
     times come first); without those, by the agent that PROXIES names for its own, so scaled
-    too; without those either, its time is None."""
+    too; without those either, its time is None. Each of these goes by the rows logged on
+    this machine (their `machine`, runtime.machine) where its kind has any, else by all."""
     import fenet  # torch: only once a time is asked for
+    import runtime
     import schedule
     read = {r.folder: (r.metrics(), r.config()) for r in [*(pool or runs), *runs]}
+    here = {}  # device -> runtime.machine(device), this machine's name in the rows
+
+    def on_this_machine(rows, cfg):
+        if cfg.device not in here:
+            here[cfg.device] = runtime.machine(cfg.device)
+        return [x for x in rows if x.get("machine") == here[cfg.device]]
 
     def tests_per_evaluation(r, cfg):
         return cfg.eval_episodes * (len(fenet.test_policies(cfg)) if r.script == "train.py"
@@ -148,19 +156,29 @@ def estimates(runs, pool=None):
 
     def steps_of(cfg):  # the agent steps of the run's episodes, as its environment counts them
         return envs.episode_steps(cfg.task, cfg.action_repeat, cfg.max_episode_steps)
-    # per kind: its runs' logged times; per action, by kind(exact=False) and with the same CEM
-    times, elsewhere, same_cem = {}, {}, {}
-    for r in pool or runs:
-        rows, cfg = read[r.folder]
-        n = tests_per_evaluation(r, cfg)
-        per_action = per_action_times(rows, steps_of(cfg), n, planning_work(cfg))
-        for lists, logged in (
-                (times.setdefault(kind(r), ([], [])), logged_times(rows, n)),
-                (elsewhere.setdefault(kind(r, exact=False), ([], [], [])), per_action),
-                (same_cem.setdefault(kind(r, exact=False, same_planner=True), ([], [], [])),
-                 per_action)):
-            for into, new in zip(lists, logged):  # each kind's lists gather every run's
-                into += new
+
+    def gather(select):  # per kind: the logged times of its runs' rows that `select` keeps;
+        times, elsewhere, same_cem = {}, {}, {}  # per action, by kind(exact=False), same CEM
+        for r in pool or runs:
+            rows, cfg = read[r.folder]
+            rows, n = select(rows, cfg), tests_per_evaluation(r, cfg)
+            per_action = per_action_times(rows, steps_of(cfg), n, planning_work(cfg))
+            for lists, logged in (
+                    (times.setdefault(kind(r), ([], [])), logged_times(rows, n)),
+                    (elsewhere.setdefault(kind(r, exact=False), ([], [], [])), per_action),
+                    (same_cem.setdefault(kind(r, exact=False, same_planner=True), ([], [], [])),
+                     per_action)):
+                for into, new in zip(lists, logged):  # each kind's lists gather every run's
+                    into += new
+        return times, elsewhere, same_cem
+
+    # a kind's times from this machine's rows where it has any, else every machine's: on
+    # session 18's AMD the sweep read 15.9 core-hours for its 15 PlaNet runs left by times
+    # mostly logged on an Intel, where one of those runs estimated its own 3.1 h
+    def prefer(mine, every):
+        return {k: mine[k] if mine.get(k) and mine[k][0] else v for k, v in every.items()}
+    times, elsewhere, same_cem = (prefer(m, e) for m, e in
+                                  zip(gather(on_this_machine), gather(lambda rows, cfg: rows)))
     left = {}
     for r in (x for x in runs if not x.done):
         rows, cfg = read[r.folder]

@@ -25,3 +25,28 @@ def check_stop():
     swallowed on the way). Cheap: call it once per step."""
     if _stop_asked:
         raise KeyboardInterrupt
+
+
+def machine(device="cpu"):
+    """What a run's times hang on, as its timed metrics rows name it, so that progress.py can
+    estimate a run by times logged on the same kind of machine first: a GPU's name; or the CPU's
+    model, the instruction set torch's kernels use on it (AVX2, AVX512, ...) and its core count
+    (two AMD EPYCs of this project's sessions differ in the second, and only the one with
+    AVX-512 plans in bfloat16: NOTES.md section 8). "unknown" where it cannot tell."""
+    import os
+
+    import torch
+    try:
+        if device == "auto":  # as train.resolve_device reads --device auto
+            device = "cuda" if torch.cuda.is_available() else "cpu"
+        device = torch.device(device)
+        if device.type == "cuda":
+            return torch.cuda.get_device_name(device)
+        model = "cpu"
+        if os.path.exists("/proc/cpuinfo"):
+            with open("/proc/cpuinfo") as f:
+                model = next((line.split(":", 1)[1].strip() for line in f
+                              if line.startswith("model name")), model)
+        return f"{model}, {torch.backends.cpu.get_cpu_capability()}, {os.cpu_count()} cores"
+    except Exception:  # noqa: BLE001 - a label for estimates, never a reason to stop a run
+        return "unknown"

@@ -29,7 +29,7 @@ import replay
 import rundir
 import schedule
 from fenet import FENet, NonFiniteLoss, phase_of
-from runtime import check_stop, stop_on_sigterm
+from runtime import check_stop, machine, stop_on_sigterm
 
 def resolve_device(name):
     if name == "auto":
@@ -137,6 +137,7 @@ class Run:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.ckpt, self.episode_dir = self.run_dir / "checkpoint.pt", self.run_dir / "episodes"
         self.device = resolve_device(cfg.device)  # main() has checked it
+        self.machine = machine(self.device)  # named in each timed row (progress.py reads it)
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         self.rng = rundir.seed_everything(cfg.seed)
@@ -251,7 +252,8 @@ class Run:
         video = (self.run_dir / "videos" / f"episode_{episode:05d}.gif" if self.cfg.video
                  else None)
         test = evaluate(self.cfg, self.agent, self.test_env, self.rng, video)
-        self.log({**test, "episode": episode, "time/test_s": time.time() - t0})
+        self.log({**test, "episode": episode, "time/test_s": time.time() - t0,
+                  "machine": self.machine})
         if self.cfg.video:
             self.draw_beliefs(episode)
         prior = ("" if "test/prior_return_mean" not in test else
@@ -315,7 +317,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
                          "episode": n["episode"], "update": n["update"],
                          "updates_per_s": n_updates / max(now - t0, 1e-9),
                          "time/collect_s": now - t0, "time/act_s": now - t_act,
-                         **agent.episode_scalars()})
+                         "machine": run.machine, **agent.episode_scalars()})
             run.log(line)
             bar.set_postfix(episode=n["episode"], ret=f"{ret:.1f}")
             bar.write(summary_line(n, ret, line))

@@ -116,3 +116,32 @@ def test_planet_with_demonstrations_untimed_goes_by_planets_times_its_updates_tw
     assert seconds == pytest.approx(2 * (2 * 5 + 25) + 10 * 25)
     assert untimed == [] and scaled == [demos]
     assert progress.proxy_kind(fenet) is None
+
+
+def test_a_run_goes_by_its_kinds_times_on_this_machine_where_there_are_any(tmp_path):
+    import runtime
+    spec = make_sweep_spec(tmp_path)
+    runs = expand_spec("two", tmp_path / "sweeps", spec, seeds=3)  # 2 episodes, 1 evaluation
+    planet = [r for r in runs if r.agent == "planet"]
+    here, there = runtime.machine("cpu"), "a faster CPU, AVX512, 64 cores"
+    assert here != there and "cores" in here
+
+    def write(run, collect_s, machine):
+        started = run.folder / "some_run"
+        started.mkdir(parents=True)
+        (started / "config.json").write_text("{}")
+        rows = [{"episode": e, "update": 100 * e, "updates_per_s": 1.0, "time/collect_s":
+                 collect_s, "time/act_s": collect_s / 2, "machine": machine} for e in (1, 2)]
+        rows.append({"episode": 2, "test/return_mean": 0.0, "time/test_s": collect_s * 5,
+                     "machine": machine})
+        (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        run.mark_done()
+    write(planet[0], 10.0, there)
+    write(planet[1], 30.0, there)
+    left = progress.estimates([planet[2]], pool=planet)[planet[2].folder]
+    assert left == (pytest.approx(2 * 20 + 100), False)  # no row of here: every machine's
+    import shutil
+    shutil.rmtree(planet[1].folder)
+    write(planet[1], 40.0, here)
+    left = progress.estimates([planet[2]], pool=planet)[planet[2].folder]
+    assert left == (pytest.approx(2 * 40 + 200), False)  # this machine's alone

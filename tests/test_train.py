@@ -47,6 +47,9 @@ def test_tiny_run_each_mode_on_states(mode, expert_dir, tmp_path):
     assert ("expert/F_IL" in keys) == ("expert" in uses)
     assert ("agent/F_RL" in keys and "agent/L" in keys) == ("agent" in uses)
     assert any("test/return_mean" in r for r in rows)
+    import runtime  # each timed row names where it was timed, for progress.py's estimates
+    timed = [r for r in rows if "time/collect_s" in r or "time/test_s" in r]
+    assert timed and {r["machine"] for r in timed} == {runtime.machine("cpu")}
     assert len(list((Path(run_dir) / "episodes").glob("*.npz"))) == 1 + 2  # S + episodes
     assert (Path(run_dir) / "checkpoint.pt").exists() and any((Path(run_dir) / "tb").iterdir())
     cfg = json.loads((Path(run_dir) / "config.json").read_text())
