@@ -8,6 +8,7 @@
     python sweep.py sparse dense --status           # each run's progress; runs nothing
     python sweep.py sparse --only 'planet_*'        # only these runs, in the patterns' order
     python sweep.py sparse dense --hours 2.5        # start only the runs that end in time
+    python sweep.py dense --hours 2.5 --fill        # start all; resumed by the next job
 
 experiments.toml names each experiment's agents, tasks, flags, episodes and seeds (one entry per
 paper figure). Runs live in sweeps/NAME/AGENT_TASK_sSEED/ with their output in log.txt; a
@@ -98,13 +99,14 @@ def _run_to_log(argv, log, cwd, stop, deadline=None):
 
 
 def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=None,
-            deadline=None, pool=None):
+            deadline=None, pool=None, fill=False):
     """Every run not DONE as a Ray task (one CPU each; a local Ray gets `cpus` of this
     machine's cores, all by default; a Ray this process has started already is used and left
     running), queued in the order of `runs`, twins once.
     finished(run): called when a run ends well. deadline (time.time() seconds): start no run
     that its time estimate (progress.estimates, from the runs of `pool`, with a 10% margin)
-    says would end after it, and stop those still going then. Returns the runs that failed."""
+    says would end after it (with `fill`, start those too), and stop those still going then.
+    Returns the runs that failed."""
     import ray
     from tqdm import tqdm
     distinct = experiments.one_per_folder(runs)  # twins queued once, where the first of them stands
@@ -132,6 +134,8 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
     left = progress.estimates(todo, pool) if deadline is not None else {}
 
     def margin(folder):  # the estimate with 10% to spare; None: no run of its kind timed yet
+        if fill:  # started whatever its estimate; the deadline stops it, resumable
+            return None
         seconds = left.get(folder, (None, False))[0]
         return None if seconds is None else 1.1 * seconds
     pending = {task.remote(r.argv(), r.folder / "log.txt", str(experiments.ROOT),
@@ -234,6 +238,11 @@ def main(argv=None):
                    help="a deadline H hours from now (a job's time limit): start no run that "
                         "its estimate from logged times says would end later, and stop those "
                         "still going then (each saves its checkpoint)")
+    p.add_argument("--fill", action="store_true",
+                   help="with --hours: start runs also where their estimate ends after the "
+                        "deadline, so every core works until then; each is stopped there with "
+                        "its checkpoint and the same command resumes it (where the run folders "
+                        "outlive the job: a cluster's shared file system, a machine that stays)")
     p.add_argument("--only", action="append", metavar="PATTERN",
                    help="run only the runs whose name (AGENT_TASK_sSEED, or EXPERIMENT/"
                         "AGENT_TASK_sSEED) matches this shell pattern, e.g. 'planet_walker*' or "
@@ -251,6 +260,8 @@ def main(argv=None):
                 f"{os.cpu_count()}")
     if args.hours is not None and args.hours <= 0:
         p.error(f"--hours {args.hours}: give the hours the sweep may run, more than 0")
+    if args.fill and args.hours is None:
+        p.error("--fill: give --hours H too (without a deadline every run starts anyway)")
     deadline = None if args.hours is None else time.time() + 3600 * args.hours
     stop_on_sigterm()
     names = list(dict.fromkeys(args.experiments))  # each once, in the order given
@@ -313,7 +324,8 @@ def main(argv=None):
                          f"{', '.join(names)}; --status lists their names")
     try:
         failed = run_all(every, args.address, args.gpus, cpus=args.cpus,
-                         finished=summarise_finished, deadline=deadline, pool=pool)
+                         finished=summarise_finished, deadline=deadline, pool=pool,
+                         fill=args.fill)
     except KeyboardInterrupt:
         sys.exit(130)
     if failed:

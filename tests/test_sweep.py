@@ -220,6 +220,26 @@ def test_a_sweep_with_hours_runs_what_fits_and_leaves_the_rest_unfailed(tmp_path
     assert "not started: planet_cheetah_run_s0: the deadline had come" in said, said
     assert "failed" not in said
     assert not (tmp_path / "sweeps" / "two_tiny" / "planet_cheetah_run_s0" / "DONE").exists()
+    # a second seed, estimated by the first's times (an hour an episode, as if on a slow
+    # machine), would end after a 2 s deadline: it waits; with --fill it starts and the
+    # deadline stops it, its checkpoint kept
+    import json
+    first, = (tmp_path / "sweeps" / "two_tiny" / "fenet_rl_only_cheetah_run_s0").glob(
+        "*/metrics.jsonl")
+    rows = [json.loads(x) for x in first.read_text().splitlines()]
+    first.write_text("".join(json.dumps({**r, **({"time/collect_s": 3600.0} if "time/collect_s"
+                                                  in r else {})}) + "\n" for r in rows))
+    second = args(tmp_path, spec) + ["--only", "fenet_rl_only*", "--seeds", "2"]
+    sweep.main(second + ["--hours", str(2 / 3600)])
+    said = "".join(capsys.readouterr())
+    assert "not started: fenet_rl_only_cheetah_run_s1: its estimated" in said, said
+    sweep.main(second + ["--hours", str(2 / 3600), "--fill"])
+    said = "".join(capsys.readouterr())
+    assert "stopped at the deadline: fenet_rl_only_cheetah_run_s1" in said, said
+    assert "failed" not in said
+    with pytest.raises(SystemExit):
+        sweep.main(second + ["--fill"])
+    assert "--fill: give --hours H too" in capsys.readouterr().err
 
 
 def test_tiny_pixel_and_longer_sweeps_never_take_a_run_for_done(tmp_path):
