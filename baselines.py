@@ -30,6 +30,8 @@ from rssm import (ConvDecoder, ConvEncoder, DenseDecoder, DenseEncoder, Networks
                   State, autocast, get_feat, mlp, unfused)
 
 AGENTS = ("planet", "planet_demos", "bc_rnn", "bc_rnn_decoder")
+USES = {"planet": {"agent"}, "planet_demos": {"agent", "expert"}, "bc_rnn": {"expert"},
+        "bc_rnn_decoder": {"expert"}}  # the replays each learns from, at every update
 
 
 @dataclass
@@ -53,6 +55,21 @@ class BaselineConfig(Config):
         return {**TINY, "planning_horizon": 3, "optimisation_iters": 2, "candidates": 16,
                 "top_candidates": 4}
 
+    def learner(self):
+        return f"--agent {self.agent}"
+
+    def data_at_first_update(self):
+        return USES[self.agent]
+
+    def check(self):
+        super().check()
+        for name in ("planning_horizon", "optimisation_iters", "candidates", "top_candidates"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
+        if self.top_candidates > self.candidates:
+            raise ValueError(f"--top-candidates {self.top_candidates} must be at most "
+                             f"--candidates {self.candidates}: CEM refits to the best K of J")
+
     def resolved(self, given=()):
         if self.agent not in AGENTS:
             raise ValueError(f"--agent {self.agent!r} is not one of {', '.join(AGENTS)}")
@@ -64,9 +81,7 @@ class BaselineConfig(Config):
 
 def datasets_of(cfg):
     """Which replays each baseline learns from (train.py draws B chunks from each)."""
-    uses = {"planet": {"agent"}, "planet_demos": {"agent", "expert"}, "bc_rnn": {"expert"},
-            "bc_rnn_decoder": {"expert"}}[cfg.agent]
-    return lambda episode: uses
+    return lambda episode: USES[cfg.agent]
 
 
 # -- the planner ------------------------------------------------------------------------------

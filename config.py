@@ -170,9 +170,65 @@ class Config:
             raise ValueError(f"--start-chunk-weight {self.start_chunk_weight} must be > 0 "
                              "(1: every chunk start equally likely)")
         for name in ("episodes", "collect_interval", "batch_size", "eval_every",
-                     "checkpoint_every"):
-            if getattr(self, name) < 1:
+                     "checkpoint_every", "eval_episodes", "deter_size", "stoch_size",
+                     "hidden_size", "cnn_depth", "embed_size", "threads", "action_repeat",
+                     "max_episode_steps"):
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
+        for name, ok, what in RANGES:
+            if not ok(getattr(self, name)):
+                raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)} must be {what}")
+        used = self.data_at_first_update()
+        for name, data, need in (("expert_episodes", "expert", "chunks of D_E"),
+                                 ("seed_episodes", "agent", "chunks of D_A")):
+            flag = f"--{name.replace('_', '-')} {getattr(self, name)}"
+            if getattr(self, name) < 0:
+                raise ValueError(f"{flag} must be >= 0")
+            if getattr(self, name) < 1 and data in used:
+                raise ValueError(f"{flag}: {self.learner()} draws {need} from its first "
+                                 "update on, so give at least 1")
+        if self.max_episode_steps is not None and self.max_episode_steps + 1 < self.chunk_length:
+            raise ValueError(f"--max-episode-steps {self.max_episode_steps} gives episodes of "
+                             f"{self.max_episode_steps + 1} rows, fewer than --chunk-length "
+                             f"{self.chunk_length}: raise it or lower --chunk-length")
+
+    def learner(self):
+        """What learns, in an error message."""
+        return f"--mode {self.mode}"
+
+    def data_at_first_update(self):
+        """The replays ('expert' D_E, 'agent' D_A) the first update step draws chunks from."""
+        return phase_of(self.mode, 0, self.pretrain_episodes)
+
+
+def phase_of(mode, episode, pretrain_episodes):
+    """Which datasets a mode (Sec. 4.4) trains on at `episode`: a subset of {'expert', 'agent'}."""
+    if mode == "imitation_rl":
+        return {"expert", "agent"}
+    if mode == "imitation_only":
+        return {"expert"}
+    if mode == "rl_only":
+        return {"agent"}
+    return {"expert"} if episode < pretrain_episodes else {"agent"}
+
+
+# Range checks of Config.check beyond ">= 1": (field, test, what the message says it must be).
+RANGES = (
+    ("lr", lambda x: x > 0, "> 0"),
+    ("grad_clip", lambda x: x > 0, "> 0"),
+    ("gamma", lambda x: 0 <= x <= 1, "in [0, 1]"),
+    ("target_rate", lambda x: 0 < x <= 1, "in (0, 1]"),
+    ("expl_noise", lambda x: x >= 0, ">= 0"),
+    ("free_nats", lambda x: x >= 0, ">= 0"),
+    ("policy_kl_floor", lambda x: x >= 0, ">= 0"),
+    ("reward_scale", lambda x: x >= 0, ">= 0"),
+    ("policy_prior_scale", lambda x: x >= 0, ">= 0"),
+    ("pretrain_episodes", lambda x: x >= 0, ">= 0"),
+    ("min_std", lambda x: x >= 0, ">= 0"),
+    ("obs_std", lambda x: x > 0, "> 0"),
+    ("reward_std", lambda x: x > 0, "> 0"),
+    ("action_std", lambda x: x > 0, "> 0"),
+)
 
 
 # What a run whose saved config.json predates a field did: --resume reads a missing field as

@@ -30,17 +30,6 @@ def check_finite(metrics):
         raise NonFiniteLoss(f"non-finite loss term(s): {', '.join(bad)}")
 
 
-def phase_of(mode, episode, pretrain_episodes):
-    """Which datasets a mode trains on at `episode`: a subset of {'expert', 'agent'}."""
-    if mode == "imitation_rl":
-        return {"expert", "agent"}
-    if mode == "imitation_only":
-        return {"expert"}
-    if mode == "rl_only":
-        return {"agent"}
-    return {"expert"} if episode < pretrain_episodes else {"agent"}
-
-
 class Agent:
     """What train.py needs of an agent: batches to tensors, one optimiser step per parameter
     group, reset/act, save/load. FENet and every baseline (baselines.py) build on this."""

@@ -28,7 +28,7 @@ import envs
 import replay
 import rundir
 import schedule
-from fenet import FENet, NonFiniteLoss, phase_of
+from fenet import FENet, NonFiniteLoss
 from runtime import check_stop, machine, stop_on_sigterm
 
 def resolve_device(name):
@@ -267,7 +267,8 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
     """Algorithm 1. `agent_cls` and `datasets_of(episode) -> {'expert', 'agent'}` let the
     baselines reuse this loop; FENet's datasets follow its training mode."""
     from tqdm import tqdm
-    datasets_of = datasets_of or (lambda ep: phase_of(cfg.mode, ep, cfg.pretrain_episodes))
+    datasets_of = datasets_of or (
+        lambda ep: config_lib.phase_of(cfg.mode, ep, cfg.pretrain_episodes))
     run = Run(cfg, run_dir, agent_cls, datasets_of)
     n, agent = run.counters, run.agent
     schedule.estimate_cost(run)  # before the expensive work below, so a user can stop in time

@@ -298,3 +298,19 @@ def test_a_compiler_that_fails_falls_back_to_the_plain_rollout_once(capsys):
     with pytest.raises(RuntimeError, match="no C"):
         ok(start, actions)
 
+
+
+@pytest.mark.parametrize("flags,message", [
+    (dict(top_candidates=20, candidates=16), "--top-candidates 20 must be at most --candidates 16"),
+    (dict(optimisation_iters=0), "--optimisation-iters must be >= 1"),
+    (dict(agent="planet_demos", seed_episodes=0), "--agent planet_demos draws chunks of D_A"),
+    (dict(agent="planet", seed_episodes=-2), "--seed-episodes -2 must be >= 0"),
+])
+def test_bad_planner_and_replay_settings_are_refused_naming_the_flag(flags, message):
+    with pytest.raises(ValueError, match=message):
+        BaselineConfig(**flags).resolved()
+
+
+def test_behavioural_cloning_needs_no_seed_episodes():
+    for agent in ("bc_rnn", "bc_rnn_decoder"):
+        assert BaselineConfig(agent=agent, seed_episodes=0).resolved().seed_episodes == 0

@@ -15,7 +15,7 @@ import rundir
 import schedule
 import train
 import demonstrations
-from config import MODES
+from config import MODES, Config
 from data import record_random
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -154,11 +154,29 @@ def test_nan_loss_stops_naming_the_term(expert_dir, tmp_path, monkeypatch):
     (["--burn-in", "50"], "--burn-in 50"),
     (["--chunk-length", "x"], "invalid int value"),
     (["--start-chunk-weight", "0"], "--start-chunk-weight 0.0 must be > 0"),
+    (["--expert-episodes", "0"], "--expert-episodes 0: --mode imitation_rl draws chunks of D_E"),
+    (["--expert-episodes", "-1", "--mode", "rl_only"], "--expert-episodes -1 must be >= 0"),
+    (["--seed-episodes", "0", "--mode", "rl_only"], "--mode rl_only draws chunks of D_A"),
+    (["--eval-episodes", "0"], "--eval-episodes must be >= 1"),
+    (["--threads", "0"], "--threads must be >= 1"),
+    (["--lr", "0"], "--lr 0.0 must be > 0"),
+    (["--gamma", "1.5"], "--gamma 1.5 must be in [0, 1]"),
+    (["--action-std", "0"], "--action-std 0.0 must be > 0"),
+    (["--max-episode-steps", "6"], "gives episodes of 7 rows, fewer than --chunk-length 8"),
 ])
 def test_bad_flags_give_clear_errors(args, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         run(args, tmp_path)
     assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_a_replay_that_the_first_update_does_not_read_may_be_empty():
+    """Only the replays the first update draws from need episodes (config.phase_of)."""
+    for mode, field in (("imitation_only", "seed_episodes"), ("rl_only", "expert_episodes"),
+                        ("imitation_pretrained_rl", "seed_episodes")):
+        assert getattr(Config(mode=mode, **{field: 0}).resolved(), field) == 0
+    with pytest.raises(ValueError, match="draws chunks of D_A"):
+        Config(mode="imitation_pretrained_rl", pretrain_episodes=0, seed_episodes=0).resolved()
 
 
 def test_missing_expert_dir_names_the_fix(tmp_path):
