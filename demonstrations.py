@@ -9,9 +9,10 @@ import replay
 import rundir
 
 
-def expert_dataset(cfg, key, obs_shape=None, action_repeat=None):
-    """D_E: N expert episodes, from --expert-dir or recorded on first use and cached. Episodes
-    of another task, action repeat or observation shape than the run's are an error."""
+def check_source(cfg):
+    """Raise now, before a run times or records anything, the error expert_dataset would raise
+    for a missing source: no episodes in --expert-dir, or no cached episodes enough and no
+    shipped policy to record them with."""
     if cfg.expert_dir:
         path = Path(cfg.expert_dir)
         if not path.is_dir() or not any(path.glob("*.npz")):
@@ -20,6 +21,20 @@ def expert_dataset(cfg, key, obs_shape=None, action_repeat=None):
                 f"{'no such directory' if not path.is_dir() else 'no .npz episodes there'}. "
                 f"Record some with `python experts.py record --task {cfg.task} --expert "
                 f"{cfg.expert} --episodes {cfg.expert_episodes} --out {path}`")
+    else:
+        import experts
+        if experts.missing_demonstrations(cfg.task, cfg.expert, cfg.expert_episodes,
+                                          max_steps=cfg.max_episode_steps):
+            with rundir.kept_global_rngs():  # building the actor draws its initial weights
+                experts.load_policy(cfg.task, cfg.expert)  # MissingPolicyError: the command
+
+
+def expert_dataset(cfg, key, obs_shape=None, action_repeat=None):
+    """D_E: N expert episodes, from --expert-dir or recorded on first use and cached. Episodes
+    of another task, action repeat or observation shape than the run's are an error."""
+    check_source(cfg)
+    if cfg.expert_dir:
+        path = Path(cfg.expert_dir)
     else:
         import experts
         with rundir.kept_global_rngs():  # recording or not, the run's random streams are the same

@@ -253,6 +253,12 @@ def default_data_dir(task, expert, max_steps=None):
     return DATA_DIR / "experts" / f"{task}_{expert}{suffix}"
 
 
+def missing_demonstrations(task, expert, episodes, out_dir=None, max_steps=None):
+    """How many of `episodes` demonstrations the cache lacks."""
+    out_dir = Path(out_dir or default_data_dir(task, expert, max_steps))
+    return max(0, episodes - (len(list(out_dir.glob("*.npz"))) if out_dir.exists() else 0))
+
+
 def ensure_demonstrations(task, expert, episodes, out_dir=None, progress=True, max_steps=None):
     """Expert data for train.py: record what is missing (cached), or say how to get a policy.
     One process records at a time (a lock beside the folder): two sweep runs that start
@@ -261,13 +267,21 @@ def ensure_demonstrations(task, expert, episodes, out_dir=None, progress=True, m
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     with open(out_dir.parent / f"{out_dir.name}.lock", "a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or the process dies
-        have = len(list(out_dir.glob("*.npz"))) if out_dir.exists() else 0
-        if have < episodes:
+        missing = missing_demonstrations(task, expert, episodes, out_dir)
+        if missing:
             load_policy(task, expert)  # raises MissingPolicyError with the command to run
-            print(f"recording {episodes - have} {expert} expert episodes for {task} into "
+            print(f"recording {missing} {expert} expert episodes for {task} into "
                   f"{out_dir} (cached for later runs)", file=sys.stderr)
             record(task, expert, episodes, out_dir, progress=progress, max_steps=max_steps)
     return out_dir
+
+
+def positive(text):
+    """argparse type: an int >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: give 1 or more")
+    return value
 
 
 def main(argv=None):
@@ -286,8 +300,8 @@ def main(argv=None):
     x = sub.add_parser("export", help="ship optimal and suboptimal actors from a training run")
     x.add_argument("--task", required=True)
     x.add_argument("--run-dir", default=None)
-    x.add_argument("--episodes", type=int, default=10)
-    x.add_argument("--candidates", type=int, default=3,
+    x.add_argument("--episodes", type=positive, default=10)
+    x.add_argument("--candidates", type=positive, default=3,
                    help="how many of the best snapshots by the training curve to measure")
     g = sub.add_parser("righting", help="find an open-loop righting sequence for the optimal "
                                         "expert (quadruped); `export` then ships it")
@@ -303,7 +317,7 @@ def main(argv=None):
         c = sub.add_parser(name, help=h)
         c.add_argument("--task", required=True)
         c.add_argument("--expert", choices=("optimal", "suboptimal"), default="optimal")
-        c.add_argument("--episodes", type=int, default=10)
+        c.add_argument("--episodes", type=positive, default=10)
         c.add_argument("--seed", type=int, default=1)
         if name == "record":
             c.add_argument("--out", default=None, help="default data/experts/TASK_EXPERT")

@@ -175,12 +175,15 @@ class Run:
     def log(self, scalars):
         self.logger.write(self.counters["env_steps"], scalars)
 
+    @property
+    def uses_expert(self):
+        return any("expert" in self.datasets_of(e) for e in (0, self.cfg.episodes - 1))
+
     def init_datasets(self):
         """D_E from the expert data (if the mode uses it); D_A from this run's episodes."""
-        uses_expert = any("expert" in self.datasets_of(e) for e in (0, self.cfg.episodes - 1))
         self.data_e = (demonstrations.expert_dataset(self.cfg, self.key, self.obs_shape,
                                                      self.env.action_repeat)
-                       if uses_expert else None)
+                       if self.uses_expert else None)
         stored = self.counters["seed_episodes"] + self.counters["episode"]
         self.data_a = replay.EpisodeDataset(self.episode_dir if stored else None,
                                             keys=(self.key, "action", "reward"), limit=stored)
@@ -271,6 +274,8 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
         lambda ep: config_lib.phase_of(cfg.mode, ep, cfg.pretrain_episodes))
     run = Run(cfg, run_dir, agent_cls, datasets_of)
     n, agent = run.counters, run.agent
+    if run.uses_expert:
+        demonstrations.check_source(cfg)  # a missing expert is said before any timing
     schedule.estimate_cost(run)  # before the expensive work below, so a user can stop in time
     # Algorithm 1: "Initialize expert dataset D_E with N expert trajectories" and D_A
     run.init_datasets()

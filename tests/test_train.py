@@ -186,13 +186,15 @@ def test_missing_expert_dir_names_the_fix(tmp_path):
     assert "python experts.py record" in str(e.value.code)
 
 
-def test_missing_expert_policy_names_the_command(tmp_path, monkeypatch):
+def test_missing_expert_policy_names_the_command_before_any_timing(tmp_path, monkeypatch,
+                                                                    capsys):
     import experts
     monkeypatch.setattr(experts, "POLICY_DIR", tmp_path / "none")
     monkeypatch.setattr(experts, "DATA_DIR", tmp_path / "data")
     with pytest.raises(SystemExit) as e:
         run(["--task", "quadruped_walk", "--obs", "state"], tmp_path)
     assert "python experts.py train --task quadruped_walk" in str(e.value.code)
+    assert "estimate:" not in capsys.readouterr().err  # the run's cost is not timed first
 
 
 def test_plot_draws_png_from_runs(expert_dir, tmp_path):
