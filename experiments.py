@@ -199,11 +199,21 @@ def contradictions(run):
             if k not in free and saved.get(k) != v}
 
 
+def read_spec(path=SPEC):
+    """The spec file as a dict; a missing or malformed file is a one-line error."""
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise SystemExit(f"sweep.py: no spec file {path}; give --spec an experiments.toml")
+    except tomllib.TOMLDecodeError as e:
+        raise SystemExit(f"sweep.py: {path} is not valid TOML: {e}")
+
+
 def load_spec(name, path=SPEC):
     """The experiment `name` of the spec, its `planner` (a preset name or a list of them)
     resolved to {preset: flags} from the spec's [planners] table ("paper" when it names none),
     each preset's flags followed by the experiment's `planner_flags` for it."""
-    experiments = tomllib.loads(Path(path).read_text())
+    experiments = read_spec(path)
     presets = {"paper": [], **experiments.pop("planners", {})}
     if name not in experiments:
         raise SystemExit(f"sweep.py: no experiment {name!r} in {path}; it has "
@@ -214,6 +224,17 @@ def load_spec(name, path=SPEC):
     if bad:
         raise SystemExit(f"sweep.py: {path} [{name}]: {' and '.join(bad)} must be whole numbers "
                          f">= 1; it has {', '.join(f'{k} = {spec.get(k)!r}' for k in bad)}")
+    empty = [k for k in ("agents", "tasks") if not (isinstance(spec.get(k), list) and spec[k])]
+    if empty:
+        raise SystemExit(f"sweep.py: {path} [{name}]: give {' and '.join(empty)} as "
+                         f"{'a list' if len(empty) == 1 else 'lists'} of names, e.g. "
+                         "tasks = [\"walker_walk\"]")
+    import envs  # dm_control's task list
+    for task in spec["tasks"]:
+        try:
+            envs.split_task(task)
+        except ValueError as e:
+            raise SystemExit(f"sweep.py: {path} [{name}]: {e}")
     unknown = [a for a in spec["agents"] if a not in AGENTS]
     if unknown:
         raise SystemExit(f"sweep.py: {path} [{name}]: unknown agents {unknown}; known: "
@@ -275,7 +296,7 @@ def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
 
 def experiment_names(path=SPEC):
     """The spec's experiments, in its order."""
-    return [n for n in tomllib.loads(Path(path).read_text()) if n != "planners"]
+    return [n for n in read_spec(path) if n != "planners"]
 
 
 def share_twins(runs, everything):

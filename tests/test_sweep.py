@@ -98,6 +98,17 @@ def test_an_unknown_experiment_or_agent_names_the_choices(tmp_path):
     bad.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]') + 'agent_flags = { bc_rnn = ["-x"] }\n')
     with pytest.raises(SystemExit, match=r"agent_flags for \['bc_rnn'\], which the experiment"):
         experiments.load_spec("two", bad)
+    bad.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_fly"]'))
+    with pytest.raises(SystemExit, match=r"\[two\]: unknown task 'cheetah_fly'; valid tasks"):
+        experiments.load_spec("two", bad)
+    bad.write_text(SWEEP_SPEC.replace("TASKS", '"cheetah_run"'))
+    with pytest.raises(SystemExit, match=r"\[two\]: give tasks as a list of names"):
+        experiments.load_spec("two", bad)
+    bad.write_text("[two\n")
+    with pytest.raises(SystemExit, match="is not valid TOML"):
+        experiments.experiment_names(bad)
+    with pytest.raises(SystemExit, match="no spec file"):
+        experiments.load_spec("two", tmp_path / "none.toml")
 
 
 def test_bad_budgets_and_flags_are_refused_before_ray_naming_the_fix(tmp_path, capsys):
