@@ -255,6 +255,9 @@ def main(argv=None):
     p.add_argument("--task", default="cheetah_run", help="the env part's task")
     args = p.parse_args(argv)
     parts = set(args.parts.split(","))
+    for flag in ("repeats", "threads", "updates", "rounds"):
+        if getattr(args, flag) is not None and getattr(args, flag) < 1:
+            p.error(f"--{flag} {getattr(args, flag)}: give 1 or more")
     if parts - set(PARTS):
         p.error(f"--parts: unknown {sorted(parts - set(PARTS))}; choose from {', '.join(PARTS)}")
     if "kaixhin" in parts and args.kaixhin:

@@ -78,6 +78,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes {args.episodes}: give at least 1")
+    if args.threads < 1:
+        p.error(f"--threads {args.threads}: give at least 1")
     if any(k < 1 for k in args.handover):
         p.error(f"--handover {args.handover}: each K is a number of policy steps, at least 1")
     torch.set_num_threads(args.threads)

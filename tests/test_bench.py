@@ -115,3 +115,10 @@ def test_bench_against_times_cem_of_both_checkouts_and_this_ones_compiled_planne
     assert out.count("this / that per round: median x") == len(names)
     assert "CEM action (walker state model)" not in out  # the cem part ran interleaved only
 
+
+
+@pytest.mark.parametrize("flag", ["--rounds", "--repeats", "--threads", "--updates"])
+def test_counts_below_one_are_refused_before_any_timing(flag, capsys):
+    with pytest.raises(SystemExit):
+        bench.main(["--tiny", flag, "0"])
+    assert f"{flag} 0: give 1 or more" in capsys.readouterr().err
