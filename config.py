@@ -217,7 +217,7 @@ RANGES = (
     ("lr", lambda x: x > 0, "> 0"),
     ("grad_clip", lambda x: x > 0, "> 0"),
     ("gamma", lambda x: 0 <= x <= 1, "in [0, 1]"),
-    ("target_rate", lambda x: 0 < x <= 1, "in (0, 1]"),
+    ("target_rate", lambda x: 0 <= x <= 1, "in [0, 1] (0: the target stays where it began)"),
     ("expl_noise", lambda x: x >= 0, ">= 0"),
     ("free_nats", lambda x: x >= 0, ">= 0"),
     ("policy_kl_floor", lambda x: x >= 0, ">= 0"),

@@ -54,14 +54,22 @@ def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_p
 
 
 def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, capsys):
-    spec = make_sweep_spec(tmp_path, '["cheetah_run", "walker_fly"]')
+    bad = tmp_path / "corrupt"  # flags that pass every check before the run: D_E unreadable
+    bad.mkdir()
+    (bad / "000000.npz").write_bytes(b"not an episode")
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]')
+                    .replace('"planet"', '"planet_demos"')
+                    .replace("flags = []", f'flags = ["--expert-dir", "{bad}"]'))
     with pytest.raises(SystemExit) as e:
         sweep.main(args(tmp_path, spec))
     assert e.value.code == 1
     err = capsys.readouterr().err
-    assert "2 of 4 runs failed" in err and "walker_fly" in err and "log.txt" in err
+    assert "1 of 2 runs failed" in err and "planet_demos_cheetah_run_s0" in err
+    log = tmp_path / "sweeps" / "two_tiny" / "planet_demos_cheetah_run_s0" / "log.txt"
+    assert str(log) in err and "000000.npz" in log.read_text()
     done = sorted(p.parent.name for p in (tmp_path / "sweeps" / "two_tiny").glob("*/DONE"))
-    assert done == ["fenet_rl_only_cheetah_run_s0", "planet_cheetah_run_s0"]
+    assert done == ["fenet_rl_only_cheetah_run_s0"]
 
 
 def test_a_run_that_another_sweep_holds_is_left_to_it(tmp_path, capsys):
