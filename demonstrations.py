@@ -9,10 +9,12 @@ import replay
 import rundir
 
 
-def check_source(cfg):
+def check_source(cfg, key=None, obs_shape=None, action_repeat=None):
     """Raise now, before a run times or records anything, the error expert_dataset would raise
     for a missing source: no episodes in --expert-dir, or no cached episodes enough and no
-    shipped policy to record them with."""
+    shipped policy to record them with; given the run's observation `key`, also episodes of
+    another task, action repeat or observation shape (check_origin) where they exist already."""
+    path = None
     if cfg.expert_dir:
         path = Path(cfg.expert_dir)
         if not path.is_dir() or not any(path.glob("*.npz")):
@@ -27,6 +29,11 @@ def check_source(cfg):
                                           max_steps=cfg.max_episode_steps):
             with rundir.kept_global_rngs():  # building the actor draws its initial weights
                 experts.load_policy(cfg.task, cfg.expert)  # MissingPolicyError: the command
+        else:
+            path = experts.default_data_dir(cfg.task, cfg.expert, cfg.max_episode_steps)
+    if key is not None and path is not None:
+        first = replay.load_episode(sorted(path.glob("*.npz"))[0])
+        check_origin(path, first, cfg.task, action_repeat, key, obs_shape, warn=False)
 
 
 def expert_dataset(cfg, key, obs_shape=None, action_repeat=None):
@@ -57,14 +64,16 @@ def expert_dataset(cfg, key, obs_shape=None, action_repeat=None):
     return data
 
 
-def check_origin(path, episode, task, action_repeat, key, obs_shape):
+def check_origin(path, episode, task, action_repeat, key, obs_shape, warn=True):
     """Raise replay.EpisodeError if the expert episodes in `path` (`episode` is one of them)
-    come from another task or action repeat, or have other observations, than the run."""
+    come from another task or action repeat, or have other observations, than the run.
+    warn: say so where the episodes do not record their origin."""
     origin, fix = replay.meta(episode), (f"give --expert-dir a folder of {task} episodes, or "
                                          "leave it out to record them")
     if "task" not in origin:
-        print(f"warning: {path}: the episodes do not record their task and action repeat; "
-              f"taking them for {task}", file=sys.stderr)
+        if warn:
+            print(f"warning: {path}: the episodes do not record their task and action repeat; "
+                  f"taking them for {task}", file=sys.stderr)
     elif origin["task"] != task or (action_repeat and origin.get("action_repeat", action_repeat)
                                     != action_repeat):
         raise replay.EpisodeError(

@@ -275,7 +275,8 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
     run = Run(cfg, run_dir, agent_cls, datasets_of)
     n, agent = run.counters, run.agent
     if run.uses_expert:
-        demonstrations.check_source(cfg)  # a missing expert is said before any timing
+        # a missing or mismatched expert is said before any timing
+        demonstrations.check_source(cfg, run.key, run.obs_shape, run.env.action_repeat)
     schedule.estimate_cost(run)  # before the expensive work below, so a user can stop in time
     # Algorithm 1: "Initialize expert dataset D_E with N expert trajectories" and D_A
     run.init_datasets()

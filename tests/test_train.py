@@ -372,7 +372,7 @@ def _rewrite(src, dst, change):
     return dst
 
 
-def test_expert_episodes_of_another_task_or_shape_fail_before_the_seed_episodes(
+def test_expert_episodes_of_another_task_or_shape_fail_before_any_timing(
         expert_dir, tmp_path, capsys):
     import numpy as np
     walker = record_random("walker_walk", tmp_path / "walker", episodes=1)
@@ -390,8 +390,9 @@ def test_expert_episodes_of_another_task_or_shape_fail_before_the_seed_episodes(
             run(["--task", "cheetah_run", "--obs", obs, "--expert-dir", str(folder)],
                 tmp_path / "runs")
         assert not (tmp_path / "runs").exists() or not list((tmp_path / "runs").iterdir())
+        assert "estimate:" not in capsys.readouterr().err  # said before the run is timed
     run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(unmarked)], tmp_path)
-    assert "do not record their task" in capsys.readouterr().err
+    assert capsys.readouterr().err.count("do not record their task") == 1
 
 
 def test_plot_draws_the_shipped_experts_return_on_each_panel(expert_dir, tmp_path):
