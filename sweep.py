@@ -102,7 +102,7 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
             deadline=None, pool=None, fill=False):
     """Every run not DONE as a Ray task (one CPU each; a local Ray gets `cpus` of this
     machine's cores, all by default; a Ray this process has started already is used and left
-    running), queued in the order of `runs`, twins once.
+    running), queued begun runs first, then in the order of `runs` (queued), twins once.
     finished(run): called when a run ends well. deadline (time.time() seconds): start no run
     that its time estimate (progress.estimates, from the runs of `pool`, with a 10% margin)
     says would end after it (with `fill`, start those too), and stop those still going then.
@@ -110,7 +110,7 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
     import ray
     from tqdm import tqdm
     distinct = experiments.one_per_folder(runs)  # twins queued once, where the first of them stands
-    todo = [r for r in distinct if not r.done]
+    todo = queued([r for r in distinct if not r.done])
     failed = []
     if not todo:
         return failed
@@ -197,6 +197,13 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
     return failed
 
 
+def queued(runs):
+    """The runs that have begun (an interrupted sweep's), then the others, each group in the
+    order given: a resumed sweep finishes what it had started before it starts anything new,
+    so a deadline (--hours) never leaves two half-done runs where one would be done."""
+    return sorted(runs, key=lambda r: r.run_dir() is None)  # stable: False (begun) first
+
+
 def selected(runs, patterns):
     """The runs whose name, or EXPERIMENT/name as --status prints it, matches one of the shell
     patterns, in the patterns' order (each run once); all runs, in their order, without
@@ -247,7 +254,7 @@ def main(argv=None):
                    help="run only the runs whose name (AGENT_TASK_sSEED, or EXPERIMENT/"
                         "AGENT_TASK_sSEED) matches this shell pattern, e.g. 'planet_walker*' or "
                         "'sparse/planet_*' (repeatable); they queue in the order "
-                        "of the patterns; the experiment is still summarised only when all its "
+                        "of the patterns (begun runs first, as always); the experiment is still summarised only when all its "
                         "runs are done")
     args = p.parse_args(argv)
     for flag, value in (("--episodes", args.episodes), ("--seeds", args.seeds)):

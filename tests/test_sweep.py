@@ -72,6 +72,16 @@ def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, capsys):
     assert done == ["fenet_rl_only_cheetah_run_s0"]
 
 
+def test_begun_runs_are_queued_first_the_rest_in_their_order(tmp_path):
+    spec = make_sweep_spec(tmp_path, '["cheetah_run", "walker_walk"]')
+    runs = expand_spec("two", tmp_path / "sweeps", spec, tiny=True)
+    assert sweep.queued(runs) == runs  # none begun: the order given
+    for r in (runs[3], runs[1]):  # as train.py leaves them once started
+        (r.folder / "run_x").mkdir(parents=True)
+        (r.folder / "run_x" / "config.json").write_text("{}")
+    assert [r.name for r in sweep.queued(runs)] == [runs[i].name for i in (1, 3, 0, 2)]
+
+
 def test_a_run_that_another_sweep_holds_is_left_to_it(tmp_path, capsys):
     import fcntl
     spec = tmp_path / "spec.toml"
