@@ -253,9 +253,9 @@ def main(argv=None):
     p.add_argument("--only", action="append", metavar="PATTERN",
                    help="run only the runs whose name (AGENT_TASK_sSEED, or EXPERIMENT/"
                         "AGENT_TASK_sSEED) matches this shell pattern, e.g. 'planet_walker*' or "
-                        "'sparse/planet_*' (repeatable); they queue in the order "
-                        "of the patterns (begun runs first, as always); the experiment is still summarised only when all its "
-                        "runs are done")
+                        "'sparse/planet_*' (repeatable); they queue in the order of the "
+                        "patterns (begun runs first, as always); the experiment is still "
+                        "summarised only when all its runs are done")
     args = p.parse_args(argv)
     for flag, value in (("--episodes", args.episodes), ("--seeds", args.seeds)):
         if value is not None and value < 1:
