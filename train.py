@@ -84,20 +84,26 @@ def dense_return(episode):
     return float(episode["dense_reward"].sum())
 
 
-def evaluate(cfg, agent, env, rng, video_path=None):
+def evaluate(cfg, agent, env, rng, video_path=None, done=None, after_episode=None):
     """E test episodes without exploration noise per policy of agent.test_policies (FENet: the
     posterior, then the prior's mean); mean and std of the return (paper: 10). Keys: test/return_*
-    for the posterior, test/prior_return_* for the prior."""
+    for the posterior, test/prior_return_* for the prior.
+    done: {policy: [[return, dense return], ...]} of test episodes played before (an evaluation
+    a stop cut short), which are not played again; it grows by each episode played, and
+    after_episode(done) is called after each."""
     out, frames = {}, []
+    done = {} if done is None else done
     for policy in agent.test_policies:
-        returns, dense = [], []
-        for i in range(cfg.eval_episodes):
+        played = done.setdefault(policy, [])
+        for i in range(len(played), cfg.eval_episodes):
             want_video = (i == 0 and policy == "posterior" and video_path is not None
                           and env.render_images)
             episode, ret = run_episode(env, agent, False, rng, frames if want_video else None,
                                        policy)
-            returns.append(ret)
-            dense.append(dense_return(episode))
+            played.append([ret, dense_return(episode)])
+            if after_episode:
+                after_episode(done)
+        returns, dense = ([x[k] for x in played[:cfg.eval_episodes]] for k in (0, 1))
         p = "test/" if policy == "posterior" else f"test/{policy}_"
         out.update({f"{p}return_mean": float(np.mean(returns)),
                     f"{p}return_std": float(np.std(returns)),
@@ -251,11 +257,28 @@ class Run:
         return any("test/return_mean" in r and r.get("episode") == episode for r in rows)
 
     def evaluate(self, bar):
+        """The test episodes after this collected episode. Each one played is kept in the
+        counters (`test_partial`; saved at least once a minute and at a stop), so a stop in a
+        long evaluation (PlaNet's ten: half an hour on a CPU) loses one test episode at most:
+        resumed, the evaluation plays only the test episodes it lacks."""
         episode, t0 = self.counters["episode"], time.time()
+        partial = self.counters.get("test_partial")
+        if not partial or partial["episode"] != episode:
+            partial = {"episode": episode, "done": {}, "seconds": 0.0}
+        before, saved = partial["seconds"], [time.time()]
+
+        def keep(done):  # after each test episode
+            partial.update(done=done, seconds=before + time.time() - t0)
+            self.counters["test_partial"] = partial
+            if time.time() - saved[0] >= 60:
+                self.save()
+                saved[0] = time.time()
         video = (self.run_dir / "videos" / f"episode_{episode:05d}.gif" if self.cfg.video
                  else None)
-        test = evaluate(self.cfg, self.agent, self.test_env, self.rng, video)
-        self.log({**test, "episode": episode, "time/test_s": time.time() - t0,
+        test = evaluate(self.cfg, self.agent, self.test_env, self.rng, video, partial["done"],
+                        keep)
+        self.counters.pop("test_partial", None)
+        self.log({**test, "episode": episode, "time/test_s": before + time.time() - t0,
                   "machine": self.machine})
         if self.cfg.video:
             self.draw_beliefs(episode)

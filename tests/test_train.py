@@ -133,6 +133,40 @@ def test_an_evaluation_a_stop_cut_short_runs_again_on_resume(expert_dir, tmp_pat
     assert [r["episode"] for r in metrics(run_dir) if "test/return_mean" in r] == [2]
 
 
+def test_a_stopped_evaluation_plays_only_its_missing_test_episodes_on_resume(
+        expert_dir, tmp_path, monkeypatch):
+    from unittest.mock import ANY
+
+    import numpy as np
+    real, tests, stop = train.run_episode, [], {"at": 1}  # SIGTERM in the 2nd test episode
+
+    def counted(env, agent, explore, rng, frames=None, policy="posterior"):
+        if agent is not None and not explore:  # a test episode
+            if stop["at"] == len(tests):
+                raise KeyboardInterrupt
+            out = real(env, agent, explore, rng, frames, policy)
+            tests.append((policy, out[1]))
+            return out
+        return real(env, agent, explore, rng, frames, policy)
+    monkeypatch.setattr(train, "run_episode", counted)
+    flags = ["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
+             "--eval-episodes", "3", "--eval-every", "5"]  # tiny: one evaluation, after ep. 2
+    with pytest.raises(SystemExit):
+        run(flags, tmp_path)
+    run_dir = next(Path(tmp_path).iterdir())
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert state["counters"]["test_partial"]["done"] == {"posterior": [[tests[0][1], ANY]]}
+    stop["at"] = None
+    train.main(["--resume", str(run_dir)])
+    assert [p for p, _ in tests] == ["posterior"] * 3 + ["prior"] * 3  # 1 before, 5 resumed
+    row, = [r for r in metrics(run_dir) if "test/return_mean" in r]
+    assert row["episode"] == 2 and row["time/test_s"] > 0
+    assert row["test/return_mean"] == pytest.approx(np.mean([r for _, r in tests[:3]]))
+    assert row["test/prior_return_mean"] == pytest.approx(np.mean([r for _, r in tests[3:]]))
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert "test_partial" not in state["counters"]
+
+
 def test_nan_loss_stops_naming_the_term(expert_dir, tmp_path, monkeypatch):
     real = losses.expected_free_energy_rl
 
