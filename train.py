@@ -84,6 +84,9 @@ def dense_return(episode):
     return float(episode["dense_reward"].sum())
 
 
+TEST_SAVE_EVERY_S = 60  # in an evaluation, a checkpoint at least this often (Run.evaluate)
+
+
 def evaluate(cfg, agent, env, rng, video_path=None, done=None, after_episode=None):
     """E test episodes without exploration noise per policy of agent.test_policies (FENet: the
     posterior, then the prior's mean); mean and std of the return (paper: 10). Keys: test/return_*
@@ -258,7 +261,7 @@ class Run:
 
     def evaluate(self, bar):
         """The test episodes after this collected episode. Each one played is kept in the
-        counters (`test_partial`; saved at least once a minute and at a stop), so a stop in a
+        counters (`test_partial`; saved every TEST_SAVE_EVERY_S and at a stop), so a stop in a
         long evaluation (PlaNet's ten: half an hour on a CPU) loses one test episode at most:
         resumed, the evaluation plays only the test episodes it lacks."""
         episode, t0 = self.counters["episode"], time.time()
@@ -270,7 +273,7 @@ class Run:
         def keep(done):  # after each test episode
             partial.update(done=done, seconds=before + time.time() - t0)
             self.counters["test_partial"] = partial
-            if time.time() - saved[0] >= 60:
+            if time.time() - saved[0] >= TEST_SAVE_EVERY_S:
                 self.save()
                 saved[0] = time.time()
         video = (self.run_dir / "videos" / f"episode_{episode:05d}.gif" if self.cfg.video

@@ -167,6 +167,24 @@ def test_a_stopped_evaluation_plays_only_its_missing_test_episodes_on_resume(
     assert "test_partial" not in state["counters"]
 
 
+def test_a_long_evaluation_checkpoints_its_test_episodes_as_it_goes(expert_dir, tmp_path,
+                                                                    monkeypatch):
+    real, seen = train.run_episode, []
+
+    def look(env, agent, explore, rng, frames=None, policy="posterior"):
+        if agent is not None and not explore:  # what a kill now would leave on disk
+            state = torch.load(next(Path(tmp_path).iterdir()) / "checkpoint.pt",
+                               weights_only=False)
+            seen.append(len(state["counters"].get("test_partial", {}).get("done", {})
+                            .get("posterior", [])))
+        return real(env, agent, explore, rng, frames, policy)
+    monkeypatch.setattr(train, "run_episode", look)
+    monkeypatch.setattr(train, "TEST_SAVE_EVERY_S", 0)  # as if each test episode took minutes
+    run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
+         "--eval-episodes", "3", "--eval-every", "5", "--mode", "rl_only"], tmp_path)
+    assert seen == [0, 1, 2]
+
+
 def test_nan_loss_stops_naming_the_term(expert_dir, tmp_path, monkeypatch):
     real = losses.expected_free_energy_rl
 
