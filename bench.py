@@ -43,6 +43,7 @@ import torch
 
 import kaixhin
 import timing
+from runtime import refuse_below_one
 
 PARTS = ("update", "cycle", "cem", "env", "kaixhin")
 
@@ -255,9 +256,7 @@ def main(argv=None):
     p.add_argument("--task", default="cheetah_run", help="the env part's task")
     args = p.parse_args(argv)
     parts = set(args.parts.split(","))
-    for flag in ("repeats", "threads", "updates", "rounds"):
-        if getattr(args, flag) is not None and getattr(args, flag) < 1:
-            p.error(f"--{flag} {getattr(args, flag)}: give 1 or more")
+    refuse_below_one(p, args, ("repeats", "threads", "updates", "rounds"))
     if parts - set(PARTS):
         p.error(f"--parts: unknown {sorted(parts - set(PARTS))}; choose from {', '.join(PARTS)}")
     if "kaixhin" in parts and args.kaixhin:

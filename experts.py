@@ -27,7 +27,7 @@ from torch import nn
 import envs
 import replay
 import sac
-from runtime import stop_on_sigterm
+from runtime import refuse_below_one, stop_on_sigterm
 from sac import POLICY_DIR, ROOT, Actor, SACConfig, atomic_torch_save, evaluate_policy
 
 DATA_DIR = Path(os.environ.get("FENET_DATA", ROOT / "data"))
@@ -276,14 +276,6 @@ def ensure_demonstrations(task, expert, episodes, out_dir=None, progress=True, m
     return out_dir
 
 
-def positive(text):
-    """argparse type: an int >= 1."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value}: give 1 or more")
-    return value
-
-
 def main(argv=None):
     envs.use_headless_gl()
     stop_on_sigterm()
@@ -300,8 +292,8 @@ def main(argv=None):
     x = sub.add_parser("export", help="ship optimal and suboptimal actors from a training run")
     x.add_argument("--task", required=True)
     x.add_argument("--run-dir", default=None)
-    x.add_argument("--episodes", type=positive, default=10)
-    x.add_argument("--candidates", type=positive, default=3,
+    x.add_argument("--episodes", type=int, default=10)
+    x.add_argument("--candidates", type=int, default=3,
                    help="how many of the best snapshots by the training curve to measure")
     g = sub.add_parser("righting", help="find an open-loop righting sequence for the optimal "
                                         "expert (quadruped); `export` then ships it")
@@ -317,13 +309,14 @@ def main(argv=None):
         c = sub.add_parser(name, help=h)
         c.add_argument("--task", required=True)
         c.add_argument("--expert", choices=("optimal", "suboptimal"), default="optimal")
-        c.add_argument("--episodes", type=positive, default=10)
+        c.add_argument("--episodes", type=int, default=10)
         c.add_argument("--seed", type=int, default=1)
         if name == "record":
             c.add_argument("--out", default=None, help="default data/experts/TASK_EXPERT")
             c.add_argument("--noise", type=float, default=0.0,
                            help="std of Gaussian action noise (default: none)")
     args = p.parse_args(argv)
+    refuse_below_one(p, args, ("episodes", "candidates"))
     try:
         envs.split_task(args.task)
         run_dir = Path(getattr(args, "run_dir", None) or ROOT / "runs" / "experts" / args.task)

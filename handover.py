@@ -20,6 +20,7 @@ import torch
 
 import envs
 import train
+from runtime import refuse_below_one
 
 SEED = 50_000  # start states: apart from the run's training (seed) and test (seed + 10,000) ones
 
@@ -76,10 +77,7 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--csv", help="also write one row per episode here")
     args = p.parse_args(argv)
-    if args.episodes < 1:
-        p.error(f"--episodes {args.episodes}: give at least 1")
-    if args.threads < 1:
-        p.error(f"--threads {args.threads}: give at least 1")
+    refuse_below_one(p, args, ("episodes", "threads"))
     if any(k < 1 for k in args.handover):
         p.error(f"--handover {args.handover}: each K is a number of policy steps, at least 1")
     torch.set_num_threads(args.threads)

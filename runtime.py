@@ -20,6 +20,15 @@ def stop_on_sigterm():
         signal.signal(signal.SIGINT, handler)
 
 
+def refuse_below_one(parser, args, names, hint=""):
+    """parser.error, naming the flag, for the first of args' `names` (dests) given below 1;
+    absent ones (another subcommand's) and None (left out) pass. hint: appended to the fix."""
+    for name in names:
+        value = getattr(args, name, None)
+        if value is not None and value < 1:
+            parser.error(f"--{name.replace('_', '-')} {value}: give 1 or more{hint}")
+
+
 def check_stop():
     """Raise KeyboardInterrupt if SIGTERM or Ctrl-C came (its own KeyboardInterrupt may have been
     swallowed on the way). Cheap: call it once per step."""

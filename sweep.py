@@ -37,7 +37,7 @@ from pathlib import Path
 import experiments
 import progress
 import verdicts
-from runtime import stop_on_sigterm
+from runtime import refuse_below_one, stop_on_sigterm
 
 def _die_with_parent():
     """In the child: SIGTERM when the Ray worker that started it dies (Linux), so a stopped
@@ -257,9 +257,7 @@ def main(argv=None):
                         "patterns (begun runs first, as always); the experiment is still "
                         "summarised only when all its runs are done")
     args = p.parse_args(argv)
-    for flag, value in (("--episodes", args.episodes), ("--seeds", args.seeds)):
-        if value is not None and value < 1:
-            p.error(f"{flag} {value}: give 1 or more, or leave it out for the spec's")
+    refuse_below_one(p, args, ("episodes", "seeds"), ", or leave it out for the spec's")
     if args.gpus < 0:
         p.error(f"--gpus {args.gpus}: give 0 (CPU runs) or a positive share of a GPU per run")
     if args.cpus is not None and not 1 <= args.cpus <= (os.cpu_count() or 1):

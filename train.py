@@ -268,14 +268,15 @@ class Run:
         partial = self.counters.get("test_partial")
         if not partial or partial["episode"] != episode:
             partial = {"episode": episode, "done": {}, "seconds": 0.0}
-        before, saved = partial["seconds"], [time.time()]
+        self.counters["test_partial"] = partial  # evaluate() fills partial["done"] in place
+        before, last_save = partial["seconds"], time.time()
 
-        def keep(done):  # after each test episode
-            partial.update(done=done, seconds=before + time.time() - t0)
-            self.counters["test_partial"] = partial
-            if time.time() - saved[0] >= TEST_SAVE_EVERY_S:
+        def keep(_done):  # after each test episode
+            nonlocal last_save
+            partial["seconds"] = before + time.time() - t0
+            if time.time() - last_save >= TEST_SAVE_EVERY_S:
                 self.save()
-                saved[0] = time.time()
+                last_save = time.time()
         video = (self.run_dir / "videos" / f"episode_{episode:05d}.gif" if self.cfg.video
                  else None)
         test = evaluate(self.cfg, self.agent, self.test_env, self.rng, video, partial["done"],

@@ -365,3 +365,16 @@ def test_ctrl_c_or_sigterm_in_any_command_says_what_was_kept(monkeypatch, capsys
     with pytest.raises(SystemExit):
         experts.main(["record", "--task", "cheetah_run", "--episodes", "1"])
     assert "recorded are kept" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv,flag", [
+    (["record", "--task", "walker_walk", "--episodes", "0", "--out", "OUT"], "--episodes 0"),
+    (["evaluate", "--task", "walker_walk", "--episodes", "-1"], "--episodes -1"),
+    (["export", "--task", "walker_walk", "--candidates", "0"], "--candidates 0"),
+])
+def test_counts_below_one_are_refused_before_any_work(argv, flag, tmp_path, capsys):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit):
+        experts.main([str(out) if a == "OUT" else a for a in argv])
+    assert f"{flag}: give 1 or more" in capsys.readouterr().err
+    assert not out.exists()  # record made no folder

@@ -78,7 +78,7 @@ def test_bad_input_is_refused_before_any_episode(run_dir, tmp_path, capsys):
         handover.main([str(run_dir), "--episodes", "0"])
     with pytest.raises(SystemExit):
         handover.main([str(run_dir), "--threads", "0"])
-    assert "--threads 0: give at least 1" in capsys.readouterr().err
+    assert "--threads 0: give 1 or more" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="no .*checkpoint.pt"):
         handover.main([str(tmp_path)])
     (tmp_path / "checkpoint.pt").write_bytes(b"")
