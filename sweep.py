@@ -132,6 +132,7 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
         (run.folder / "STOP").unlink(missing_ok=True)
     task = ray.remote(execute).options(num_cpus=1, num_gpus=gpus)
     left = progress.estimates(todo, pool) if deadline is not None else {}
+    cores = int(ray.cluster_resources().get("CPU", 0)) or None  # the Ray's, a cluster's too
 
     def margin(folder):  # the estimate with 10% to spare; None: no run of its kind timed yet
         if fill:  # started whatever its estimate; the deadline stops it, resumable
@@ -149,7 +150,9 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
         while pending:
             if show_bar:
                 try:
-                    bar.set_postfix_str(progress.time_left_line(distinct, short=True))
+                    # the same times and words as --status: the runs of `pool` time each kind
+                    bar.set_postfix_str(progress.time_left_line(distinct, pool, cores,
+                                                                short=True))
                 except Exception as e:  # noqa: BLE001 - an estimate never stops the sweep
                     bar.set_postfix_str(f"time left unknown ({type(e).__name__})")
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=60)
@@ -162,6 +165,7 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
                 status = f"{type(e).__name__}: {e}"
             if status == 0:
                 run.mark_done()
+                bar.update(1)  # the bar counts runs done: a stopped or failed one is not
                 if finished:
                     finished(run)
             elif status == STOPPED:
@@ -178,7 +182,6 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
             else:
                 failed.append(run)
                 bar.write(f"failed: {run.name} (exit {status}); see {run.folder / 'log.txt'}")
-            bar.update(1)
     except KeyboardInterrupt:
         bar.close()
         print("\ninterrupted: stopping the runs (each saves a checkpoint)...", file=sys.stderr)

@@ -253,6 +253,7 @@ def test_a_sweep_with_hours_runs_what_fits_and_leaves_the_rest_unfailed(tmp_path
     # machine), would end after a 2 s deadline: it waits; with --fill it starts and the
     # deadline stops it, its checkpoint kept
     import json
+    import re
     first, = (tmp_path / "sweeps" / "two_tiny" / "fenet_rl_only_cheetah_run_s0").glob(
         "*/metrics.jsonl")
     rows = [json.loads(x) for x in first.read_text().splitlines()]
@@ -262,9 +263,14 @@ def test_a_sweep_with_hours_runs_what_fits_and_leaves_the_rest_unfailed(tmp_path
     sweep.main(second + ["--hours", str(2 / 3600)])
     said = "".join(capsys.readouterr())
     assert "not started: fenet_rl_only_cheetah_run_s1: its estimated" in said, said
-    sweep.main(second + ["--hours", str(2 / 3600), "--fill"])
+    alone = args(tmp_path, spec) + ["--only", "fenet_rl_only_cheetah_run_s1", "--seeds", "2"]
+    sweep.main(alone + ["--hours", str(2 / 3600), "--fill"])
     said = "".join(capsys.readouterr())
     assert "stopped at the deadline: fenet_rl_only_cheetah_run_s1" in said, said
+    assert "0/1 runs" in said and "1/1 runs" not in said  # the bar counts runs done only
+    # the bar's time left, as --status's, by the first seed's times though --only leaves it out
+    assert re.search(r"about 2\.\d core-hours left for 1 run, by the logged times of runs of "
+                     r"their kind \(about \d+\.\d h on \d+ cores\)", said), said
     assert "failed" not in said
     with pytest.raises(SystemExit):
         sweep.main(second + ["--fill"])
