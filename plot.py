@@ -5,6 +5,7 @@
     python plot.py runs/A --beliefs --out beliefs.png      # what its world model believes
     python plot.py runs/* --expert suboptimal              # the shipped expert's return too
     python plot.py results/runs/sparse/*walker*.json      # a sweep's records of finished runs
+    python plot.py sweeps/dense results/runs/sparse       # every run or record in those folders
 
 One panel per task; one line per agent (FENet mode or baseline), the mean over its runs, with a
 band of one standard deviation: across runs when there are several, else across the test
@@ -53,6 +54,44 @@ def is_run(path):
     if path.is_file():
         return path.suffix == ".json"
     return (path / "config.json").exists() and (path / "metrics.jsonl").exists()
+
+
+def expand(paths):
+    """The runs of `paths`: each run directory or record as it is; a folder that is neither
+    stands for the runs and records within three levels of it, in name order (sweeps/ holds
+    NAME/RUN/RUN_DIR, results/runs holds NAME/RUN.json). A run directory is never searched (its
+    config.json is no record); a folder with no runs in it stays, to be reported. A run met
+    twice (a finished run's folder and its record, or the records of a run two experiments
+    share) is kept once, where it is first met (identity)."""
+    def within(folder, depth):
+        found = []
+        for child in sorted(folder.iterdir()):
+            if is_run(child):
+                found.append(child)
+            elif child.is_dir() and depth > 1:
+                found += within(child, depth - 1)
+        return found
+    runs, seen = [], {}
+    for path in map(Path, paths):
+        for run in ((within(path, 3) or [path]) if path.is_dir() and not is_run(path)
+                    else [path]):
+            key = identity(run)
+            if key in seen:
+                print(f"skipping {run}: the same run as {seen[key]}", file=sys.stderr)
+                continue
+            seen[key] = run
+            runs.append(run)
+    return runs
+
+
+def identity(path):
+    """What makes a run the same run wherever it is kept: its config and metrics rows (a
+    record copies them from the run's folder; two runs never log the same times). A path that
+    reads as neither a run nor a record is itself."""
+    try:
+        return json.dumps(read_run(path), sort_keys=True)
+    except (OSError, ValueError, KeyError, TypeError):  # reported when read again
+        return str(Path(path).resolve())
 
 
 def read_run(path):
@@ -247,10 +286,10 @@ def plot_terms(run_dirs, out):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    runs = [(Path(d).name, load_terms(d)) for d in run_dirs
-            if (Path(d) / "metrics.jsonl").exists()]
+    runs = [(Path(d).stem if Path(d).is_file() else Path(d).name, load_terms(d))
+            for d in run_dirs if is_run(d)]  # a record's name less its .json
     if not runs:
-        raise SystemExit("error: no metrics.jsonl in the given run directories")
+        raise SystemExit("error: no run directory or record among the given paths")
     drawn = []
     for title, unit, keys in TERM_FAMILIES:
         lines = []
@@ -303,7 +342,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", help="run directories made by train.py or baselines.py, "
-                   "or a sweep's records of them (results/runs/NAME/RUN.json)")
+                   "a sweep's records of them (results/runs/NAME/RUN.json), or folders of "
+                   "those (sweeps/NAME, results/runs/NAME)")
     p.add_argument("--out", default="curves.png")
     p.add_argument("--csv", default=None, help="also write the curves as CSV here")
     p.add_argument("--x", choices=tuple(X_AXES), default="env_steps",
@@ -317,6 +357,7 @@ def main(argv=None):
     p.add_argument("--expert", choices=("optimal", "suboptimal"),
                    help="draw that shipped expert's return (experts/TASK.json) on each panel")
     args = p.parse_args(argv)
+    args.runs = expand(args.runs)
     if args.terms:
         print(plot_terms(args.runs, args.out)[0])
         return

@@ -484,6 +484,41 @@ def test_plot_splits_unlike_runs_and_aligns_unequal_ones(expert_dir, tmp_path, c
     assert plot.plot([other], tmp_path / "one.png").exists()  # a single evaluation draws
 
 
+def test_plot_takes_folders_of_runs_and_records(expert_dir, tmp_path, capsys):
+    import shutil
+    r = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+            tmp_path / "runs")
+    held = tmp_path / "sweeps" / "two" / "fenet_s0"  # a sweep's folder: NAME/RUN/RUN_DIR
+    shutil.copytree(r, held / r.name)
+    (held / "log.txt").write_text("")
+    records = tmp_path / "records"  # a sweep's records: NAME/RUN.json
+    records.mkdir()
+    cfg, rows = plot.read_run(r)
+    (records / "fenet_s0.json").write_text(json.dumps({"config": cfg, "metrics": rows}))
+    other = [{**x, "test/return_mean": 1.0} if "test/return_mean" in x else x for x in rows]
+    (records / "other_s0.json").write_text(json.dumps({"config": cfg, "metrics": other}))
+    (records / "shared").mkdir()  # another experiment's record of the run two shares
+    (records / "shared" / "fenet_s0.json").write_text((records / "fenet_s0.json").read_text())
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    # a run directory stays whole (its config.json is never taken for a record); a run met
+    # again, as its record, another experiment's record or a copy of its folder, is left out
+    assert plot.expand([tmp_path / "sweeps", records, r, empty]) == [
+        held / r.name, records / "other_s0.json", empty]
+    err = capsys.readouterr().err
+    for again in (records / "fenet_s0.json", records / "shared" / "fenet_s0.json", r):
+        assert f"skipping {again}: the same run as {held / r.name}" in err, err
+    groups = plot.group_runs(plot.expand([tmp_path / "sweeps", records]))["cheetah_run"]
+    assert groups and all(len(curves) == 2 for curves in groups.values())
+    plot.main([str(tmp_path / "sweeps"), str(records), str(empty), "--out",
+               str(tmp_path / "f.png")])
+    assert (tmp_path / "f.png").exists() and f"skipping {empty}" in capsys.readouterr().err
+    plot.main([str(records), "--terms", "--out", str(tmp_path / "terms.png")])
+    assert (tmp_path / "terms.png").exists()
+    with pytest.raises(SystemExit, match="no run directory or record"):
+        plot.main([str(empty), "--terms", "--out", str(tmp_path / "none.png")])
+
+
 def test_resume_after_a_kill_in_the_seed_episodes_continues_them(expert_dir, tmp_path):
     # kill -9 leaves episodes and metrics but no checkpoint: simulate by removing it
     run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
