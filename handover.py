@@ -78,6 +78,7 @@ def main(argv=None):
     p.add_argument("--csv", help="also write one row per episode here")
     args = p.parse_args(argv)
     refuse_below_one(p, args, ("episodes", "threads"))
+    envs.use_headless_gl()  # before dm_control is imported
     if any(k < 1 for k in args.handover):
         p.error(f"--handover {args.handover}: each K is a number of policy steps, at least 1")
     torch.set_num_threads(args.threads)

@@ -362,6 +362,8 @@ def main(argv=None):
         print(plot_terms(args.runs, args.out)[0])
         return
     if args.beliefs:
+        import envs
+        envs.use_headless_gl()  # before dm_control is imported
         print(*plot_beliefs(args.runs[0], args.out), sep="\n")
         return
     print(plot(args.runs, args.out, args.x, args.expert))

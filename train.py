@@ -118,21 +118,25 @@ def evaluate(cfg, agent, env, rng, video_path=None, done=None, after_episode=Non
     return out
 
 
-def load_agent(run_dir):
-    """A finished or stopped FENet run of train.py as its last checkpoint left it: (its config,
-    an environment of its task seeded cfg.seed, the agent), for plot.py --beliefs and
-    handover.py."""
+def load_agent(run_dir, cls=config_lib.Config, agent_cls=FENet):
+    """A finished or stopped run as its last checkpoint left it: (its config, an environment of
+    its task seeded cfg.seed, the agent), for plot.py --beliefs and handover.py (FENet runs of
+    train.py) and planning_gap.py (baselines.py passes its config and agent classes)."""
     run_dir = Path(run_dir)
     if not (run_dir / "checkpoint.pt").is_file():
         raise SystemExit(f"error: no {run_dir / 'checkpoint.pt'}; give the folder train.py made "
                          "for the run (a sweep's run holds it one level down: sweeps/NAME/RUN/*/)")
     saved = json.loads((run_dir / "config.json").read_text())
-    if "agent" in saved:
+    baseline = "agent" in {f.name for f in dataclasses.fields(cls)}
+    if "agent" in saved and not baseline:
         raise SystemExit(f"error: {run_dir} is a run of baselines.py's {saved['agent']}; this "
                          "reads FENet runs of train.py (q_psi and p_theta)")
-    cfg = config_lib.Config(**config_lib.saved_config(saved))  # as --resume reads it
+    if baseline and "agent" not in saved:
+        raise SystemExit(f"error: {run_dir} is a FENet run of train.py; this reads runs of "
+                         "baselines.py")
+    cfg = cls(**config_lib.saved_config(saved, cls))  # as --resume reads it
     env = make_env(cfg, cfg.seed)
-    agent = FENet(cfg, observation_shape(env, obs_key(cfg)), env.action_dim)
+    agent = agent_cls(cfg, observation_shape(env, obs_key(cfg)), env.action_dim)
     state = torch.load(run_dir / "checkpoint.pt", map_location=agent.device, weights_only=False)
     agent.load_state_dict(state["agent"])
     return cfg, env, agent

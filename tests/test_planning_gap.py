@@ -1,0 +1,80 @@
+"""planning_gap.py: the windows it reads, the model's return of the recorded actions, the CLI."""
+import numpy as np
+import pytest
+import torch
+
+import baselines
+import planning_gap
+import train
+from data import record_random
+
+
+@pytest.fixture(scope="module")
+def experts(tmp_path_factory):
+    return record_random("cheetah_run", tmp_path_factory.mktemp("experts"), episodes=2)
+
+
+@pytest.fixture(scope="module")
+def run_dir(experts, tmp_path_factory):
+    return baselines.main(["--agent", "planet_demos", "--tiny", "--no-video", "--task",
+                           "cheetah_run", "--obs", "state", "--expert-dir", str(experts),
+                           "--logdir", str(tmp_path_factory.mktemp("runs"))])
+
+
+def test_windows_end_at_the_last_reward_the_episode_holds():
+    # 30 rows, H = 12: row t + 12 holds r_{t+11}, so t <= 17
+    assert planning_gap.positions(30, 12, 5) == [10, 15]
+    assert planning_gap.positions(30, 12, 1)[-1] == 17
+    assert planning_gap.positions(22, 12, 1) == []
+
+
+def test_actual_sums_the_rewards_after_o_t_and_recorded_is_cems_objective(run_dir):
+    cfg, _, agent = train.load_agent(run_dir, baselines.BaselineConfig, baselines.BaselineAgent)
+    L, H = 20, 3
+    rng = np.random.default_rng(0)
+    episode = {"state": rng.normal(size=(L, 17)).astype(np.float32),
+               "action": rng.uniform(-1, 1, (L, 6)).astype(np.float32),
+               "reward": np.arange(L, dtype=np.float32)}  # row t holds r_{t-1} = t
+    planners = [(cfg.candidates, cfg.top_candidates, cfg.optimisation_iters)]
+    torch.manual_seed(0)
+    errors, rows = planning_gap.measure(agent, episode, "state", H, 4, planners,
+                                        torch.Generator().manual_seed(0))
+    ts = planning_gap.positions(L, H, 4)
+    assert ts == [10, 14] and rows.shape == (2, 3) and errors.shape == (L - 1,)
+    # actual: r_t + r_{t+1} + r_{t+2}, in rows t+1..t+3
+    assert rows[:, 0].tolist() == [11 + 12 + 13, 15 + 16 + 17]
+    # recorded: imagined_return of a_t..a_{t+2} from the filtered (u_t, h_t), the same draws
+    batch = agent.batch_to_torch({k: v[None] for k, v in episode.items()}, "state")
+    torch.manual_seed(0)  # the draws of u_t in the filter, then in the rollout, as measure's
+    with torch.no_grad():
+        posts, _ = agent.nets.rssm.observe(
+            agent.nets.posterior_input(agent.nets.standardize(batch["obs"])), batch["action"])
+        t = ts[0]
+        state = baselines.State(*(x[:, t] for x in posts))
+        want = baselines.imagined_return(agent.nets, state, batch["action"][:, t + 1:t + 1 + H])
+    assert rows[0, 1] == pytest.approx(float(want[0]), rel=1e-5)
+
+
+def test_the_cli_prints_each_runs_agent_and_expert_rows(run_dir, capsys):
+    planning_gap.main([str(run_dir), "--episodes", "1", "--every", "3", "--paper-planner"])
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == ("run | data | windows | reward squared error | actual | recorded | "
+                      "planned 16x2 | planned 1000x10")
+    assert [line.split(" | ")[1] for line in out[1:]] == ["agent", "expert"]
+    assert all(np.isfinite([float(x) for x in line.split(" | ")[2:]]).all() for line in out[1:])
+    with pytest.raises(SystemExit, match="is a run of baselines.py's planet_demos"):
+        train.load_agent(run_dir)  # what handover.py and plot.py --beliefs read: FENet runs
+
+
+def test_runs_that_do_not_plan_are_refused(experts, tmp_path):
+    fenet = train.main(["--tiny", "--no-video", "--task", "cheetah_run", "--obs", "state",
+                        "--expert-dir", str(experts), "--logdir", str(tmp_path)])
+    with pytest.raises(SystemExit, match="is a FENet run of train.py"):
+        planning_gap.main([str(fenet)])
+    bc = baselines.main(["--agent", "bc_rnn", "--tiny", "--no-video", "--task", "cheetah_run",
+                         "--obs", "state", "--expert-dir", str(experts), "--logdir",
+                         str(tmp_path)])
+    with pytest.raises(SystemExit, match="bc_rnn, which does not plan"):
+        planning_gap.main([str(bc)])
+    with pytest.raises(SystemExit):
+        planning_gap.main([str(bc), "--every", "0"])
