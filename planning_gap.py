@@ -18,6 +18,7 @@ and the teacher-forced reward error (the reward head at each filtered state agai
 that the expert's actions earn more than any plan the planner finds in it.
 """
 import argparse
+import dataclasses
 
 import numpy as np
 import torch
@@ -102,8 +103,10 @@ def main(argv=None):
             raise SystemExit(f"error: {run} is a run of {cfg.agent}, which does not plan")
         key = train.obs_key(cfg)
         mine = replay.EpisodeDataset(f"{run}/episodes", keys=(key, "action", "reward"))
-        expert = demonstrations.expert_dataset(cfg, key, train.observation_shape(env, key),
-                                               env.action_repeat)
+        # only the N expert episodes read (recorded into the task's cache if it lacks them)
+        expert = demonstrations.expert_dataset(
+            dataclasses.replace(cfg, expert_episodes=args.episodes), key,
+            train.observation_shape(env, key), env.action_repeat)
         planners = [(cfg.candidates, cfg.top_candidates, cfg.optimisation_iters)]
         if args.paper_planner and planners[0] != PAPER:
             planners.append(PAPER)
