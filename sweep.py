@@ -123,7 +123,16 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
                              f"CPUs; call ray.shutdown() first to sweep on "
                              f"{'--address ' + address if address else f'--cpus {cpus}'}")
     elif address:
-        ray.init(address=address, **quiet)
+        try:
+            ray.init(address=address, **quiet)
+        except Exception as e:  # noqa: BLE001 - ConnectionError, ray's AuthenticationError, ...
+            first = str(e).strip().splitlines()[0][:160] if str(e).strip() else ""
+            raise SystemExit(
+                f"sweep.py: --address {address}: cannot join that Ray ({type(e).__name__}: "
+                f"{first}); check `ray status --address {address}` on this machine, and with "
+                "Ray 2.59 on, whose `ray start` asks for a token, export RAY_AUTH_MODE=token here "
+                "and on every node, with the cluster's token in ~/.ray/auth_token or "
+                "RAY_AUTH_TOKEN (README, cluster)") from e
     else:  # a new local Ray in this process, on this machine's cores, never another's
         ray.init(address="local", num_cpus=cpus or os.cpu_count(), include_dashboard=False,
                  **quiet)
@@ -146,17 +155,19 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
     bar = tqdm(total=len(distinct), initial=len(distinct) - len(todo), unit="run", desc="sweep",
                disable=not show_bar, dynamic_ncols=True,
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} runs [{elapsed}]{postfix}")
+
+    def time_left():  # the same times and words as --status: the runs of `pool` time each kind
+        if show_bar:
+            try:
+                bar.set_postfix_str(progress.time_left_line(distinct, pool, cores, short=True))
+            except Exception as e:  # noqa: BLE001 - an estimate never stops the sweep
+                bar.set_postfix_str(f"time left unknown ({type(e).__name__})")
     try:
+        time_left()
         while pending:
-            if show_bar:
-                try:
-                    # the same times and words as --status: the runs of `pool` time each kind
-                    bar.set_postfix_str(progress.time_left_line(distinct, pool, cores,
-                                                                short=True))
-                except Exception as e:  # noqa: BLE001 - an estimate never stops the sweep
-                    bar.set_postfix_str(f"time left unknown ({type(e).__name__})")
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=60)
             if not ready:  # a minute on: the time left again
+                time_left()
                 continue
             run = pending.pop(ready[0])
             try:
@@ -182,6 +193,7 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
             else:
                 failed.append(run)
                 bar.write(f"failed: {run.name} (exit {status}); see {run.folder / 'log.txt'}")
+            time_left()  # after the last run too: "nothing left", or what stopped runs have left
     except KeyboardInterrupt:
         bar.close()
         print("\ninterrupted: stopping the runs (each saves a checkpoint)...", file=sys.stderr)

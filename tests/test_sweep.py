@@ -46,6 +46,7 @@ def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_p
     sweep.main(args(tmp_path, spec))
     bar = capsys.readouterr().err  # the bar's time left, by the PlaNet run's own logged times
     assert "core-hours left for 1 run, by the logged times" in bar, bar
+    assert bar.rstrip().endswith("nothing left"), bar  # once the last run is done
     assert "time left unknown" not in bar
     planet_log = (folders["planet"] / "log.txt").read_text()
     fenet_log = (folders["fenet_rl_only"] / "log.txt").read_text()
@@ -96,6 +97,20 @@ def test_a_run_that_another_sweep_holds_is_left_to_it(tmp_path, capsys):
         out.out + out.err)
     assert not run.done and not (run.folder / "log.txt").exists()  # nothing ran, nothing failed
     assert not (tmp_path / "results").exists()
+
+
+def test_a_ray_that_cannot_be_joined_is_one_line_naming_the_token(tmp_path, monkeypatch):
+    import ray
+
+    def refuse(**kwargs):  # what ray.init says to a cluster that asks for a token
+        raise ConnectionError("Failed to connect to Ray cluster at 10.0.0.1:6379\nmore")
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)  # as a fresh process finds it
+    monkeypatch.setattr(ray, "init", refuse)
+    spec = make_sweep_spec(tmp_path)
+    with pytest.raises(SystemExit, match=r"--address 10\.0\.0\.1:6379: cannot join that Ray "
+                                         r"\(ConnectionError: Failed to connect to Ray cluster "
+                                         r"at 10\.0\.0\.1:6379\);.*RAY_AUTH_MODE=token"):
+        sweep.main(args(tmp_path, spec) + ["--address", "10.0.0.1:6379"])
 
 
 def test_more_cpus_than_the_machine_has_is_refused_before_anything_runs(tmp_path, capsys):
