@@ -49,10 +49,17 @@ X_AXES = {"env_steps": "environment steps", "episode": "collected episodes (afte
 
 
 def is_run(path):
-    """A run directory (config.json and metrics.jsonl in it) or a sweep's record of one."""
+    """A run directory (config.json and metrics.jsonl in it) or a sweep's record of one (a JSON
+    file holding "config" and "metrics"; experts/TASK.json is none)."""
     path = Path(path)
     if path.is_file():
-        return path.suffix == ".json"
+        if path.suffix != ".json":
+            return False
+        try:
+            record = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return False
+        return isinstance(record, dict) and {"config", "metrics"} <= set(record)
     return (path / "config.json").exists() and (path / "metrics.jsonl").exists()
 
 

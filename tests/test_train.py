@@ -499,6 +499,7 @@ def test_plot_takes_folders_of_runs_and_records(expert_dir, tmp_path, capsys):
     (records / "other_s0.json").write_text(json.dumps({"config": cfg, "metrics": other}))
     (records / "shared").mkdir()  # another experiment's record of the run two shares
     (records / "shared" / "fenet_s0.json").write_text((records / "fenet_s0.json").read_text())
+    (records / "notes.json").write_text('{"cheetah_run": {"return_mean": 1.0}}')  # no record
     empty = tmp_path / "empty"
     empty.mkdir()
     # a run directory stays whole (its config.json is never taken for a record); a run met
@@ -517,6 +518,8 @@ def test_plot_takes_folders_of_runs_and_records(expert_dir, tmp_path, capsys):
     assert (tmp_path / "terms.png").exists()
     with pytest.raises(SystemExit, match="no run directory or record"):
         plot.main([str(empty), "--terms", "--out", str(tmp_path / "none.png")])
+    with pytest.raises(SystemExit, match="no evaluations found"):  # said, not a KeyError
+        plot.main([str(records / "notes.json"), "--out", str(tmp_path / "none.png")])
 
 
 def test_resume_after_a_kill_in_the_seed_episodes_continues_them(expert_dir, tmp_path):
