@@ -113,6 +113,9 @@ def main(argv=None):
         for name, data, picks in (("agent", mine, range(max(len(mine) - args.episodes, 0),
                                                         len(mine))),
                                   ("expert", expert, range(min(args.episodes, len(expert))))):
+            if not len(picks):  # a run folder whose episodes/ is gone
+                print(f"{str(run).rstrip('/')} | {name} | 0 | no episodes")
+                continue
             means, n = gap(agent, [data.episode(i) for i in picks], key,
                            cfg.planning_horizon, args.every, planners, args.seed)
             if header != ["run", "data", "windows", *means]:  # the first, or other planners

@@ -62,6 +62,12 @@ def test_the_cli_prints_each_runs_agent_and_expert_rows(run_dir, capsys):
                       "planned 16x2 | planned 1000x10")
     assert [line.split(" | ")[1] for line in out[1:]] == ["agent", "expert"]
     assert all(np.isfinite([float(x) for x in line.split(" | ")[2:]]).all() for line in out[1:])
+    import shutil
+    bare = run_dir.parent / "bare"  # a copy without its episodes: said, and the expert row kept
+    shutil.copytree(run_dir, bare, ignore=shutil.ignore_patterns("episodes"))
+    planning_gap.main([str(bare), "--episodes", "1", "--every", "3"])
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == f"{bare} | agent | 0 | no episodes" and out[2].split(" | ")[1] == "expert"
     with pytest.raises(SystemExit, match="is a run of baselines.py's planet_demos"):
         train.load_agent(run_dir)  # what handover.py and plot.py --beliefs read: FENet runs
 
