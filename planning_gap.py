@@ -110,18 +110,19 @@ def main(argv=None):
         planners = [(cfg.candidates, cfg.top_candidates, cfg.optimisation_iters)]
         if args.paper_planner and planners[0] != PAPER:
             planners.append(PAPER)
+        label = str(run).rstrip("/")
         for name, data, picks in (("agent", mine, range(max(len(mine) - args.episodes, 0),
                                                         len(mine))),
                                   ("expert", expert, range(min(args.episodes, len(expert))))):
             if not len(picks):  # a run folder whose episodes/ is gone
-                print(f"{str(run).rstrip('/')} | {name} | 0 | no episodes")
+                print(f"{label} | {name} | 0 | no episodes")
                 continue
             means, n = gap(agent, [data.episode(i) for i in picks], key,
                            cfg.planning_horizon, args.every, planners, args.seed)
             if header != ["run", "data", "windows", *means]:  # the first, or other planners
                 header = ["run", "data", "windows", *means]
                 print(" | ".join(header))
-            print(" | ".join([str(run).rstrip("/"), name, str(n)] + [
+            print(" | ".join([label, name, str(n)] + [
                 f"{v:.4f}" if k.startswith("reward") else f"{v:.2f}"
                 for k, v in means.items()]))
         env.close()

@@ -1,4 +1,6 @@
 """planning_gap.py: the windows it reads, the model's return of the recorded actions, the CLI."""
+import shutil
+
 import numpy as np
 import pytest
 import torch
@@ -62,7 +64,6 @@ def test_the_cli_prints_each_runs_agent_and_expert_rows(run_dir, capsys):
                       "planned 16x2 | planned 1000x10")
     assert [line.split(" | ")[1] for line in out[1:]] == ["agent", "expert"]
     assert all(np.isfinite([float(x) for x in line.split(" | ")[2:]]).all() for line in out[1:])
-    import shutil
     bare = run_dir.parent / "bare"  # a copy without its episodes: said, and the expert row kept
     shutil.copytree(run_dir, bare, ignore=shutil.ignore_patterns("episodes"))
     planning_gap.main([str(bare), "--episodes", "1", "--every", "3"])
