@@ -44,6 +44,7 @@ class Run:
     folder: Path     # sweeps/NAME/RUN: log.txt, DONE, and train.py's run directory inside
     experiment: str = ""  # NAME (NAME_tiny): whose run it is; the folder may be a twin's
     records: Path = None  # results/runs: where finished runs leave their record; None: nowhere
+    threads: int = 1      # its torch threads (--threads), which a resume may change
 
     @property
     def key(self):
@@ -147,7 +148,8 @@ class Run:
     def argv(self):
         started = self.run_dir()
         if started is not None:  # interrupted: continue it
-            return [self.script, "--resume", str(started), "--episodes", str(self.episodes)]
+            return [self.script, "--resume", str(started), "--episodes", str(self.episodes),
+                    "--threads", str(self.threads)]
         return [self.script, *self.args, "--logdir", str(self.folder)]
 
 
@@ -270,8 +272,8 @@ def variants(agent, spec, tiny=False):
 
 
 def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
-           device="auto", records=None):
-    """agents x tasks x seeds -> Runs, each one CPU thread (--threads 1). --tiny runs live
+           device="auto", records=None, threads=1):
+    """agents x tasks x seeds -> Runs, each `threads` CPU threads (--threads). --tiny runs live
     apart (NAME_tiny), and so do pixel runs (AGENT_TASK_pixels_sSEED): neither is ever taken
     for a finished run of the real budget. More --episodes than a finished run had resume it.
     records: the folder of finished runs' records (Run.record; None: none kept)."""
@@ -284,13 +286,13 @@ def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
             for variant, flags in variants(agent, spec, tiny):
                 for seed in range(spec["seeds"] if seeds is None else seeds):
                     args = [*flags, "--task", task, "--obs", obs, "--seed", str(seed),
-                            "--episodes", str(episodes), "--threads", "1", "--no-video",
+                            "--episodes", str(episodes), "--threads", str(threads), "--no-video",
                             "--device", device, *spec.get("flags", []),
                             *spec.get("agent_flags", {}).get(agent, [])]
                     args += ["--tiny"] if tiny else []
                     run = f"{variant}_{task}{'_pixels' if obs == 'pixels' else ''}_s{seed}"
                     runs.append(Run(run, variant, task, script, args, episodes, folder / run,
-                                    folder.name, records))
+                                    folder.name, records, threads))
     return runs
 
 

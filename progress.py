@@ -61,6 +61,27 @@ def kind(run, exact=True, same_planner=False):
     return run.script, tuple(flags)
 
 
+def at_threads(kind_, threads):
+    """kind_ (kind()'s) as if its run had --threads `threads`: rows go by the threads they were
+    logged at (their `threads`, else their run's saved config's), not by what the sweep asks
+    for now."""
+    script, flags = kind_
+    flags = list(flags)
+    if "--threads" in flags[:-1]:
+        flags[flags.index("--threads") + 1] = str(threads)
+    return script, tuple(flags)
+
+
+def rows_by_threads(run, rows):
+    """{threads: the rows logged at them}: a row's `threads`, else its run's saved config's
+    (before train.py logged them), else 1."""
+    saved = (run.saved_config() or {}).get("threads") or 1
+    out = {}
+    for x in rows:
+        out.setdefault(x.get("threads", saved), []).append(x)
+    return out
+
+
 # An agent that no run has timed yet goes by another's times: PlaNet with demonstrations acts as
 # PlaNet does, and its updates draw B chunks from each of its two replays (D_A and D_E), so they
 # take about twice PlaNet's. agent: (the agent it goes by, the factor on that one's updates).
@@ -120,12 +141,16 @@ def per_action_times(rows, steps, tests_per_evaluation, work=1):
 
 
 def seconds_left(runs, pool=None):
-    """(seconds the runs not done have left, the runs not done with no times to go by, the
-    runs counted by others' times, scaled): estimates() summed."""
+    """(core-seconds the runs not done have left, the runs not done with no times to go by,
+    the runs counted by others' times, scaled): estimates() summed, each run's seconds times
+    its threads (the cores it holds; a run's kind includes its --threads, so its seconds are
+    those of runs at its threads)."""
     left = estimates(runs, pool)
     untimed = [r for r in runs if r.folder in left and left[r.folder][0] is None]
     scaled = [r for r in runs if r.folder in left and left[r.folder][1]]
-    return sum(t for t, _ in left.values() if t is not None), untimed, scaled
+    threads = {r.folder: r.threads for r in runs}
+    return (sum(t * threads[f] for f, (t, _) in left.items() if t is not None), untimed,
+            scaled)
 
 
 def estimates(runs, pool=None):
@@ -161,15 +186,18 @@ def estimates(runs, pool=None):
         times, elsewhere, same_cem = {}, {}, {}  # per action, by kind(exact=False), same CEM
         for r in pool or runs:
             rows, cfg = read[r.folder]
-            rows, n = select(rows, cfg), tests_per_evaluation(r, cfg)
-            per_action = per_action_times(rows, steps_of(cfg), n, planning_work(cfg))
-            for lists, logged in (
-                    (times.setdefault(kind(r), ([], [])), logged_times(rows, n)),
-                    (elsewhere.setdefault(kind(r, exact=False), ([], [], [])), per_action),
-                    (same_cem.setdefault(kind(r, exact=False, same_planner=True), ([], [], [])),
-                     per_action)):
-                for into, new in zip(lists, logged):  # each kind's lists gather every run's
-                    into += new
+            n = tests_per_evaluation(r, cfg)
+            for t, rows in rows_by_threads(r, select(rows, cfg)).items():
+                per_action = per_action_times(rows, steps_of(cfg), n, planning_work(cfg))
+                for lists, logged in (
+                        (times.setdefault(at_threads(kind(r), t), ([], [])),
+                         logged_times(rows, n)),
+                        (elsewhere.setdefault(at_threads(kind(r, exact=False), t), ([], [], [])),
+                         per_action),
+                        (same_cem.setdefault(at_threads(kind(r, exact=False, same_planner=True),
+                                                        t), ([], [], [])), per_action)):
+                    for into, new in zip(lists, logged):  # each kind's lists gather every run's
+                        into += new
         return times, elsewhere, same_cem
 
     # a kind's times from this machine's rows where it has any, else every machine's: on

@@ -9,6 +9,7 @@
     python sweep.py sparse --only 'planet_*'        # only these runs, in the patterns' order
     python sweep.py sparse dense --hours 2.5        # start only the runs that end in time
     python sweep.py dense --hours 2.5 --fill        # start all; resumed by the next job
+    python sweep.py dense --threads 2               # each run 2 threads, on 2 reserved cores
 
 experiments.toml names each experiment's agents, tasks, flags, episodes and seeds (one entry per
 paper figure). Runs live in sweeps/NAME/AGENT_TASK_sSEED/ with their output in log.txt; a
@@ -99,8 +100,8 @@ def _run_to_log(argv, log, cwd, stop, deadline=None):
 
 
 def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=None,
-            deadline=None, pool=None, fill=False):
-    """Every run not DONE as a Ray task (one CPU each; a local Ray gets `cpus` of this
+            deadline=None, pool=None, fill=False, threads=1):
+    """Every run not DONE as a Ray task (`threads` CPUs each; a local Ray gets `cpus` of this
     machine's cores, all by default; a Ray this process has started already is used and left
     running), queued begun runs first, then in the order of `runs` (queued), twins once.
     finished(run): called when a run ends well. deadline (time.time() seconds): start no run
@@ -139,7 +140,7 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
     stop_on_sigterm()  # again: ray.init installs its own handler
     for run in todo:  # a STOP left by an earlier, stopped sweep
         (run.folder / "STOP").unlink(missing_ok=True)
-    task = ray.remote(execute).options(num_cpus=1, num_gpus=gpus)
+    task = ray.remote(execute).options(num_cpus=threads, num_gpus=gpus)
     left = progress.estimates(todo, pool) if deadline is not None else {}
     cores = int(ray.cluster_resources().get("CPU", 0)) or None  # the Ray's, a cluster's too
 
@@ -247,6 +248,11 @@ def main(argv=None):
     p.add_argument("--address", help="join this Ray cluster (`ray start --head` on a node)")
     p.add_argument("--cpus", type=int, help="cores of this machine for a local Ray, one run "
                                             "each (default: all)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads of each run, which Ray reserves that many CPUs for "
+                        "(default 1: one run per core); more finish a run sooner where it "
+                        "would not end within a job's time on one core. A begun run resumes "
+                        "with this value")
     p.add_argument("--root", default=str(experiments.ROOT / "sweeps"),
                    help="where the runs live")
     p.add_argument("--results", default=str(experiments.ROOT / "results"),
@@ -278,6 +284,10 @@ def main(argv=None):
     if args.cpus is not None and not 1 <= args.cpus <= (os.cpu_count() or 1):
         p.error(f"--cpus {args.cpus}: this machine has {os.cpu_count()} cores; give 1 to "
                 f"{os.cpu_count()}")
+    cores = args.cpus or os.cpu_count() or 1
+    if args.threads < 1 or (args.address is None and args.threads > cores):
+        p.error(f"--threads {args.threads}: each run takes that many of the local Ray's "
+                f"{cores} cores; give 1 to {cores}")
     if args.hours is not None and args.hours <= 0:
         p.error(f"--hours {args.hours}: give the hours the sweep may run, more than 0")
     if args.fill and args.hours is None:
@@ -290,7 +300,8 @@ def main(argv=None):
 
     def runs_of(name, spec):
         return experiments.expand(name, spec, args.root, args.obs, args.episodes, args.seeds,
-                                  args.tiny, args.device, records=Path(args.results) / "runs")
+                                  args.tiny, args.device, records=Path(args.results) / "runs",
+                                  threads=args.threads)
     everything = [r for n in experiments.experiment_names(args.spec)
                   for r in runs_of(n, specs.get(n) or experiments.load_spec(n, args.spec))]
     runs = {name: experiments.share_twins(runs_of(name, specs[name]), everything) for name in names}
@@ -345,7 +356,7 @@ def main(argv=None):
     try:
         failed = run_all(every, args.address, args.gpus, cpus=args.cpus,
                          finished=summarise_finished, deadline=deadline, pool=pool,
-                         fill=args.fill)
+                         fill=args.fill, threads=args.threads)
     except KeyboardInterrupt:
         sys.exit(130)
     if failed:

@@ -287,7 +287,7 @@ class Run:
                         keep)
         self.counters.pop("test_partial", None)
         self.log({**test, "episode": episode, "time/test_s": before + time.time() - t0,
-                  "machine": self.machine})
+                  "machine": self.machine, "threads": torch.get_num_threads()})
         if self.cfg.video:
             self.draw_beliefs(episode)
         prior = ("" if "test/prior_return_mean" not in test else
@@ -355,7 +355,8 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
                          "episode": n["episode"], "update": n["update"],
                          "updates_per_s": n_updates / max(now - t0, 1e-9),
                          "time/collect_s": now - t0, "time/act_s": now - t_act,
-                         "machine": run.machine, **agent.episode_scalars()})
+                         "machine": run.machine, "threads": torch.get_num_threads(),
+                         **agent.episode_scalars()})
             run.log(line)
             bar.set_postfix(episode=n["episode"], ret=f"{ret:.1f}")
             bar.write(summary_line(n, ret, line))
@@ -398,8 +399,8 @@ def parse(argv, cls=config_lib.Config, description=__doc__):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     config_lib.add_arguments(p, cls)
     p.add_argument("--resume", metavar="RUN_DIR", default=None,
-                   help="continue the run in RUN_DIR with its saved config (--episodes and "
-                        "--device may be changed)")
+                   help="continue the run in RUN_DIR with its saved config (--episodes, "
+                        "--device and --threads may be changed)")
     args = p.parse_args(argv)
     if args.resume:
         run_dir = Path(args.resume)
@@ -412,12 +413,13 @@ def parse(argv, cls=config_lib.Config, description=__doc__):
                     f"it with `python baselines.py --resume {run_dir}`")
         if "agent" not in saved:
             cls = config_lib.Config  # a FENet run, also when baselines.py is asked to resume it
-        ignored = sorted(config_lib.given_flags(p, argv) - {"resume", "episodes", "device"})
+        changeable = ("episodes", "device", "threads")  # where and how long, not what
+        ignored = sorted(config_lib.given_flags(p, argv) - {"resume", *changeable})
         if ignored:
             print(f"warning: --resume keeps the run's saved config; ignoring "
-                  f"{', '.join('--' + k.replace('_', '-') for k in ignored)} (only --episodes "
-                  "and --device change on resume)", file=sys.stderr)
-        for name in ("episodes", "device"):
+                  f"{', '.join('--' + k.replace('_', '-') for k in ignored)} (only --episodes, "
+                  "--device and --threads change on resume)", file=sys.stderr)
+        for name in changeable:
             if getattr(args, name) != p.get_default(name):
                 saved[name] = getattr(args, name)
         known = {f.name for f in dataclasses.fields(cls)}  # all "given": --tiny overrides none

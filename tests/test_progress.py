@@ -145,3 +145,27 @@ def test_a_run_goes_by_its_kinds_times_on_this_machine_where_there_are_any(tmp_p
     write(planet[1], 40.0, here)
     left = progress.estimates([planet[2]], pool=planet)[planet[2].folder]
     assert left == (pytest.approx(2 * 40 + 200), False)  # this machine's alone
+
+
+def test_a_run_goes_by_the_rows_logged_at_its_threads_and_counts_as_many_cores(tmp_path):
+    spec = make_sweep_spec(tmp_path)
+    one = expand_spec("two", tmp_path / "sweeps", spec, tiny=True)[1]  # planet, --threads 1
+    two = expand_spec("two", tmp_path / "sweeps2", spec, tiny=True, threads=2)[1]
+    assert progress.kind(one) != progress.kind(two)  # a run's speed depends on its threads
+    for run, act, logged in ((one, 6.0, {}), (two, 4.0, {"threads": 2})):  # after 1 of 2
+        started = run.folder / "some_run"  # episodes; rows of before `threads`: their config's
+        started.mkdir(parents=True)
+        (started / "config.json").write_text("{}")
+        rows = [{"episode": 1, "update": 2, "updates_per_s": 0.2, "time/collect_s": act + 4.0,
+                 "time/act_s": act, **logged}]
+        (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    left = progress.estimates([one, two])
+    # each by its own rows: 1 episode + 1 evaluation of 1 test episode (tiny) acting as it did
+    assert left[one.folder][0] == pytest.approx(10 + 6)
+    assert left[two.folder][0] == pytest.approx(8 + 4)
+    seconds, _, _ = progress.seconds_left([one, two])
+    assert seconds == pytest.approx(16 + 2 * 12)  # core-seconds: the 2-thread run holds 2 cores
+    # the 1-thread run as a sweep of --threads 2 resumes it: by the rows logged at 2 threads
+    one_at_2 = expand_spec("two", tmp_path / "sweeps", spec, tiny=True, threads=2)[1]
+    left = progress.estimates([one_at_2], pool=[one_at_2, two])
+    assert left[one_at_2.folder][0] == pytest.approx(8 + 4)

@@ -121,6 +121,36 @@ def test_more_cpus_than_the_machine_has_is_refused_before_anything_runs(tmp_path
     assert "this machine has" in capsys.readouterr().err and not (tmp_path / "sweeps").exists()
 
 
+def test_runs_of_threads_take_as_many_cores_and_a_resume_takes_the_sweeps_threads(tmp_path,
+                                                                                   capsys):
+    import json
+    import os
+    import time
+    cores = os.cpu_count() or 1
+    if cores < 2:
+        pytest.skip("one core: a run of 2 threads has no room")
+    spec = make_sweep_spec(tmp_path)
+    with pytest.raises(SystemExit):  # before anything runs
+        sweep.main(args(tmp_path, spec) + ["--threads", str(cores + 1)])
+    assert f"each run takes that many of the local Ray's {cores} cores" in capsys.readouterr().err
+    assert not (tmp_path / "sweeps").exists()
+    sweep.main(args(tmp_path, spec) + ["--threads", str(cores)])
+    runs = expand_spec("two", tmp_path / "sweeps", spec, tiny=True, threads=cores)
+    spans = []
+    for r in runs:
+        assert json.loads((r.run_dir() / "config.json").read_text())["threads"] == cores
+        log = r.folder / "log.txt"
+        first = log.read_text().split("\n# ")[1]
+        assert f"--threads {cores}" in first
+        start = time.mktime(time.strptime(first[:19], "%Y-%m-%d %H:%M:%S"))
+        spans.append((start, int(log.stat().st_mtime)))
+    (_, end), (start, _) = sorted(spans)
+    assert end <= start  # each held every core of the Ray: one after the other
+    # begun, a run resumes with the threads of the sweep that resumes it
+    one = expand_spec("two", tmp_path / "sweeps", spec, tiny=True)[1]
+    assert one.argv()[-4:] == ["--episodes", "2", "--threads", "1"] and "--resume" in one.argv()
+
+
 def test_an_unknown_experiment_or_agent_names_the_choices(tmp_path):
     with pytest.raises(SystemExit, match="no experiment 'x'.*dense, sparse"):
         experiments.load_spec("x")

@@ -50,6 +50,7 @@ def test_tiny_run_each_mode_on_states(mode, expert_dir, tmp_path):
     import runtime  # each timed row names where it was timed, for progress.py's estimates
     timed = [r for r in rows if "time/collect_s" in r or "time/test_s" in r]
     assert timed and {r["machine"] for r in timed} == {runtime.machine("cpu")}
+    assert {r["threads"] for r in timed} == {torch.get_num_threads()}  # and at what threads
     assert len(list((Path(run_dir) / "episodes").glob("*.npz"))) == 1 + 2  # S + episodes
     assert (Path(run_dir) / "checkpoint.pt").exists() and any((Path(run_dir) / "tb").iterdir())
     cfg = json.loads((Path(run_dir) / "config.json").read_text())
@@ -665,3 +666,13 @@ def test_two_fresh_runs_started_in_the_same_second_get_their_own_folders(
     assert json.loads((first / "config.json").read_text())["free_nats"] == 3.0
     assert json.loads((second / "config.json").read_text())["free_nats"] == 2.0
     assert len(metrics(second)) == len(metrics(first))  # the second started afresh
+
+
+def test_resume_may_change_the_threads_and_the_saved_config_keeps_the_rest(tmp_path, capsys):
+    import dataclasses
+    saved = train.config_lib.Config(task="cheetah_run", obs="state", threads=1, batch_size=9)
+    (tmp_path / "config.json").write_text(json.dumps(dataclasses.asdict(saved)))
+    cfg, _, _, _ = train.parse(["--resume", str(tmp_path), "--threads", "2", "--batch-size", "7"])
+    assert (cfg.threads, cfg.batch_size) == (2, 9)
+    err = capsys.readouterr().err
+    assert "ignoring --batch-size (only" in err  # and not --threads
