@@ -249,10 +249,10 @@ def main(argv=None):
     p.add_argument("--cpus", type=int, help="cores of this machine for a local Ray, one run "
                                             "each (default: all)")
     p.add_argument("--threads", type=int, default=1,
-                   help="torch threads of each run, which Ray reserves that many CPUs for "
-                        "(default 1: one run per core); more finish a run sooner where it "
-                        "would not end within a job's time on one core. A begun run resumes "
-                        "with this value")
+                   help="torch threads of each run; Ray reserves as many CPUs for it "
+                        "(default 1: one run per core). More end each run sooner where one "
+                        "core would not finish it within a job's time; a begun run resumes at "
+                        "this value")
     p.add_argument("--root", default=str(experiments.ROOT / "sweeps"),
                    help="where the runs live")
     p.add_argument("--results", default=str(experiments.ROOT / "results"),
