@@ -231,6 +231,10 @@ RANGES = (
 )
 
 
+# The fields that --resume takes from the command line over the saved config: where and how
+# long a run goes on, never what it computes (train.parse; sweep.py's contradictions skip them).
+RESUME_CHANGES = ("episodes", "device", "threads")
+
 # What a run whose saved config.json predates a field did: --resume reads a missing field as
 # this, not as today's default, so an old run goes on as it began (sweep.py compares with it).
 BEFORE = {"episode_starts": False, "start_chunk_weight": 1.0, "policy_kl_at_filtered": False,

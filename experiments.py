@@ -44,7 +44,12 @@ class Run:
     folder: Path     # sweeps/NAME/RUN: log.txt, DONE, and train.py's run directory inside
     experiment: str = ""  # NAME (NAME_tiny): whose run it is; the folder may be a twin's
     records: Path = None  # results/runs: where finished runs leave their record; None: nowhere
-    threads: int = 1      # its torch threads (--threads), which a resume may change
+
+    @property
+    def threads(self):
+        """Its torch threads (--threads in its flags; 1 without), which a resume may change."""
+        flags = self.args[:-1]
+        return int(self.args[flags.index("--threads") + 1]) if "--threads" in flags else 1
 
     @property
     def key(self):
@@ -196,7 +201,7 @@ def contradictions(run):
     cls = config_class(run.script)
     now = dataclasses.asdict(resolved_config(run))
     saved = config_lib.saved_config(saved, cls)
-    free = {"episodes", "device", "threads", "video", "logdir"}  # --resume changes or ignores
+    free = {*config_lib.RESUME_CHANGES, "video", "logdir"}  # --resume changes or ignores
     return {k: (saved.get(k), v) for k, v in sorted(now.items())
             if k not in free and saved.get(k) != v}
 
@@ -292,7 +297,7 @@ def expand(name, spec, root, obs="state", episodes=None, seeds=None, tiny=False,
                     args += ["--tiny"] if tiny else []
                     run = f"{variant}_{task}{'_pixels' if obs == 'pixels' else ''}_s{seed}"
                     runs.append(Run(run, variant, task, script, args, episodes, folder / run,
-                                    folder.name, records, threads))
+                                    folder.name, records))
     return runs
 
 

@@ -413,13 +413,12 @@ def parse(argv, cls=config_lib.Config, description=__doc__):
                     f"it with `python baselines.py --resume {run_dir}`")
         if "agent" not in saved:
             cls = config_lib.Config  # a FENet run, also when baselines.py is asked to resume it
-        changeable = ("episodes", "device", "threads")  # where and how long, not what
-        ignored = sorted(config_lib.given_flags(p, argv) - {"resume", *changeable})
+        ignored = sorted(config_lib.given_flags(p, argv) - {"resume", *config_lib.RESUME_CHANGES})
         if ignored:
             print(f"warning: --resume keeps the run's saved config; ignoring "
                   f"{', '.join('--' + k.replace('_', '-') for k in ignored)} (only --episodes, "
                   "--device and --threads change on resume)", file=sys.stderr)
-        for name in changeable:
+        for name in config_lib.RESUME_CHANGES:
             if getattr(args, name) != p.get_default(name):
                 saved[name] = getattr(args, name)
         known = {f.name for f in dataclasses.fields(cls)}  # all "given": --tiny overrides none
