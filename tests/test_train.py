@@ -675,4 +675,4 @@ def test_resume_may_change_the_threads_and_the_saved_config_keeps_the_rest(tmp_p
     cfg, _, _, _ = train.parse(["--resume", str(tmp_path), "--threads", "2", "--batch-size", "7"])
     assert (cfg.threads, cfg.batch_size) == (2, 9)
     err = capsys.readouterr().err
-    assert "ignoring --batch-size (only" in err  # and not --threads
+    assert "ignoring --batch-size (only --episodes, --device and --threads change on resume)" in err
