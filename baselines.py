@@ -24,7 +24,7 @@ from torch import nn
 
 import losses
 import train
-from config import TINY, Config, doc
+from config import TINY, Config, doc, flag
 from fenet import Agent, explore
 from rssm import (ConvDecoder, ConvEncoder, DenseDecoder, DenseEncoder, Networks, Standardize,
                   State, autocast, get_feat, mlp, unfused)
@@ -65,7 +65,7 @@ class BaselineConfig(Config):
         super().check()
         for name in ("planning_horizon", "optimisation_iters", "candidates", "top_candidates"):
             if getattr(self, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
+                raise ValueError(f"{flag(name)} must be >= 1")
         if self.top_candidates > self.candidates:
             raise ValueError(f"--top-candidates {self.top_candidates} must be at most "
                              f"--candidates {self.candidates}: CEM refits to the best K of J")

@@ -161,7 +161,7 @@ class Config:
                    "device": ("auto", "cpu", "cuda")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
-                raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)!r} is not one "
+                raise ValueError(f"{flag(name)} {getattr(self, name)!r} is not one "
                                  f"of {', '.join(allowed)}")
         if not 0 <= self.burn_in < self.chunk_length - 2:
             raise ValueError(f"--burn-in {self.burn_in} must be >= 0 and leave at least 3 rows of "
@@ -174,18 +174,18 @@ class Config:
                      "hidden_size", "cnn_depth", "embed_size", "threads", "action_repeat",
                      "max_episode_steps"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
+                raise ValueError(f"{flag(name)} must be >= 1")
         for name, ok, what in RANGES:
             if not ok(getattr(self, name)):
-                raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)} must be {what}")
+                raise ValueError(f"{flag(name)} {getattr(self, name)} must be {what}")
         used = self.data_at_first_update()
         for name, data, need in (("expert_episodes", "expert", "chunks of D_E"),
                                  ("seed_episodes", "agent", "chunks of D_A")):
-            flag = f"--{name.replace('_', '-')} {getattr(self, name)}"
+            given = f"{flag(name)} {getattr(self, name)}"
             if getattr(self, name) < 0:
-                raise ValueError(f"{flag} must be >= 0")
+                raise ValueError(f"{given} must be >= 0")
             if getattr(self, name) < 1 and data in used:
-                raise ValueError(f"{flag}: {self.learner()} draws {need} from its first "
+                raise ValueError(f"{given}: {self.learner()} draws {need} from its first "
                                  "update on, so give at least 1")
         if self.max_episode_steps is not None and self.max_episode_steps + 1 < self.chunk_length:
             raise ValueError(f"--max-episode-steps {self.max_episode_steps} gives episodes of "
@@ -254,18 +254,22 @@ TINY = dict(episodes=2, seed_episodes=1, expert_episodes=2, collect_interval=2, 
             pretrain_episodes=1, batch_size=3)
 
 
+def flag(name):
+    """A field's command-line flag: chunk_length -> --chunk-length."""
+    return "--" + name.replace("_", "-")
+
+
 def add_arguments(parser, cls=Config):
     """One flag per field: --chunk-length, --sparse/--no-sparse, ..."""
     for f in dataclasses.fields(cls):
-        flag = "--" + f.name.replace("_", "-")
         helptext = f"{f.metadata.get('help', '')} (default: {f.default})"
         if f.type is bool:
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
-                                help=helptext)
+            parser.add_argument(flag(f.name), action=argparse.BooleanOptionalAction,
+                                default=f.default, help=helptext)
         else:
             kind = {Optional[int]: int, Optional[float]: float,
                     Optional[str]: str}.get(f.type, f.type)
-            parser.add_argument(flag, type=kind, default=f.default, help=helptext)
+            parser.add_argument(flag(f.name), type=kind, default=f.default, help=helptext)
     return parser
 
 

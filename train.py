@@ -415,9 +415,9 @@ def parse(argv, cls=config_lib.Config, description=__doc__):
             cls = config_lib.Config  # a FENet run, also when baselines.py is asked to resume it
         ignored = sorted(config_lib.given_flags(p, argv) - {"resume", *config_lib.RESUME_CHANGES})
         if ignored:
-            *rest, last = ("--" + k.replace("_", "-") for k in config_lib.RESUME_CHANGES)
+            *rest, last = map(config_lib.flag, config_lib.RESUME_CHANGES)
             print(f"warning: --resume keeps the run's saved config; ignoring "
-                  f"{', '.join('--' + k.replace('_', '-') for k in ignored)} (only "
+                  f"{', '.join(map(config_lib.flag, ignored))} (only "
                   f"{', '.join(rest)} and {last} change on resume)", file=sys.stderr)
         for name in config_lib.RESUME_CHANGES:
             if getattr(args, name) != p.get_default(name):
