@@ -259,6 +259,13 @@ def flag(name):
     return "--" + name.replace("_", "-")
 
 
+def value_index(argv, name):
+    """Where the value of flag `name` (e.g. "--threads") sits in argv, a list of words as a sweep
+    writes them ("--threads", "2"); None where the flag is absent or last, with no value after it."""
+    words = list(argv[:-1])
+    return words.index(name) + 1 if name in words else None
+
+
 def add_arguments(parser, cls=Config):
     """One flag per field: --chunk-length, --sparse/--no-sparse, ..."""
     for f in dataclasses.fields(cls):

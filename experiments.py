@@ -12,6 +12,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from config import value_index
+
 ROOT = Path(__file__).resolve().parent
 SPEC = ROOT / "experiments.toml"
 AGENTS = {  # agent name -> (script, its flags)
@@ -48,8 +50,8 @@ class Run:
     @property
     def threads(self):
         """Its torch threads (--threads in its flags; 1 without), which a resume may change."""
-        flags = self.args[:-1]
-        return int(self.args[flags.index("--threads") + 1]) if "--threads" in flags else 1
+        i = value_index(self.args, "--threads")
+        return 1 if i is None else int(self.args[i])
 
     @property
     def key(self):

@@ -27,6 +27,7 @@ from torch import nn
 import envs
 import replay
 import sac
+from config import flag
 from runtime import refuse_below_one, stop_on_sigterm
 from sac import POLICY_DIR, ROOT, Actor, SACConfig, atomic_torch_save, evaluate_policy
 
@@ -285,7 +286,7 @@ def main(argv=None):
     t.add_argument("--task", required=True)
     t.add_argument("--run-dir", default=None, help="default runs/experts/TASK")
     for k, v in asdict(SACConfig()).items():
-        t.add_argument("--" + k.replace("_", "-"), type=type(v), default=v)
+        t.add_argument(flag(k), type=type(v), default=v)
     t.add_argument("--no-export", action="store_true", help="do not export when done")
     t.add_argument("--policy-dir", default=None,
                    help="where the progress checkpoint and exported actors go (default experts/)")

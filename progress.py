@@ -5,6 +5,7 @@ import time
 import numpy as np
 
 import envs
+from config import value_index
 
 
 def status(runs):
@@ -66,9 +67,9 @@ def at_threads(kind_, threads):
     logged at (their `threads`, else their run's saved config's), not by what the sweep asks
     for now."""
     script, flags = kind_
-    flags = list(flags)
-    if "--threads" in flags[:-1]:
-        flags[flags.index("--threads") + 1] = str(threads)
+    flags, i = list(flags), value_index(flags, "--threads")
+    if i is not None:
+        flags[i] = str(threads)
     return script, tuple(flags)
 
 
@@ -92,12 +93,10 @@ def proxy_kind(run):
     """(kind(run, exact=False) of the agent that PROXIES names for the run's, the factor on its
     updates' time), or None where the run's agent has no proxy."""
     script, flags = kind(run, exact=False)
-    flags = list(flags)
-    if "--agent" in flags[:-1]:
-        i = flags.index("--agent") + 1
-        if flags[i] in PROXIES:
-            flags[i], factor = PROXIES[flags[i]]
-            return (script, tuple(flags)), factor
+    flags, i = list(flags), value_index(flags, "--agent")
+    if i is not None and flags[i] in PROXIES:
+        flags[i], factor = PROXIES[flags[i]]
+        return (script, tuple(flags)), factor
     return None
 
 

@@ -2,6 +2,8 @@
 them, so imports run one way."""
 import signal
 
+from config import flag
+
 _stop_asked = False  # set by the handler; also when the KeyboardInterrupt it raised was lost
 
 
@@ -26,7 +28,7 @@ def refuse_below_one(parser, args, names, hint=""):
     for name in names:
         value = getattr(args, name, None)
         if value is not None and value < 1:
-            parser.error(f"--{name.replace('_', '-')} {value}: give 1 or more{hint}")
+            parser.error(f"{flag(name)} {value}: give 1 or more{hint}")
 
 
 def check_stop():

@@ -169,3 +169,14 @@ def test_a_run_goes_by_the_rows_logged_at_its_threads_and_counts_as_many_cores(t
     one_at_2 = expand_spec("two", tmp_path / "sweeps", spec, tiny=True, threads=2)[1]
     left = progress.estimates([one_at_2], pool=[one_at_2, two])
     assert left[one_at_2.folder][0] == pytest.approx(8 + 4)
+
+
+def test_a_flags_value_is_the_word_after_it_none_where_absent_or_last():
+    from config import value_index
+    argv = ["--task", "walker_walk", "--threads", "2", "--agent"]
+    assert value_index(argv, "--threads") == 3
+    assert value_index(argv, "--agent") is None  # last: no value after it
+    assert value_index(argv, "--seed") is None
+    kind_ = ("train.py", ("--threads", "1", "--obs", "state"))
+    assert progress.at_threads(kind_, 2) == ("train.py", ("--threads", "2", "--obs", "state"))
+    assert progress.at_threads(("train.py", ("--threads",)), 2) == ("train.py", ("--threads",))
