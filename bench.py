@@ -16,8 +16,9 @@ Parts (--parts, comma-separated; default all):
     cem      one CEM action of the PlaNet baseline (H=12, I=10, J=1000, K=100), fp32 (and with
              --compile): its FLOPs, this machine's fp32 matmul rate timed in the same --rounds
              and the fraction of that limit reached; --amp where bfloat16 is native (AMX,
-             AVX512_BF16, a GPU); and a state-model CEM action at the paper's planner against
-             experiments.toml's cpu preset
+             AVX512_BF16, a GPU), with its bfloat16 products alone (the least any bfloat16
+             planner of them can take); and a state-model CEM action at the paper's planner
+             against experiments.toml's cpu preset
     env      agent steps/s against the raw simulator-plus-render rate
     kaixhin  with --kaixhin DIR: Kaixhin/PlaNet's world-model update (as its main.py computes
              it) and its planner, imported from DIR at run time, beside ours, with the ratio
@@ -143,8 +144,9 @@ def cem_from(directory, tiny, device, amp, flags=()):
 def bench_against(parts, this, other, device, tiny, rounds, sizes, updates, compiled=False):
     """Print this code's and the other checkout's times of the update part (per observation
     kind), of the cycle part and of a CEM action (fp32, --amp; with `compiled` also this code's
-    --amp --compile against the other's fp32, issue 12's target) from interleaved rounds in one
-    process, with the ratio this / other of each round."""
+    --amp --compile against the other's fp32, issue 12's target; where bfloat16 is native also
+    this code's --amp products alone against the other's fp32, the floor under that target) from
+    interleaved rounds in one process, with the ratio this / other of each round."""
     if "update" in parts:
         for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
             B, L = sizes[0]
@@ -167,14 +169,17 @@ def bench_against(parts, this, other, device, tiny, rounds, sizes, updates, comp
         fast = "--amp --compile" if native else "--compile"
         if compiled:  # the first round, a warm-up, compiles
             works[this, fast] = cem_from(this, tiny, device, native, ["--compile"])
+        if native:  # the floor under issue 12's 0.33x: --amp's bfloat16 products, nothing else
+            works[this, "alone"] = timing.products_work(works[this, "--amp"])[0]
         seconds = timing.interleaved(works, rounds)
         for name in kinds:
             timing.report_against("CEM action (pixels model)", name, rounds, this, other,
                                   seconds[this, name], seconds[other, name])
-        if compiled:
-            timing.report_against("CEM action (pixels model)", f"this code {fast}, that fp32",
-                                  rounds, this, other, seconds[this, fast],
-                                  seconds[other, "fp32"])
+        against_fp32 = {fast: f"this code {fast}, that fp32",
+                        "alone": "this code's --amp bfloat16 products alone, that fp32"}
+        for key in [k for k in against_fp32 if (this, k) in works]:
+            timing.report_against("CEM action (pixels model)", against_fp32[key], rounds, this,
+                                  other, seconds[this, key], seconds[other, "fp32"])
 
 
 def cycle_of(cfg, device, updates, max_steps):
@@ -334,8 +339,12 @@ def main(argv=None):
               + ", ".join(f"{n} x{r:.2f}" for n, r in over.items()) + " (median per round)")
         fp32_s = median(seconds["fp32"])
         if bfloat16_native(device):
-            amp_s = timing.timed(planet_act(tiny, (64, 64, 3), device, amp=True), args.repeats)
-            print(f"CEM action --amp: {1000 * amp_s:.0f} ms")
+            amp = planet_act(tiny, (64, 64, 3), device, amp=True)
+            amp_s = timing.timed(amp, args.repeats)
+            alone_s = timing.timed(timing.products_work(amp)[0], args.repeats)
+            print(f"CEM action --amp: {1000 * amp_s:.0f} ms; its bfloat16 products alone "
+                  f"{1000 * alone_s:.0f} ms (x{alone_s / fp32_s:.2f} of fp32, the least any "
+                  f"bfloat16 planner of these products can take)")
             if args.compile:
                 compiled = planet_act(tiny, (64, 64, 3), device, True, ["--compile"])
                 s = timing.timed(compiled, args.repeats)  # the first call compiles

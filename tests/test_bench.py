@@ -28,6 +28,7 @@ def test_bench_tiny_runs_and_reports_every_number(capsys, native):
     assert out.count("% of it reached (medians of 1 interleaved rounds") == 2  # and its products
     assert "products alone (its " in out and "CEM action over its products alone" in out
     assert ("CEM action --amp: not timed: this cpu has no native bfloat16" in out) == (not native)
+    assert ("its bfloat16 products alone" in out) == native
     assert ("update pixels --amp B=" in out) == native
 
 
@@ -108,7 +109,8 @@ def test_bench_against_times_cem_of_both_checkouts_and_this_ones_compiled_planne
     here = Path(bench.__file__).resolve().parent
     bench.main(["--tiny", "--parts", "cem", "--against", str(here), "--rounds", "1", "--compile"])
     out = capsys.readouterr().out
-    names = (("fp32", "--amp", "this code --amp --compile, that fp32") if native else
+    names = (("fp32", "--amp", "this code --amp --compile, that fp32",
+              "this code's --amp bfloat16 products alone, that fp32") if native else
              ("fp32", "this code --compile, that fp32"))  # float32 plans only: no --amp rows
     for name in names:
         assert f"CEM action (pixels model), {name}, 1 interleaved rounds" in out
