@@ -26,12 +26,17 @@ import losses
 import train
 from config import TINY, Config, doc, flag
 from fenet import Agent, explore
+from int8 import quantize
 from rssm import (ConvDecoder, ConvEncoder, DenseDecoder, DenseEncoder, Networks, Standardize,
                   State, autocast, get_feat, mlp, unfused)
 
 AGENTS = ("planet", "planet_demos", "bc_rnn", "bc_rnn_decoder")
 USES = {"planet": {"agent"}, "planet_demos": {"agent", "expert"}, "bc_rnn": {"expert"},
         "bc_rnn_decoder": {"expert"}}  # the replays each learns from, at every update
+
+
+PLAN_INT8_CPU = ("--plan-int8: its int8 products (torch._int_mm) are for the CPU; on a GPU "
+                 "plan in bfloat16 with --plan-amp")
 
 
 @dataclass
@@ -46,6 +51,10 @@ class BaselineConfig(Config):
     plan_amp: bool = doc("bfloat16 autocast in the CEM rollout only (Rollout; --amp also puts "
                          "it there, and the convolutions too): plans within bfloat16's rounding "
                          "of float32's (NOTES.md section 8); off: float32", default=False)
+    plan_int8: bool = doc("int8 products in the CEM rollout only (int8.py; CPU only, not with "
+                          "--plan-amp; --amp then keeps its convolutions): returns within int8's "
+                          "rounding of float32's; with --compile 0.69-0.77x --plan-amp's time on "
+                          "a CPU with AVX512_VNNI and no AMX (NOTES.md section 8)", default=False)
     compile: bool = doc("torch.compile the CEM rollout (Rollout): the same returns up to float "
                         "rounding, the same draws; compiling takes a minute once; pays with "
                         "--plan-amp on a CPU with AMX (NOTES.md section 8)", default=False)
@@ -66,6 +75,11 @@ class BaselineConfig(Config):
         for name in ("planning_horizon", "optimisation_iters", "candidates", "top_candidates"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{flag(name)} must be >= 1")
+        if self.plan_int8 and self.plan_amp:
+            raise ValueError("--plan-int8 and --plan-amp are two precisions for the CEM rollout: "
+                             "give one")
+        if self.plan_int8 and self.device == "cuda":
+            raise ValueError(PLAN_INT8_CPU)
         if self.top_candidates > self.candidates:
             raise ValueError(f"--top-candidates {self.top_candidates} must be at most "
                              f"--candidates {self.candidates}: CEM refits to the best K of J")
@@ -127,43 +141,69 @@ class _RolloutHeads(nn.Module):
     reward_mean = Networks.reward_mean  # the same head, the same function
 
 
+def _rollout_weights(heads):
+    """(name, module, attribute, bound on |x|) of each weight W that imagined_return multiplies
+    x by, but the reward head's last (one output column, 0.05% of the FLOPs; it stays float32).
+    The two that multiply h_t are bounded, |h_t| <= 1: h_t = (1 - z) n + z h_{t-1} mixes tanh's
+    n in [-1, 1] and h_{t-1}, from h = 0 (RSSM.initial), so they need no maximum over each row
+    (tests/test_rssm.py)."""
+    rssm = heads.rssm
+    yield "rssm.cell.weight_ih", rssm.cell, "weight_ih", None
+    yield "rssm.cell.weight_hh", rssm.cell, "weight_hh", 1.0
+    for prefix, layers in (("rssm.transition_in", rssm.transition_in),
+                           ("rssm.prior_net", rssm.prior_net), ("reward", heads.reward)):
+        for i, layer in enumerate(layers):
+            if isinstance(layer, nn.Linear) and layer.out_features > 1:
+                bound = 1.0 if layers is rssm.prior_net and i == 0 else None  # reads h_t
+                yield f"{prefix}.{i}.weight", layer, "weight", bound
+
+
 class Rollout:
     """CEM's objective for PlaNetAgent.act: imagined_return through the agent's networks.
     With --plan-amp (or --amp) it rolls out a bfloat16 copy of the RSSM and the reward head,
     refreshed from the float32 ones before each plan: under autocast every product then finds
     its weights in bfloat16 instead of casting them again (1,000 products an action), so the
-    returns are the same to the bit. With --compile the rollout runs through torch.compile,
+    returns are the same to the bit. With --plan-int8 the copy stays float32 but each of its
+    weights is an int8.Int8Weight, re-quantized before each plan, in the rollout's out-of-place
+    form (rssm.unfused), compiled or not. With --compile the rollout runs through torch.compile,
     drawing u_t from torch's own generator (inductor's fallback_random), so that it returns what
     the plain one does up to float rounding and CEM picks the same plan
-    (tests/test_baselines.py); with both, the copy keeps its biases in float32, so that each is
-    added in the fused pass of what follows its product (rssm.unfused). Where torch.compile
-    fails (its first call compiles), it says so once and plans uncompiled."""
+    (tests/test_baselines.py); with --plan-amp too, the copy keeps its biases in float32, so that
+    each is added in the fused pass of what follows its product (rssm.unfused). Where
+    torch.compile fails (its first call compiles), it says so once and plans uncompiled."""
 
-    def __init__(self, nets, amp=False, compiled=False):
-        self.source = nets
-        self.nets = nets
-        if amp:
-            self.nets = (_RolloutHeads(copy.deepcopy(nets.rssm), copy.deepcopy(nets.reward))
-                         .to(torch.bfloat16).requires_grad_(False))
-            if compiled:  # float32 biases: rssm.unfused adds them in the next pass
+    def __init__(self, nets, amp=False, compiled=False, int8=False):
+        assert not (amp and int8), "one precision for the rollout"
+        self.source, self.nets, self.int8 = nets, nets, {}
+        if amp or int8:
+            self.nets = _RolloutHeads(copy.deepcopy(nets.rssm), copy.deepcopy(nets.reward))
+            self.nets = (self.nets.to(torch.bfloat16) if amp else self.nets).requires_grad_(False)
+            if amp and compiled:  # float32 biases: rssm.unfused adds them in the next pass
                 for name, p in self.nets.named_parameters():
                     if name.rsplit(".", 1)[-1].startswith("bias"):  # Linear's, GRUCell's bias_*
                         p.data = p.data.float()
+        if int8:  # name -> Int8Weight, for each weight the rollout multiplies by
+            self.int8 = {name: quantize(owner, attr, bound)
+                         for name, owner, attr, bound in _rollout_weights(self.nets)}
+        # the copy's parameters and int8 weights, each beside the agent's one that it copies
+        source = dict(nets.named_parameters())
+        self.pairs = ([(mine, source[name]) for name, mine in self.nets.named_parameters()]
+                      if self.nets is not nets else [])
+        self.pairs_int8 = [(q, source[name]) for name, q in self.int8.items()]
         self.compiled, self.compiled_once = compiled, False
-        if compiled:
-            # cpp_wrapper: the compiled graph's calls made from C++, not Python (0.94-0.96x)
-            self.fn = torch.compile(functools.partial(imagined_return, compiled=True),
-                                    dynamic=False, options={"cpp_wrapper": True})
-        else:
-            self.fn = imagined_return
+        # int8 weights exist only in the out-of-place form of the rollout (rssm.product)
+        self.plain = functools.partial(imagined_return, compiled=True) if int8 else imagined_return
+        # cpp_wrapper: the compiled graph's calls made from C++, not Python (0.94-0.96x)
+        self.fn = (torch.compile(functools.partial(imagined_return, compiled=True), dynamic=False,
+                                 options={"cpp_wrapper": True}) if compiled else self.plain)
 
     @torch.no_grad()
     def refresh(self):
-        """The copy's weights := the agent's (a no-op without a copy)."""
-        if self.nets is not self.source:
-            theirs = [*self.source.rssm.parameters(), *self.source.reward.parameters()]
-            for mine, src in zip(self.nets.parameters(), theirs, strict=True):
-                mine.copy_(src)
+        """The copy's weights := the agent's (a no-op without a copy); int8 ones re-quantized."""
+        for mine, src in self.pairs:
+            mine.copy_(src)
+        for q, src in self.pairs_int8:
+            q.quantize_(src)
 
     def __call__(self, state, actions):  # (J, H, A) -> (J,), as imagined_return
         if not self.compiled:
@@ -178,7 +218,7 @@ class Rollout:
             print(f"baselines.py: --compile: torch.compile failed on this machine "
                   f"({type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}); "
                   "planning uncompiled, the same plans", file=sys.stderr)
-            self.compiled, self.fn = False, imagined_return
+            self.compiled, self.fn = False, self.plain
             return self.fn(self.nets, state, actions)
         self.compiled_once = True  # an error from now on is a real one
         return out
@@ -195,16 +235,19 @@ class PlaNetAgent(Agent):
                                                   nets.policy_prior.parameters())]
         super().__init__(cfg, nets, {"model": model + groups["phi"]}, device)
         # --plan-amp (or --amp) plans in bfloat16 only where the hardware multiplies in it
-        self.plan_bfloat16 = (cfg.amp or cfg.plan_amp) and self.bfloat16
+        self.plan_bfloat16 = (cfg.amp or cfg.plan_amp) and self.bfloat16 and not cfg.plan_int8
+        if cfg.plan_int8 and self.device.type != "cpu":  # --device auto found a GPU
+            raise ValueError(PLAN_INT8_CPU)
         if cfg.plan_amp and not cfg.amp and not self.plan_bfloat16:  # --amp: Agent says so
             print(f"--plan-amp: {self.device.type} has no native bfloat16 (no AMX or "
                   "AVX512_BF16), where a CEM action in it took 9x float32's time (NOTES.md "
                   "section 8); CEM plans in float32 (logged as plan/bfloat16 = 0)",
                   file=sys.stderr)
-        self.rollout = Rollout(self.nets, self.plan_bfloat16, cfg.compile)
+        self.rollout = Rollout(self.nets, self.plan_bfloat16, cfg.compile, cfg.plan_int8)
 
     def episode_scalars(self):
-        return {"plan/bfloat16": float(self.plan_bfloat16)}
+        return {"plan/bfloat16": float(self.plan_bfloat16),
+                **({"plan/int8": 1.0} if self.cfg.plan_int8 else {})}
 
     def losses(self, expert_batch, agent_batch, datasets):
         """PlaNet's loss on each replay it draws from: -ln p(o) - ln p(r) + max(KL, free nats)."""

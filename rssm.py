@@ -44,15 +44,21 @@ def get_feat(s):
     return torch.cat([s.stoch, s.deter], -1)
 
 
+def product(x, weight):
+    """x W^T, for the CEM rollout's forms below: W a weight tensor, or an int8.Int8Weight that
+    stands in for it in baselines.Rollout's int8 copy (--plan-int8), called on x."""
+    return F.linear(x, weight) if isinstance(weight, torch.Tensor) else weight(x)
+
+
 def unfused(layers, x):
     """An nn.Sequential of Linear and ReLU layers applied to x, each bias added after its
     product: the same function. For the compiled CEM rollout (--compile): with the float32
-    biases that baselines.Rollout keeps beside bfloat16 weights (--plan-amp), torch.compile then
-    adds each bias in the pass of the ReLU that follows, where a fused product first copies its
-    bias into the output (NOTES.md section 8)."""
+    biases that baselines.Rollout keeps beside bfloat16 weights (--plan-amp) or int8 ones
+    (--plan-int8), torch.compile then adds each bias in the pass of the ReLU that follows, where
+    a fused product first copies its bias into the output (NOTES.md section 8)."""
     for layer in layers:
         if isinstance(layer, nn.Linear):
-            x = F.linear(x, layer.weight) + layer.bias
+            x = product(x, layer.weight) + layer.bias
         else:
             assert isinstance(layer, nn.ReLU), layer
             x = F.relu(x)
@@ -275,13 +281,13 @@ class RSSM(nn.Module):
         tanh(x) = 2 sigmoid(2x) - 1, as torch's CPU tanh ran 4x slower than its sigmoid (2.5x
         under torch.compile). Eager: the gates in place. compiled: the form for torch.compile,
         which turns in-place ops on views into copies: out of place, each layer's bias added
-        after its product (unfused). Equal to img_step within float rounding, the same draw of
-        u_t (tests/test_rssm.py)."""
+        after its product (unfused; also the form of the int8 copy, --plan-int8). Equal to
+        img_step within float rounding, the same draw of u_t (tests/test_rssm.py)."""
         D, cell = self.deter_size, self.cell
         if compiled:
             x = unfused(self.transition_in, torch.cat([prev.stoch, prev_action], -1))
-            gi = F.linear(x, cell.weight_ih) + cell.bias_ih           # (..., 3D): W_i x + b_i
-            gh = F.linear(prev.deter, cell.weight_hh) + cell.bias_hh  # (..., 3D): W_h h + b_h
+            gi = product(x, cell.weight_ih) + cell.bias_ih            # (..., 3D): W_i x + b_i
+            gh = product(prev.deter, cell.weight_hh) + cell.bias_hh   # (..., 3D): W_h h + b_h
             rz = torch.sigmoid(gi[..., :2 * D] + gh[..., :2 * D])     # reset r, update z
             n = 2 * torch.sigmoid(2 * (gh[..., 2 * D:] * rz[..., :D]  # n = tanh(r(W_hn h + b)
                                        + gi[..., 2 * D:])) - 1        #        + W_in x + b)

@@ -272,6 +272,82 @@ def test_the_compiled_amp_rollout_returns_what_the_eager_one_does_within_bfloat1
         ((eager - compiled).abs().max(), scale)
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+def test_the_int8_rollout_stays_within_int8_rounding_and_follows_the_networks(compiled):
+    # --plan-int8: an int8.Int8Weight for each product but the reward head's last, the biases
+    # float32; returns near float32's (near as bfloat16's, not equal), the same draws of u_t;
+    # refreshed, the copy follows the networks as an update moves them
+    from int8 import Int8Weight
+    nets, start = tiny_world_model()
+    actions = torch.rand(64, 5, 2) * 2 - 1
+    rollout = Rollout(nets, compiled=compiled, int8=True)
+    quantized = {n for n, m in rollout.nets.named_modules() if isinstance(m, Int8Weight)}
+    assert quantized == {"rssm.cell.weight_ih", "rssm.cell.weight_hh",
+                         "rssm.transition_in.0.weight", "rssm.prior_net.0.weight",
+                         "rssm.prior_net.2.weight", "reward.0.weight", "reward.2.weight",
+                         "reward.4.weight"}
+    bounds = {n: rollout.nets.get_submodule(n).bound for n in quantized}
+    assert {n for n, b in bounds.items() if b is not None} == {"rssm.cell.weight_hh",
+                                                              "rssm.prior_net.0.weight"}
+    assert {p.dtype for p in rollout.nets.parameters()} == {torch.float32}
+    assert isinstance(rollout.nets.reward[6].weight, torch.nn.Parameter)
+
+    def returns(fn):
+        torch.manual_seed(1)
+        with torch.no_grad():
+            return fn()
+    fp32 = returns(lambda: imagined_return(nets, start, actions))
+    got = returns(lambda: rollout(start, actions))
+    assert rollout.compiled_once == compiled  # it compiled: no fallback
+    scale = fp32.abs().mean()
+    assert got.dtype == torch.float32 and not torch.equal(got, fp32)
+    assert torch.allclose(got, fp32, rtol=0, atol=0.02 * scale), ((got - fp32).abs().max(), scale)
+    with torch.no_grad():  # as an update moves the weights
+        nets.reward[0].weight.add_(0.5)
+        nets.reward[0].bias.add_(0.5)
+    assert torch.equal(returns(lambda: rollout(start, actions)), got)  # the stale copy
+    rollout.refresh()
+    assert not torch.equal(returns(lambda: rollout(start, actions)), got)
+    fresh = Rollout(nets, int8=True).nets  # the copy as it would be built from the moved nets
+    for (name, mine), (_, theirs) in zip([*rollout.nets.named_parameters(),
+                                          *rollout.nets.named_buffers()],
+                                         [*fresh.named_parameters(), *fresh.named_buffers()],
+                                         strict=True):
+        assert torch.equal(mine, theirs), name
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_the_int8_planner_picks_the_plan_of_float32(compiled):
+    # on a small fixed model with a fixed seed, int8's rounding leaves the ranking of the
+    # candidates as it was, so CEM returns float32's plan (issue 12's test of a fast planner)
+    nets, start = tiny_world_model()
+    plans = []
+    for rollout in (Rollout(nets), Rollout(nets, compiled=compiled, int8=True)):
+        torch.manual_seed(2)
+        with torch.no_grad():
+            plans.append(cem(lambda a: rollout(start, a), 6, 2, iters=5, candidates=200, top=20,
+                             generator=torch.Generator().manual_seed(3)))
+    assert plans[0].abs().sum() > 0
+    assert torch.allclose(*plans, atol=1e-5), (plans[0] - plans[1]).abs().max()
+
+
+def test_plan_int8_config_refuses_a_second_precision_and_the_gpu(monkeypatch):
+    import fenet
+    import train
+    with pytest.raises(ValueError, match="--plan-int8 and --plan-amp are two precisions"):
+        BaselineConfig(plan_int8=True, plan_amp=True).resolved()
+    with pytest.raises(ValueError, match="--plan-int8: its int8 products .* are for the CPU"):
+        BaselineConfig(plan_int8=True, device="cuda").resolved()
+    monkeypatch.setattr(fenet, "native_bfloat16", lambda device: True)
+    parsed = train.parse(["--agent", "planet", "--tiny", "--amp", "--plan-int8"], BaselineConfig)
+    agent = baselines.PlaNetAgent(parsed[0].resolved(parsed[3]), (64, 64, 3), 2)
+    assert agent.episode_scalars() == {"plan/bfloat16": 0.0, "plan/int8": 1.0}
+    assert agent.nets.encoder.amp and agent.rollout.int8  # --amp keeps its convolutions
+    agent.reset()
+    action = agent.act(np.zeros((64, 64, 3), np.uint8), False, np.random.default_rng(0))
+    assert action.shape == (2,) and np.isfinite(action).all()
+
+
 def test_a_compiler_that_fails_falls_back_to_the_plain_rollout_once(capsys):
     # --compile on a machine where torch.compile cannot build the rollout (its first call):
     # one line on stderr, then the uncompiled rollout's returns; later errors are not hidden
@@ -291,6 +367,15 @@ def test_a_compiler_that_fails_falls_back_to_the_plain_rollout_once(capsys):
     err = capsys.readouterr().err
     assert "torch.compile failed" in err and "no C++ compiler here" in err and "more" not in err
     assert rollout.fn is imagined_return and not rollout.compiled
+    int8 = Rollout(nets, compiled=True, int8=True)  # falls back to its own form, uncompiled
+    int8.fn = broken
+    torch.manual_seed(1)
+    with torch.no_grad():
+        got = int8(start, actions)
+    assert int8.fn is int8.plain and not int8.compiled and int8.plain.keywords["compiled"]
+    torch.manual_seed(1)
+    with torch.no_grad():
+        assert torch.equal(got, Rollout(nets, int8=True)(start, actions))
     ok = Rollout(nets, compiled=True)
     ok.fn = lambda *args: torch.zeros(16)
     ok(start, actions)

@@ -210,6 +210,26 @@ def test_planning_step_equals_the_plain_prior_step(sizes, compiled):
     assert not torch.equal(plain.deter, prev.deter)  # it stepped
 
 
+def test_the_gru_state_stays_within_one_from_the_initial_state():
+    # --plan-int8 multiplies h_t at a fixed scale, |h_t| <= 1 (baselines._rollout_weights): from
+    # h = 0, each step mixes tanh's n and h_{t-1}, whatever the inputs; filtered or imagined
+    from rssm import RSSM
+    torch.manual_seed(0)
+    r = RSSM(action_dim=3, embed_size=10, stoch=4, deter=8, hidden=16)
+    with torch.no_grad():
+        for p in r.parameters():
+            p.mul_(50)  # saturated gates
+        state, peaks = r.initial(32), []
+        for t in range(20):
+            action = 100 * torch.randn(32, 3)
+            if t % 2:
+                state, _ = r.obs_step(state, action, 100 * torch.randn(32, 16))
+            else:
+                state = r.img_step_planning(state, action, compiled=t % 4 == 0)
+            peaks.append(state.deter.abs().max())
+    assert max(peaks) <= 1.0 and max(peaks) > 0.99, peaks  # at the bound, never beyond it
+
+
 def test_decoder_first_and_last_layers_rewritten_equal_the_deconvolutions():
     torch.manual_seed(0)
     dec = ConvDecoder(10, 4)
