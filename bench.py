@@ -17,8 +17,9 @@ Parts (--parts, comma-separated; default all):
              --compile): its FLOPs, this machine's fp32 matmul rate timed in the same --rounds
              and the fraction of that limit reached; --amp where bfloat16 is native (AMX,
              AVX512_BF16, a GPU), with its bfloat16 products alone (the least any bfloat16
-             planner of them can take); and a state-model CEM action at the paper's planner
-             against experiments.toml's cpu preset
+             planner of them can take), and with --compile --amp --compile and, on a CPU,
+             --plan-int8 --compile, each against fp32 in the same rounds; and a state-model CEM
+             action at the paper's planner against experiments.toml's cpu preset
     env      agent steps/s against the raw simulator-plus-render rate
     kaixhin  with --kaixhin DIR: Kaixhin/PlaNet's world-model update (as its main.py computes
              it) and its planner, imported from DIR at run time, beside ours, with the ratio
@@ -141,12 +142,16 @@ def cem_from(directory, tiny, device, amp, flags=()):
         return planet_act(tiny, (64, 64, 3), device, amp, list(flags))
 
 
+INT8 = ["--plan-int8", "--compile"]  # PlaNet's CEM rollout with int8 products, compiled
+
+
 def bench_against(parts, this, other, device, tiny, rounds, sizes, updates, compiled=False):
     """Print this code's and the other checkout's times of the update part (per observation
     kind), of the cycle part and of a CEM action (fp32, --amp; with `compiled` also this code's
-    --amp --compile against the other's fp32, issue 12's target; where bfloat16 is native also
-    this code's --amp products alone against the other's fp32, the floor under that target) from
-    interleaved rounds in one process, with the ratio this / other of each round."""
+    --amp --compile and, on a CPU, --plan-int8 --compile against the other's fp32, issue 12's
+    target; where bfloat16 is native also this code's --amp products alone against the other's
+    fp32, the floor under bfloat16's time) from interleaved rounds in one process, with the
+    ratio this / other of each round."""
     if "update" in parts:
         for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
             B, L = sizes[0]
@@ -171,12 +176,15 @@ def bench_against(parts, this, other, device, tiny, rounds, sizes, updates, comp
             works[this, fast] = cem_from(this, tiny, device, native, ["--compile"])
         if native:  # the floor under issue 12's 0.33x: --amp's bfloat16 products, nothing else
             works[this, "alone"] = timing.products_work(works[this, "--amp"])[0]
+        if compiled and torch.device(device).type == "cpu":  # int8 products (int8.py)
+            works[this, "int8"] = cem_from(this, tiny, device, False, INT8)
         seconds = timing.interleaved(works, rounds)
         for name in kinds:
             timing.report_against("CEM action (pixels model)", name, rounds, this, other,
                                   seconds[this, name], seconds[other, name])
         against_fp32 = {fast: f"this code {fast}, that fp32",
-                        "alone": "this code's --amp bfloat16 products alone, that fp32"}
+                        "alone": "this code's --amp bfloat16 products alone, that fp32",
+                        "int8": f"this code {' '.join(INT8)}, that fp32"}
         for key in [k for k in against_fp32 if (this, k) in works]:
             timing.report_against("CEM action (pixels model)", against_fp32[key], rounds, this,
                                   other, seconds[this, key], seconds[other, "fp32"])
@@ -321,8 +329,23 @@ def main(argv=None):
         if args.compile:  # the warm-up round compiles
             works["--compile"] = planet_act(tiny, (64, 64, 3), device, False, ["--compile"])
         works[f"products alone (its {count} products in its order, nothing between)"] = products
+        native = bfloat16_native(device)
+        from baselines import BaselineConfig  # (--code DIR: a checkout of before --plan-int8)
+        int8 = (args.compile and torch.device(device).type == "cpu" and "plan_int8" in
+                {f.name for f in dataclasses.fields(BaselineConfig)})
+        others = {}  # other precisions, in the same rounds, each read against fp32
+        if native:
+            amp = planet_act(tiny, (64, 64, 3), device, amp=True)
+            others["--amp"] = amp
+            others["--amp: its bfloat16 products alone (the least any bfloat16 planner of these "
+                   "products can take)"] = timing.products_work(amp)[0]
+            if args.compile:
+                others["--amp --compile"] = planet_act(tiny, (64, 64, 3), device, True,
+                                                       ["--compile"])
+        if int8:
+            others[" ".join(INT8)] = planet_act(tiny, (64, 64, 3), device, False, INT8)
         rounds = 1 if tiny else args.rounds
-        seconds = timing.interleaved(works, rounds)
+        seconds = timing.interleaved({**works, **others}, rounds)
         rates = [timing.MATMUL_FLOP / t / 1e9 for t in seconds["matmul"]]
         for name in [n for n in works if n != "matmul"]:
             reached = [flops / (r * 1e9) / t for r, t in zip(rates, seconds[name])]
@@ -337,25 +360,16 @@ def main(argv=None):
                 if n in works}
         print("CEM action over its products alone (the time of all that is not a product): "
               + ", ".join(f"{n} x{r:.2f}" for n, r in over.items()) + " (median per round)")
-        fp32_s = median(seconds["fp32"])
-        if bfloat16_native(device):
-            amp = planet_act(tiny, (64, 64, 3), device, amp=True)
-            amp_s = timing.timed(amp, args.repeats)
-            alone_s = timing.timed(timing.products_work(amp)[0], args.repeats)
-            print(f"CEM action --amp: {1000 * amp_s:.0f} ms; its bfloat16 products alone "
-                  f"{1000 * alone_s:.0f} ms (x{alone_s / fp32_s:.2f} of fp32, the least any "
-                  f"bfloat16 planner of these products can take)")
-            if args.compile:
-                compiled = planet_act(tiny, (64, 64, 3), device, True, ["--compile"])
-                s = timing.timed(compiled, args.repeats)  # the first call compiles
-                print(f"CEM action --amp --compile: {1000 * s:.0f} ms (x{s / amp_s:.2f} of "
-                      f"--amp, x{s / fp32_s:.2f} of fp32)")
-        else:
+        for name in others:
+            ratios = [t / f for t, f in zip(seconds[name], seconds["fp32"])]
+            print(f"CEM action {name}: {1000 * median(seconds[name]):.0f} ms, x"
+                  f"{median(ratios):.2f} of fp32 (median per round, {min(ratios):.2f}-"
+                  f"{max(ratios):.2f}; {rounds} interleaved rounds)")
+        if not native:
             print(f"CEM action --amp: not timed: this {device} has no native bfloat16, so --amp "
                   "and --plan-amp plan in float32 (the lines above)")
         import experiments
         presets = experiments.load_spec("planner")["planner"]  # {"cpu": flags, "paper": flags}
-        from baselines import BaselineConfig  # (--code DIR: a checkout of before --plan-amp)
         known = "plan_amp" in {f.name for f in dataclasses.fields(BaselineConfig)}
         # as the sweeps plan (where the checkout knows --plan-amp), then in float32
         for precision in [("--plan-amp", "--compile"), ()] if known else [()]:
@@ -385,6 +399,7 @@ def main(argv=None):
                       f"interleaved rounds): x{median(ratios):.2f} per round (range "
                       f"{min(ratios):.2f}-{max(ratios):.2f}){note}")
         native = bfloat16_native(device)  # else no bfloat16 rows
+        cpu = torch.device(device).type == "cpu"  # --plan-int8 plans on a CPU only
         for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
             B, L = (6, 8) if tiny else (50, 50)
             ours = {}
@@ -397,7 +412,8 @@ def main(argv=None):
                            kaixhin.world_model_update(models, shape, B, L, device), ours)
         plans = [("", False, []), *([(" --amp", True, [])] if native else []),
                  *([(" --amp --compile" if native else " --compile", native, ["--compile"])]
-                   if args.compile else [])]
+                   if args.compile else []),
+                 *([(" " + " ".join(INT8), False, INT8)] if args.compile and cpu else [])]
         ours = {label: planet_act(tiny, (64, 64, 3), device, amp, flags)
                 for label, amp, flags in plans}
         against_theirs("CEM action", kaixhin.planner_action(models, planner, device, tiny), ours)

@@ -32,6 +32,20 @@ def test_bench_tiny_runs_and_reports_every_number(capsys, native):
     assert ("update pixels --amp B=" in out) == native
 
 
+def test_bench_cem_times_every_precision_in_the_rounds_of_fp32(capsys, monkeypatch):
+    import fenet
+    import rssm
+    for module in (rssm, fenet):  # a CPU with native bfloat16: every row
+        monkeypatch.setattr(module, "native_bfloat16", lambda device: True)
+    bench.main(["--tiny", "--repeats", "1", "--parts", "cem", "--compile"])
+    out = capsys.readouterr().out
+    for name in ("--amp", "--amp: its bfloat16 products alone", "--amp --compile",
+                 "--plan-int8 --compile"):
+        assert f"CEM action {name}" in out
+    assert out.count("of fp32 (median per round, ") == 4
+    assert out.count("1 interleaved rounds)") == 4
+
+
 def test_products_work_replays_each_product_of_a_call_alone_in_its_order():
     import torch
     import timing
@@ -80,7 +94,8 @@ def test_bench_times_kaixhin_planet_beside_ours(capsys, native):
     assert f"CEM action {'--amp ' if native else ''}--compile: fenet" in out
     # each of ours against theirs in alternating rounds: 2-3 world-model updates, 2-3 CEM actions
     assert ("world-model update pixels B=6 L=8 --amp: fenet" in out) == native
-    assert out.count("interleaved rounds): x") == (6 if native else 4)
+    assert "CEM action --plan-int8 --compile: fenet" in out
+    assert out.count("interleaved rounds): x") == (7 if native else 5)
 
 
 def test_bench_against_a_checkout_times_both_in_one_process_and_restores_the_imports(capsys):
@@ -112,6 +127,7 @@ def test_bench_against_times_cem_of_both_checkouts_and_this_ones_compiled_planne
     names = (("fp32", "--amp", "this code --amp --compile, that fp32",
               "this code's --amp bfloat16 products alone, that fp32") if native else
              ("fp32", "this code --compile, that fp32"))  # float32 plans only: no --amp rows
+    names += ("this code --plan-int8 --compile, that fp32",)  # int8 products: any CPU
     for name in names:
         assert f"CEM action (pixels model), {name}, 1 interleaved rounds" in out
     assert out.count("this / that per round: median x") == len(names)
