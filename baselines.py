@@ -238,6 +238,10 @@ class PlaNetAgent(Agent):
         self.plan_bfloat16 = (cfg.amp or cfg.plan_amp) and self.bfloat16 and not cfg.plan_int8
         if cfg.plan_int8 and self.device.type != "cpu":  # --device auto found a GPU
             raise ValueError(PLAN_INT8_CPU)
+        if cfg.plan_int8 and not cfg.compile:
+            print("--plan-int8 without --compile: its rounding runs as separate passes, a CEM "
+                  "action took 0.89-1.04x float32's time so (NOTES.md section 8); add --compile",
+                  file=sys.stderr)
         if cfg.plan_amp and not cfg.amp and not self.plan_bfloat16:  # --amp: Agent says so
             print(f"--plan-amp: {self.device.type} has no native bfloat16 (no AMX or "
                   "AVX512_BF16), where a CEM action in it took 9x float32's time (NOTES.md "

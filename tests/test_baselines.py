@@ -331,7 +331,7 @@ def test_the_int8_planner_picks_the_plan_of_float32(compiled):
     assert torch.allclose(*plans, atol=1e-5), (plans[0] - plans[1]).abs().max()
 
 
-def test_plan_int8_config_refuses_a_second_precision_and_the_gpu(monkeypatch):
+def test_plan_int8_config_refuses_a_second_precision_and_the_gpu(monkeypatch, capsys):
     import fenet
     import train
     with pytest.raises(ValueError, match="--plan-int8 and --plan-amp are two precisions"):
@@ -343,6 +343,7 @@ def test_plan_int8_config_refuses_a_second_precision_and_the_gpu(monkeypatch):
     agent = baselines.PlaNetAgent(parsed[0].resolved(parsed[3]), (64, 64, 3), 2)
     assert agent.episode_scalars() == {"plan/bfloat16": 0.0, "plan/int8": 1.0}
     assert agent.nets.encoder.amp and agent.rollout.int8  # --amp keeps its convolutions
+    assert "--plan-int8 without --compile" in capsys.readouterr().err  # it pays compiled only
     agent.reset()
     action = agent.act(np.zeros((64, 64, 3), np.uint8), False, np.random.default_rng(0))
     assert action.shape == (2,) and np.isfinite(action).all()
