@@ -145,6 +145,13 @@ def cem_from(directory, tiny, device, amp, flags=()):
 INT8 = ["--plan-int8", "--compile"]  # PlaNet's CEM rollout with int8 products, compiled
 
 
+def baseline_knows(field):
+    """Whether the imported checkout's BaselineConfig has this field (--code DIR: a checkout
+    of before --plan-amp or --plan-int8 lacks it)."""
+    from baselines import BaselineConfig
+    return field in {f.name for f in dataclasses.fields(BaselineConfig)}
+
+
 def bench_against(parts, this, other, device, tiny, rounds, sizes, updates, compiled=False):
     """Print this code's and the other checkout's times of the update part (per observation
     kind), of the cycle part and of a CEM action (fp32, --amp; with `compiled` also this code's
@@ -330,9 +337,7 @@ def main(argv=None):
             works["--compile"] = planet_act(tiny, (64, 64, 3), device, False, ["--compile"])
         works[f"products alone (its {count} products in its order, nothing between)"] = products
         native = bfloat16_native(device)
-        from baselines import BaselineConfig  # (--code DIR: a checkout of before --plan-int8)
-        int8 = (args.compile and torch.device(device).type == "cpu" and "plan_int8" in
-                {f.name for f in dataclasses.fields(BaselineConfig)})
+        int8 = args.compile and torch.device(device).type == "cpu" and baseline_knows("plan_int8")
         others = {}  # other precisions, in the same rounds, each read against fp32
         if native:
             amp = planet_act(tiny, (64, 64, 3), device, amp=True)
@@ -370,7 +375,7 @@ def main(argv=None):
                   "and --plan-amp plan in float32 (the lines above)")
         import experiments
         presets = experiments.load_spec("planner")["planner"]  # {"cpu": flags, "paper": flags}
-        known = "plan_amp" in {f.name for f in dataclasses.fields(BaselineConfig)}
+        known = baseline_knows("plan_amp")
         # as the sweeps plan (where the checkout knows --plan-amp), then in float32
         for precision in [("--plan-amp", "--compile"), ()] if known else [()]:
             flags = {name: [f for f in fs if f not in ("--plan-amp", "--compile") or
@@ -399,7 +404,7 @@ def main(argv=None):
                       f"interleaved rounds): x{median(ratios):.2f} per round (range "
                       f"{min(ratios):.2f}-{max(ratios):.2f}){note}")
         native = bfloat16_native(device)  # else no bfloat16 rows
-        cpu = torch.device(device).type == "cpu"  # --plan-int8 plans on a CPU only
+        int8 = torch.device(device).type == "cpu" and baseline_knows("plan_int8")  # CPU only
         for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
             B, L = (6, 8) if tiny else (50, 50)
             ours = {}
@@ -413,7 +418,7 @@ def main(argv=None):
         plans = [("", False, []), *([(" --amp", True, [])] if native else []),
                  *([(" --amp --compile" if native else " --compile", native, ["--compile"])]
                    if args.compile else []),
-                 *([(" " + " ".join(INT8), False, INT8)] if args.compile and cpu else [])]
+                 *([(" " + " ".join(INT8), False, INT8)] if args.compile and int8 else [])]
         ours = {label: planet_act(tiny, (64, 64, 3), device, amp, flags)
                 for label, amp, flags in plans}
         against_theirs("CEM action", kaixhin.planner_action(models, planner, device, tiny), ours)
