@@ -3,8 +3,8 @@
 A CEM action is about 100 GFLOP of products (1000 candidates x 12 steps x 10 iterations). On
 an AMD EPYC with AVX512_VNNI and AVX512_BF16 but no AMX, one int8 product of the rollout took
 about half of bfloat16's time and a fifth to a quarter of float32's (NOTES.md section 8,
-session 33). Each
-weight W (out, in) of the rollout is replaced by an Int8Weight, which computes x W^T as
+session 33). Each weight W (out, in) of the rollout is replaced by an Int8Weight, which
+computes x W^T as
 
     x W^T  ~=  s_x (x_q W_q^T) s_w      x_q = round(x / s_x), W_q = round(W / s_w), in [-127, 127]
 
