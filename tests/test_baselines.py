@@ -275,8 +275,8 @@ def test_the_compiled_amp_rollout_returns_what_the_eager_one_does_within_bfloat1
 @pytest.mark.parametrize("compiled", [False, True])
 def test_the_int8_rollout_stays_within_int8_rounding_and_follows_the_networks(compiled):
     # --plan-int8: an int8.Int8Weight for each product but the reward head's last, the biases
-    # float32; returns near float32's (near as bfloat16's, not equal), the same draws of u_t;
-    # refreshed, the copy follows the networks as an update moves them
+    # float32; returns near float32's (within 2% of their mean size, not equal), the same
+    # draws of u_t; refreshed, the copy follows the networks as an update moves them
     from int8 import Int8Weight
     nets, start = tiny_world_model()
     actions = torch.rand(64, 5, 2) * 2 - 1
