@@ -174,7 +174,7 @@ class Rollout:
 
     def __init__(self, nets, amp=False, compiled=False, int8=False):
         assert not (amp and int8), "one precision for the rollout"
-        self.source, self.nets, self.int8 = nets, nets, {}
+        self.nets, self.int8 = nets, {}
         if amp or int8:
             self.nets = _RolloutHeads(copy.deepcopy(nets.rssm), copy.deepcopy(nets.reward))
             self.nets = (self.nets.to(torch.bfloat16) if amp else self.nets).requires_grad_(False)
@@ -191,11 +191,13 @@ class Rollout:
                       if self.nets is not nets else [])
         self.pairs_int8 = [(q, source[name]) for name, q in self.int8.items()]
         self.compiled, self.compiled_once = compiled, False
-        # int8 weights exist only in the out-of-place form of the rollout (rssm.product)
-        self.plain = functools.partial(imagined_return, compiled=True) if int8 else imagined_return
+        # the out-of-place form: torch.compile's, and the only one int8 weights run in
+        # (rssm.product)
+        form = functools.partial(imagined_return, compiled=True)
+        self.plain = form if int8 else imagined_return
         # cpp_wrapper: the compiled graph's calls made from C++, not Python (0.94-0.96x)
-        self.fn = (torch.compile(functools.partial(imagined_return, compiled=True), dynamic=False,
-                                 options={"cpp_wrapper": True}) if compiled else self.plain)
+        self.fn = (torch.compile(form, dynamic=False, options={"cpp_wrapper": True}) if compiled
+                   else self.plain)
 
     @torch.no_grad()
     def refresh(self):

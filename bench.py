@@ -152,6 +152,11 @@ def baseline_knows(field):
     return field in {f.name for f in dataclasses.fields(BaselineConfig)}
 
 
+def plans_int8(device):
+    """Whether --plan-int8 plans here: on a CPU, in a checkout that has the flag."""
+    return torch.device(device).type == "cpu" and baseline_knows("plan_int8")
+
+
 def bench_against(parts, this, other, device, tiny, rounds, sizes, updates, compiled=False):
     """Print this code's and the other checkout's times of the update part (per observation
     kind), of the cycle part and of a CEM action (fp32, --amp; with `compiled` also this code's
@@ -183,7 +188,7 @@ def bench_against(parts, this, other, device, tiny, rounds, sizes, updates, comp
             works[this, fast] = cem_from(this, tiny, device, native, ["--compile"])
         if native:  # the floor under issue 12's 0.33x: --amp's bfloat16 products, nothing else
             works[this, "alone"] = timing.products_work(works[this, "--amp"])[0]
-        if compiled and torch.device(device).type == "cpu":  # int8 products (int8.py)
+        if compiled and plans_int8(device):  # int8 products (int8.py)
             works[this, "int8"] = cem_from(this, tiny, device, False, INT8)
         seconds = timing.interleaved(works, rounds)
         for name in kinds:
@@ -337,7 +342,7 @@ def main(argv=None):
             works["--compile"] = planet_act(tiny, (64, 64, 3), device, False, ["--compile"])
         works[f"products alone (its {count} products in its order, nothing between)"] = products
         native = bfloat16_native(device)
-        int8 = args.compile and torch.device(device).type == "cpu" and baseline_knows("plan_int8")
+        int8 = args.compile and plans_int8(device)
         others = {}  # other precisions, in the same rounds, each read against fp32
         if native:
             amp = planet_act(tiny, (64, 64, 3), device, amp=True)
@@ -404,7 +409,6 @@ def main(argv=None):
                       f"interleaved rounds): x{median(ratios):.2f} per round (range "
                       f"{min(ratios):.2f}-{max(ratios):.2f}){note}")
         native = bfloat16_native(device)  # else no bfloat16 rows
-        int8 = torch.device(device).type == "cpu" and baseline_knows("plan_int8")  # CPU only
         for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,))):
             B, L = (6, 8) if tiny else (50, 50)
             ours = {}
@@ -418,7 +422,8 @@ def main(argv=None):
         plans = [("", False, []), *([(" --amp", True, [])] if native else []),
                  *([(" --amp --compile" if native else " --compile", native, ["--compile"])]
                    if args.compile else []),
-                 *([(" " + " ".join(INT8), False, INT8)] if args.compile and int8 else [])]
+                 *([(" " + " ".join(INT8), False, INT8)] if args.compile and plans_int8(device)
+                   else [])]
         ours = {label: planet_act(tiny, (64, 64, 3), device, amp, flags)
                 for label, amp, flags in plans}
         against_theirs("CEM action", kaixhin.planner_action(models, planner, device, tiny), ours)
