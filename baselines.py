@@ -27,8 +27,8 @@ import train
 from config import TINY, Config, doc, flag
 from fenet import Agent, explore
 from int8 import quantize
-from rssm import (ConvDecoder, ConvEncoder, DenseDecoder, DenseEncoder, Networks, Standardize,
-                  State, autocast, get_feat, mlp, unfused)
+from rssm import (NOT_NATIVE, ConvDecoder, ConvEncoder, DenseDecoder, DenseEncoder, Networks,
+                  Standardize, State, autocast, get_feat, mlp, unfused)
 
 AGENTS = ("planet", "planet_demos", "bc_rnn", "bc_rnn_decoder")
 USES = {"planet": {"agent"}, "planet_demos": {"agent", "expert"}, "bc_rnn": {"expert"},
@@ -245,9 +245,9 @@ class PlaNetAgent(Agent):
                   "action took 0.89-1.04x float32's time so (NOTES.md section 8); add --compile",
                   file=sys.stderr)
         if cfg.plan_amp and not cfg.amp and not self.plan_bfloat16:  # --amp: Agent says so
-            print(f"--plan-amp: {self.device.type} has no native bfloat16 (no AMX or "
-                  "AVX512_BF16), where a CEM action in it took 9x float32's time (NOTES.md "
-                  "section 8); CEM plans in float32 (logged as plan/bfloat16 = 0)",
+            print(f"--plan-amp: {self.device.type} has no native bfloat16 ({NOT_NATIVE}), "
+                  "where a CEM action in it took 9x float32's time (NOTES.md section 8); CEM "
+                  "plans in float32 (logged as plan/bfloat16 = 0)",
                   file=sys.stderr)
         self.rollout = Rollout(self.nets, self.plan_bfloat16, cfg.compile, cfg.plan_int8)
 

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 import losses
-from rssm import Networks, get_feat, native_bfloat16
+from rssm import NOT_NATIVE, Networks, get_feat, native_bfloat16
 
 
 class NonFiniteLoss(FloatingPointError):
@@ -42,7 +42,7 @@ class Agent:
             for m in self.nets.modules():  # ConvEncoder, ConvDecoder: their autocast off
                 if hasattr(m, "amp"):
                     m.amp = False
-            print(f"--amp: {self.device.type} has no native bfloat16 (no AMX or AVX512_BF16): "
+            print(f"--amp: {self.device.type} has no native bfloat16 ({NOT_NATIVE}): "
                   "torch emulates it, a pixel update took 14x and a CEM action 9x float32's "
                   "time (NOTES.md section 8); running in float32", file=sys.stderr)
         self.optims = {name: torch.optim.Adam(params, lr=cfg.lr) for name, params in groups.items()}

@@ -15,6 +15,7 @@ of a Gaussian whose std is a config value (obs_std, reward_std, action_std), see
 Tensors are batch-major everywhere: (B, T, ...).
 """
 import copy
+import os
 from typing import NamedTuple
 
 import torch
@@ -113,13 +114,25 @@ def autocast(x, enabled):
     return torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=enabled)
 
 
+# oneDNN's instruction sets without bfloat16 dot products: ONEDNN_MAX_CPU_ISA capped at one of
+# them (e.g. AVX2, to time an older CPU on a newer one) makes oneDNN emulate bfloat16 products
+ONEDNN_WITHOUT_BFLOAT16 = {"SSE41", "AVX", "AVX2", "AVX2_VNNI", "AVX2_VNNI_2", "AVX512_CORE",
+                           "AVX512_CORE_VNNI"}
+NOT_NATIVE = "no AMX or AVX512_BF16 that oneDNN may use"  # why, in the --amp messages
+
+
 def native_bfloat16(device):
     """Whether `device` multiplies in bfloat16 in hardware: a CUDA GPU from Ampere on, or a
-    CPU with AMX or AVX512_BF16. Elsewhere torch emulates bfloat16 and a CEM action in it took
-    9x float32's time (an AVX2-only AMD EPYC, NOTES.md section 8), so planning stays float32."""
+    CPU with AMX or AVX512_BF16 that oneDNN may use (ONEDNN_MAX_CPU_ISA not capped below it).
+    Elsewhere torch emulates bfloat16 and a CEM action in it took 9x float32's time (an
+    AVX2-only AMD EPYC; 7x with AVX2 emulated by those caps, NOTES.md section 8), so planning
+    stays float32."""
     device = torch.device(device)
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported(including_emulation=False)  # Ampere on
+    cap = os.environ.get("ONEDNN_MAX_CPU_ISA") or os.environ.get("DNNL_MAX_CPU_ISA") or ""
+    if cap.strip().upper() in ONEDNN_WITHOUT_BFLOAT16:
+        return False
     cpu = torch.cpu  # private probes (torch 2.x); a torch without them: assume none
     return any(getattr(cpu, probe, lambda: False)()
                for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))

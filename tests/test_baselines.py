@@ -104,13 +104,31 @@ def test_amp_runs_the_convolutions_in_float32_where_bfloat16_is_not_native(agent
     assert all(m.amp for m in built.nets.modules() if hasattr(m, "amp"))
 
 
-def test_native_bfloat16_reads_the_cpu_flags_as_linux_lists_them():
+def test_native_bfloat16_reads_the_cpu_flags_as_linux_lists_them(monkeypatch):
     from rssm import native_bfloat16
     flags = Path("/proc/cpuinfo")
     if not flags.exists():
         pytest.skip("no /proc/cpuinfo")
     words = set(flags.read_text().split())
-    assert native_bfloat16("cpu") == bool(words & {"amx_tile", "avx512_bf16"})
+    for cap in (None, "ALL", "avx512_core_amx"):  # no cap, or one above bfloat16: the flags
+        for name in ("ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA"):
+            monkeypatch.delenv(name, raising=False)
+        if cap:
+            monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", cap)
+        assert native_bfloat16("cpu") == bool(words & {"amx_tile", "avx512_bf16"}), cap
+
+
+@pytest.mark.parametrize("name", ["ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA"])
+@pytest.mark.parametrize("cap", ["AVX2", "avx512_core_vnni"])
+def test_native_bfloat16_is_false_where_onednn_is_capped_below_bfloat16(monkeypatch, name, cap):
+    from rssm import native_bfloat16
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: True, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
+    for other in ("ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA"):
+        monkeypatch.delenv(other, raising=False)
+    assert native_bfloat16("cpu")  # the flags alone: an AMX CPU
+    monkeypatch.setenv(name, cap)
+    assert not native_bfloat16("cpu")
 
 
 def test_cem_finds_optimum_of_quadratic():
