@@ -44,10 +44,10 @@ class Int8Weight(nn.Module):
 
     def forward(self, x):
         rows = x.reshape(-1, x.shape[-1]).float()                          # (M, in)
-        top = (rows.abs().amax(-1, keepdim=True).clamp_min(TINY) if self.bound is None
-               else self.bound)                                            # (M, 1) or a number
-        if self.bound is not None:  # a bound the caller vouches for, kept: no int8 wraps round
-            rows = rows.clamp(-self.bound, self.bound)
+        if self.bound is None:
+            top = rows.abs().amax(-1, keepdim=True).clamp_min(TINY)        # (M, 1)
+        else:  # a bound the caller vouches for, kept: no int8 wraps round
+            top, rows = self.bound, rows.clamp(-self.bound, self.bound)
         x_q = torch.round(rows * (LEVELS / top)).to(torch.int8)           # |x| <= top
         out = torch._int_mm(x_q, self.w_q).float() * ((top / LEVELS) * self.s_w)  # (M, out)
         return out.reshape(*x.shape[:-1], -1)
