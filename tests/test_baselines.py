@@ -104,6 +104,12 @@ def test_amp_runs_the_convolutions_in_float32_where_bfloat16_is_not_native(agent
     assert all(m.amp for m in built.nets.modules() if hasattr(m, "amp"))
 
 
+def uncap_onednn(monkeypatch):
+    """No ONEDNN_MAX_CPU_ISA or DNNL_MAX_CPU_ISA in the environment (rssm.native_bfloat16)."""
+    for name in ("ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA"):
+        monkeypatch.delenv(name, raising=False)
+
+
 def test_native_bfloat16_reads_the_cpu_flags_as_linux_lists_them(monkeypatch):
     from rssm import native_bfloat16
     flags = Path("/proc/cpuinfo")
@@ -111,8 +117,7 @@ def test_native_bfloat16_reads_the_cpu_flags_as_linux_lists_them(monkeypatch):
         pytest.skip("no /proc/cpuinfo")
     words = set(flags.read_text().split())
     for cap in (None, "ALL", "avx512_core_amx"):  # no cap, or one above bfloat16: the flags
-        for name in ("ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA"):
-            monkeypatch.delenv(name, raising=False)
+        uncap_onednn(monkeypatch)
         if cap:
             monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", cap)
         assert native_bfloat16("cpu") == bool(words & {"amx_tile", "avx512_bf16"}), cap
@@ -124,8 +129,7 @@ def test_native_bfloat16_is_false_where_onednn_is_capped_below_bfloat16(monkeypa
     from rssm import native_bfloat16
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: True, raising=False)
     monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
-    for other in ("ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA"):
-        monkeypatch.delenv(other, raising=False)
+    uncap_onednn(monkeypatch)
     assert native_bfloat16("cpu")  # the flags alone: an AMX CPU
     monkeypatch.setenv(name, cap)
     assert not native_bfloat16("cpu")
