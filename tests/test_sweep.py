@@ -7,6 +7,9 @@ import experiments
 import sweep
 from helpers import SWEEP_SPEC, expand_spec, make_sweep_spec
 
+# one pytest-xdist worker runs this file (--dist loadgroup, pytest.ini): one Ray, started once
+pytestmark = pytest.mark.xdist_group("ray")
+
 
 @pytest.fixture(autouse=True, scope="module")
 def one_ray():
