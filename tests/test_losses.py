@@ -80,6 +80,36 @@ def test_free_energy_terms_shapes_and_metrics(obs_shape):
     assert m["F/kl"] >= cfg.free_nats  # floored
 
 
+def test_free_energy_by_torch_distributions():
+    """Eq. (proposed_fe), Sec. 3.1/3.3, recomputed from torch.distributions at the same filtered
+    states: each term the mean over batch and time of its per-step value, a_t explained at
+    (u_t, h_t) one row before it sits, r_{t-1} at the row it sits in, free nats per element."""
+    cfg = tiny_cfg(free_nats=0.25)  # the KLs of these weights lie around 0.25: some floored
+    torch.manual_seed(0)
+    nets = Networks(cfg, (5,), 2)
+    b = random_batch((5,))
+    torch.manual_seed(1)
+    (posts, priors), = losses.filter_chunks(nets, [b], cfg)
+    torch.manual_seed(1)
+    loss, m, _ = losses.free_energy(nets, b, cfg, with_reward=True)
+    K, feat = cfg.burn_in, torch.cat([posts.stoch, posts.deter], -1)  # (3, 6, 20)
+
+    def nll(x, mean, std):
+        return -Normal(mean, std).log_prob(x)
+    obs = nll(nets.standardize(b["obs"][:, K:]), nets.decoder(feat), cfg.obs_std).sum(-1)
+    kl = kl_divergence(Normal(posts.mean, posts.std), Normal(priors.mean, priors.std)).sum(-1)
+    assert (kl < 0.25).any() and (kl > 0.25).any()
+    prior = nll(b["action"][:, K + 1:], nets.prior_action(feat[:, :-1]), cfg.action_std).sum(-1)
+    reward = nll(b["reward"][:, K:], nets.reward_mean(feat), cfg.reward_std)
+    want = {"F/obs": obs.mean(), "F/kl": kl.clamp(min=0.25).mean(),
+            "F/policy_prior": prior.mean(), "F/reward": reward.mean(), "F/kl_unfloored": kl.mean()}
+    for k, v in want.items():
+        torch.testing.assert_close(m[k], v.detach(), msg=k)
+    total = (want["F/obs"] + want["F/kl"] + cfg.reward_scale * want["F/reward"]
+             + cfg.policy_prior_scale * want["F/policy_prior"])
+    torch.testing.assert_close(loss, total)
+
+
 @pytest.mark.parametrize("scale,head", [("reward_scale", "reward"),
                                         ("policy_prior_scale", "policy_prior")])
 def test_doubling_a_loss_scale_doubles_its_gradient(scale, head):
@@ -109,6 +139,30 @@ def test_burn_in_rows_carry_no_loss():
     torch.manual_seed(1)
     _, m3, _ = losses.free_energy(nets, b, cfg, with_reward=True)
     assert m3["F/reward"] != m1["F/reward"]
+
+
+def test_burn_in_recovers_h_t_as_one_unroll_of_the_whole_chunk(monkeypatch):
+    """The burn-in rows run without gradient and hand their last state on: the states after
+    them equal the rows K: of one unroll of the whole chunk, and their gradient that of an
+    unroll of rows K: from that unroll's state at row K-1, detached."""
+    monkeypatch.setattr(torch, "randn_like", torch.zeros_like)  # no noise: comparable
+    cfg = tiny_cfg(burn_in=3)  # 3, not 2: row -1 of the burn-in is not row 1
+    torch.manual_seed(0)
+    nets = Networks(cfg, (5,), 2)
+    b = random_batch((5,))
+    obs_in, act = nets.posterior_input(nets.standardize(b["obs"])), b["action"]
+    (posts, _), = losses.filter_chunks(nets, [b], cfg)
+    whole, _ = nets.rssm.observe(obs_in, act)
+    for x, y in zip(posts, whole):
+        torch.testing.assert_close(x, y[:, 3:])
+    handed = State(*(x[:, 2].detach() for x in whole))
+    rest, _ = nets.rssm.observe(obs_in[:, 3:], act[:, 3:], handed)
+    params = [p for p in nets.parameters() if p.requires_grad]
+    for g, g_plain in zip(torch.autograd.grad(posts.deter.sum(), params, allow_unused=True),
+                          torch.autograd.grad(rest.deter.sum(), params, allow_unused=True)):
+        assert (g is None) == (g_plain is None)
+        if g is not None:
+            torch.testing.assert_close(g, g_plain)
 
 
 # -- gradient routing --------------------------------------------------------------------
@@ -260,17 +314,75 @@ def test_policy_kl_share_below_floor_by_hand():
     assert float(m["G_IL/policy_kl_below_floor"]) == pytest.approx(0.5)
     *_, m = losses.expected_free_energy_rl(MockNets(), start, mock_cfg(policy_kl_floor=2.0))
     assert float(m["G_RL/policy_kl_below_floor"]) == pytest.approx(1.0)
+    # at the filtered states themselves: mu_q = h/2 = 1 -> KL 0.5; h = 0 -> KL 0
+    _, m = losses.policy_kl_at_filtered(MockNets(), start, mock_cfg(policy_kl_floor=0.25))
+    assert float(m["G_IL/policy_kl_filtered_below_floor"]) == pytest.approx(0.5)
+    assert float(m["G_IL/policy_kl_filtered"]) == pytest.approx(0.25)
+
+
+def test_g_metrics_and_the_value_loss_are_means_over_the_states_by_hand():
+    # two start states (u, h) = (1, 2) and (1, 0) on the mock; per state, as in
+    # test_expected_free_energy_rl_by_hand: a_t = h/2, h_{t+1} = u_{t+1} = 1.5 h, o^ = [u, h]
+    # encoded to e = u, so the epistemic KL(N(u, .5) || N(u, 1)) is the same for both
+    start = State(*(torch.tensor([[1.0], [1.0]]),) * 2, torch.ones(2, 1),
+                  torch.tensor([[2.0], [0.0]]))
+    cfg = mock_cfg(gamma=0.99, policy_kl_floor=0.0)
+    epistemic = math.log(2) + 0.125 - 0.5
+    h1 = torch.tensor([3.0, 0.0])
+    kl = (h1 / 2) ** 2 / 2  # mu_q = h/2, mu_p = 0, sigma = 1
+    reward = 2 * h1  # r^ = u + h
+    v_next = 0.99 * 2 * (1.5 * h1)  # u_{t+2} = h_{t+1} + a_{t+1} = 1.5 h_{t+1}, V = 2u
+    _, m = losses.expected_free_energy_il(MockNets(), start, cfg)
+    assert float(m["G_IL/policy_kl"]) == float(m["G_IL/policy_kl_unfloored"]) == float(kl.mean())
+    g, v, s1, m = losses.expected_free_energy_rl(MockNets(), start, cfg)
+    want = {"epistemic": epistemic, "reward": reward.mean(), "policy_kl": kl.mean(),
+            "policy_kl_unfloored": kl.mean(), "gamma_V_targ": v_next.mean()}
+    for k, x in want.items():
+        assert float(m[f"G_RL/{k}"]) == pytest.approx(float(x)), k
+    target = -epistemic - reward + kl + v_next
+    lv, mv = losses.value_loss(MockNets(), g, v, s1)  # V(u_{t+1}) = 2 u_{t+1} = 2 h_{t+1}
+    assert float(lv) == pytest.approx(float(((target - 2 * h1) ** 2).mean()))
+    assert float(mv["V"]) == pytest.approx(float((2 * h1).mean()))
+
+
+def test_f_rl_is_f_plus_g_rl_plus_the_discounted_target_value():
+    """Eq. (frl), Sec. 3.3: F_RL = F_t + G^RL_{t+1} + gamma V_targ(u_{t+2}), each part as the
+    functions above compute it alone, in value and in every parameter's gradient; and the value
+    loss of Eq. (value_loss) beside it."""
+    cfg = tiny_cfg(policy_kl_floor=0.0)
+    torch.manual_seed(0)
+    nets = Networks(cfg, (5,), 2)
+    batch = random_batch((5,))
+    params = [p for p in nets.parameters() if p.requires_grad]
+    torch.manual_seed(1)
+    loss, lv, m = losses.f_rl(nets, batch, cfg)
+    torch.manual_seed(1)
+    f, _, posts = losses.free_energy(nets, batch, cfg, with_reward=True)
+    g, v_next, s1, _ = losses.expected_free_energy_rl(nets, losses.flatten_state(
+        losses._detach(posts)), cfg)
+    plain, lv_plain = f + g.mean() + v_next.mean(), losses.value_loss(nets, g, v_next, s1)[0]
+    torch.testing.assert_close(loss, plain)
+    torch.testing.assert_close(lv, lv_plain)
+    torch.testing.assert_close(m["F_RL"], plain.detach())
+    assert min(abs(float(x.mean().detach())) for x in (g, v_next)) > 1e-3  # both count
+    for got, want in zip(torch.autograd.grad(loss + lv, params, allow_unused=True),
+                         torch.autograd.grad(plain + lv_plain, params, allow_unused=True)):
+        assert (got is None) == (want is None)
+        if got is not None:
+            torch.testing.assert_close(got, want)
 
 
 def test_action_errors_at_filtered_states_by_hand():
-    # posts over T = 3 rows (burn-in 1 of L = 4): h = [2, 4, 6]; mu_q = h/2, mu_p = 0
+    # posts over T = 3 rows (burn-in 1 of L = 4): h = [2, 4, 6]; mu_q = h/2, here mu_p = h/4
     cfg = mock_cfg(burn_in=1, chunk_length=4)
     h = torch.tensor([2.0, 4.0, 6.0]).reshape(1, 3, 1)
     posts = State(h, h, torch.zeros_like(h), h)
     actions = torch.tensor([9.0, 9.0, 1.0, 1.0]).reshape(1, 4, 1)  # a_t in row t+1
-    m = losses.action_errors(MockNets(), posts, {"action": actions}, cfg)
+    nets = MockNets()
+    nets.policy_prior = Fn(lambda f: 0.25 * f[..., 1:])
+    m = losses.action_errors(nets, posts, {"action": actions}, cfg)
     # a_1 = 1 at h = 2 and a_2 = 1 at h = 4 (the last filtered row has no recorded a_t)
-    assert float(m["mse/prior"]) == pytest.approx(1.0)
+    assert float(m["mse/prior"]) == pytest.approx(((0.5 - 1) ** 2 + (1 - 1) ** 2) / 2)
     assert float(m["mse/posterior"]) == pytest.approx(((1 - 1) ** 2 + (2 - 1) ** 2) / 2)
 
 
