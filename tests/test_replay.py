@@ -21,8 +21,8 @@ def fake_episode(T=10, A=2, seed=0, image=True, offset=0):
 
 def test_npz_round_trip(tmp_path):
     ep = fake_episode()
-    replay.save_episode(tmp_path / "ep.npz", ep)
-    back = replay.load_episode(tmp_path / "ep.npz")
+    replay.save_episode(tmp_path / "new" / "dir" / "ep.npz", ep)  # folders made as needed
+    back = replay.load_episode(tmp_path / "new" / "dir" / "ep.npz")
     assert set(back) == set(ep)
     for k in ep:
         np.testing.assert_array_equal(back[k], ep[k])
@@ -51,6 +51,8 @@ def test_corrupt_file_error_names_file(tmp_path):
     (lambda e: e.update(image=e["image"].astype(np.float32)), "uint8"),
     (lambda e: e.update(reward=e["reward"][:-1]), "'reward' has shape"),
     (lambda e: (e.pop("image"), e.pop("state")), "neither"),
+    (lambda e: e.update(task=np.array(["walker_walk"] * 2)), "'task' must be a single value"),
+    (lambda e: e.update({k: v[:1] for k, v in e.items()}), "1 rows; an episode needs at least 2"),
 ])
 def test_validation_names_problem(tmp_path, change, message):
     ep = fake_episode()
@@ -112,7 +114,7 @@ def test_moments_pool_every_row_of_every_dataset():
     rows = []
     for data, n in ((a, 2), (b, 1)):
         for _ in range(n):
-            ep = {"state": rng.normal(3.0, 2.0, size=(7, 4)).astype(np.float32),
+            ep = {"state": rng.normal(3.0, 0.5, size=(7, 4)).astype(np.float32),  # std < 1
                   "action": np.zeros((7, 1), np.float32), "reward": np.zeros(7, np.float32),
                   "discount": np.ones(7, np.float32), "is_first": np.eye(7)[0] > 0,
                   "is_last": np.eye(7)[-1] > 0, "is_terminal": np.zeros(7, bool)}
@@ -175,3 +177,70 @@ def test_start_weight_makes_the_earliest_chunk_that_many_times_as_likely():
     counts = np.bincount(np.array(starts) + 3, minlength=8) / len(starts)
     # weights 5, 1, 1, ..., 1 over the 8 starts: 5/12 for -3, 1/12 for each other
     np.testing.assert_allclose(counts, [5 / 12] + [1 / 12] * 7, atol=0.015)
+
+
+def test_an_episode_records_where_it_comes_from_and_keeps_it_on_disk(tmp_path):
+    rows = [{"state": np.zeros(3, np.float32), "reward": np.float32(0), "discount": 1.0,
+             "is_first": t == 0, "is_last": t == 1, "is_terminal": False} for t in range(2)]
+    ep = replay.episode_from_rows(rows, [[0.5]], task="walker_walk", action_repeat=2)
+    assert replay.meta(ep) == {"task": "walker_walk", "action_repeat": 2}  # 2 rows: valid
+    assert replay.meta(replay.episode_from_rows(rows, [[0.5]])) == {}
+    replay.save_episode(tmp_path / "ep.npz", ep)
+    back = replay.load_episode(tmp_path / "ep.npz", keys=("reward",))  # meta comes along
+    assert replay.meta(back) == {"task": "walker_walk", "action_repeat": 2}
+    assert "state" not in back
+
+
+def test_an_episode_file_with_pickled_objects_is_refused(tmp_path):
+    ep = fake_episode(image=False)
+    ep["extra"] = np.array([{"a": 1}], dtype=object)  # loading it would unpickle
+    np.savez(tmp_path / "p.npz", **ep)
+    with pytest.raises(replay.EpisodeError, match="not a readable"):
+        replay.load_episode(tmp_path / "p.npz")
+
+
+def test_an_episode_of_exactly_the_chunk_length_is_drawn():
+    data = replay.EpisodeDataset(keys=("reward",))
+    data.add(fake_episode(T=5))  # 6 rows
+    np.testing.assert_array_equal(data.sample(2, 6, np.random.default_rng(0))["reward"],
+                                  [np.arange(6)] * 2)
+
+
+def test_with_a_start_weight_an_episode_too_short_for_a_chunk_is_never_drawn():
+    data = replay.EpisodeDataset(keys=("reward",))
+    data.add(fake_episode(T=3, offset=1000))  # 4 rows: no chunk of 6
+    data.add(fake_episode(T=9))
+    b = data.sample(200, 6, np.random.default_rng(0), before=3, start_weight=5.0)
+    assert (b["reward"] < 1000).all()
+
+
+def test_the_disk_cache_holds_what_its_bytes_allow_and_serves_from_memory(tmp_path,
+                                                                          monkeypatch):
+    eps = [fake_episode(T=9, seed=i, image=False) for i in range(4)]
+    for i, ep in enumerate(eps):
+        replay.save_episode(tmp_path / f"{i}.npz", ep)
+    keys = ("state", "action", "reward")
+    size = sum(eps[0][k].nbytes for k in keys)  # every episode's the same
+    data = replay.EpisodeDataset(tmp_path, keys=keys, cache_bytes=2 * size, limit=3)
+    assert len(data) == 3  # limit: the first 3 files
+    loads = []
+    real = replay.load_episode
+    monkeypatch.setattr(replay, "load_episode", lambda *a, **k: loads.append(a[0]) or real(*a, **k))
+    for i in (0, 1, 0, 2, 0):  # 0 stays the most recent; 1 goes when 2 comes
+        data.episode(i)
+    assert [p.name for p in loads] == ["0.npz", "1.npz", "2.npz"]
+    assert list(data._cache) == [2, 0] and data._cached_bytes == 2 * size
+    data.add(eps[3], tmp_path / "3.npz")  # written, and kept in the cache as the newest
+    np.testing.assert_array_equal(data.episode(3)["state"], eps[3]["state"])
+    assert len(loads) == 3 and list(data._cache) == [0, 3]
+    one = replay.EpisodeDataset(tmp_path, keys=keys, cache_bytes=1)  # below one episode
+    for i in range(4):
+        one.episode(i)
+    assert list(one._cache) == [3]  # the newest stays, however small the bound
+
+
+def test_an_episode_without_observations_is_refused_on_adding():
+    ep = fake_episode()
+    ep.pop("image"), ep.pop("state")
+    with pytest.raises(replay.EpisodeError, match="neither"):
+        replay.EpisodeDataset(keys=("reward",)).add(ep)
