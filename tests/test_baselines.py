@@ -145,6 +145,24 @@ def test_cem_finds_optimum_of_quadratic():
     assert (plan - target).abs().max() < 0.05
 
 
+def test_cem_refits_the_mean_and_population_std_of_the_top_k_each_iteration():
+    """Two iterations by hand from the same draws: candidates mean + std * noise clipped to
+    [-1, 1], the top K by the objective, their mean and their std with 1/K (not 1/(K-1))."""
+    def objective(actions):  # (J, 1, 1) -> (J,): the nearer 0.3, the better
+        return -(actions[:, 0, 0] - 0.3).abs()
+    J, K = 6, 3
+    plan = cem(objective, 1, 1, iters=2, candidates=J, top=K,
+               generator=torch.Generator().manual_seed(0))
+    g = torch.Generator().manual_seed(0)
+    mean, std = 0.0, 1.0
+    for _ in range(2):
+        x = (mean + std * torch.randn(J, 1, 1, generator=g)).clamp(-1, 1)[:, 0, 0].tolist()
+        top = sorted(x, key=lambda a: abs(a - 0.3))[:K]
+        mean = sum(top) / K
+        std = (sum((a - mean) ** 2 for a in top) / K) ** 0.5
+    assert float(plan) == pytest.approx(mean, abs=1e-6)
+
+
 class IdentityModel:
     """h_t = u_t = a_{t-1} (an identity transition), r = -||u - target||^2."""
 
@@ -417,6 +435,12 @@ def test_a_compiler_that_fails_falls_back_to_the_plain_rollout_once(capsys):
 def test_bad_planner_and_replay_settings_are_refused_naming_the_flag(flags, message):
     with pytest.raises(ValueError, match=message):
         BaselineConfig(**flags).resolved()
+
+
+def test_the_least_planner_settings_are_allowed():
+    cfg = BaselineConfig(planning_horizon=1, optimisation_iters=1, candidates=4,
+                         top_candidates=4).resolved()  # K = J: CEM refits to all of them
+    assert (cfg.planning_horizon, cfg.optimisation_iters, cfg.top_candidates) == (1, 1, 4)
 
 
 def test_behavioural_cloning_needs_no_seed_episodes():
