@@ -90,3 +90,19 @@ def test_fenet_losses_are_f_il_plus_f_rl_plus_the_value_loss(monkeypatch):
                             ({"expert", "agent"}, ["expert", "agent", "value"])):
         total, _ = agent.losses(e, a, datasets)
         torch.testing.assert_close(total, sum(want[k] for k in parts), msg=str(datasets))
+
+
+def test_a_batch_reaches_torch_with_its_episode_starts_and_the_images_still_uint8():
+    agent = FENet(tiny_cfg(), (64, 64, 3), 2)
+    rng = np.random.default_rng(0)
+    first = np.zeros((3, 8), bool)
+    first[1, 4] = True
+    batch = {"image": rng.integers(0, 255, (3, 8, 64, 64, 3), dtype=np.uint8),
+             "action": rng.normal(size=(3, 8, 2)), "reward": rng.normal(size=(3, 8)),
+             "is_first": first}
+    out = agent.batch_to_torch(batch, "image")
+    assert out["obs"].dtype == torch.uint8 and out["action"].dtype == torch.float32
+    assert out["reward"].dtype == torch.float32
+    assert out["is_first"].dtype == torch.bool and out["is_first"].tolist() == first.tolist()
+    del batch["is_first"]
+    assert "is_first" not in agent.batch_to_torch(batch, "image")
