@@ -143,20 +143,26 @@ def test_burn_in_rows_carry_no_loss():
 
 def test_burn_in_recovers_h_t_as_one_unroll_of_the_whole_chunk(monkeypatch):
     """The burn-in rows run without gradient and hand their last state on: the states after
-    them equal the rows K: of one unroll of the whole chunk, and their gradient that of an
-    unroll of rows K: from that unroll's state at row K-1, detached."""
+    them equal the rows K: of one unroll of the whole chunk, episode starts (is_first) in the
+    burn-in rows and after them included, and their gradient that of an unroll of rows K:
+    from that unroll's state at row K-1, detached."""
     monkeypatch.setattr(torch, "randn_like", torch.zeros_like)  # no noise: comparable
     cfg = tiny_cfg(burn_in=3)  # 3, not 2: row -1 of the burn-in is not row 1
     torch.manual_seed(0)
     nets = Networks(cfg, (5,), 2)
     b = random_batch((5,))
+    b["is_first"] = torch.zeros(3, 8, dtype=torch.bool)
+    b["is_first"][0, 1] = b["is_first"][2, 5] = True  # a start in the burn-in, one after it
     obs_in, act = nets.posterior_input(nets.standardize(b["obs"])), b["action"]
     (posts, _), = losses.filter_chunks(nets, [b], cfg)
-    whole, _ = nets.rssm.observe(obs_in, act)
+    whole, _ = nets.rssm.observe(obs_in, act, is_first=b["is_first"])
     for x, y in zip(posts, whole):
         torch.testing.assert_close(x, y[:, 3:])
+    unmarked, _ = nets.rssm.observe(obs_in, act)
+    for row in (0, 2):  # each start changes what follows it
+        assert not torch.allclose(unmarked.deter[row, 5:], whole.deter[row, 5:])
     handed = State(*(x[:, 2].detach() for x in whole))
-    rest, _ = nets.rssm.observe(obs_in[:, 3:], act[:, 3:], handed)
+    rest, _ = nets.rssm.observe(obs_in[:, 3:], act[:, 3:], handed, b["is_first"][:, 3:])
     params = [p for p in nets.parameters() if p.requires_grad]
     for g, g_plain in zip(torch.autograd.grad(posts.deter.sum(), params, allow_unused=True),
                           torch.autograd.grad(rest.deter.sum(), params, allow_unused=True)):
