@@ -5,6 +5,15 @@ import replay
 from config import Config
 
 
+def assert_same_gradients(a, b, params):
+    """d a / d p equals d b / d p for every p of `params`; a parameter neither reaches alike."""
+    for grad_a, grad_b in zip(torch.autograd.grad(a, params, allow_unused=True),
+                              torch.autograd.grad(b, params, allow_unused=True)):
+        assert (grad_a is None) == (grad_b is None)
+        if grad_a is not None:
+            torch.testing.assert_close(grad_a, grad_b)
+
+
 def tiny_cfg(**kw):
     return Config(tiny=True, obs="state", **kw).resolved()
 

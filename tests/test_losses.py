@@ -7,7 +7,7 @@ from torch.distributions import Normal, kl_divergence
 
 import losses
 from fenet import FENet
-from helpers import random_batch, tiny_cfg
+from helpers import assert_same_gradients, random_batch, tiny_cfg
 from rssm import Networks, State
 
 
@@ -163,12 +163,8 @@ def test_burn_in_recovers_h_t_as_one_unroll_of_the_whole_chunk(monkeypatch):
         assert not torch.allclose(unmarked.deter[row, 5:], whole.deter[row, 5:])
     handed = State(*(x[:, 2].detach() for x in whole))
     rest, _ = nets.rssm.observe(obs_in[:, 3:], act[:, 3:], handed, b["is_first"][:, 3:])
-    params = [p for p in nets.parameters() if p.requires_grad]
-    for g, g_plain in zip(torch.autograd.grad(posts.deter.sum(), params, allow_unused=True),
-                          torch.autograd.grad(rest.deter.sum(), params, allow_unused=True)):
-        assert (g is None) == (g_plain is None)
-        if g is not None:
-            torch.testing.assert_close(g, g_plain)
+    assert_same_gradients(posts.deter.sum(), rest.deter.sum(),
+                          [p for p in nets.parameters() if p.requires_grad])
 
 
 # -- gradient routing --------------------------------------------------------------------
@@ -357,9 +353,7 @@ def test_f_rl_is_f_plus_g_rl_plus_the_discounted_target_value():
     loss of Eq. (value_loss) beside it."""
     cfg = tiny_cfg(policy_kl_floor=0.0)
     torch.manual_seed(0)
-    nets = Networks(cfg, (5,), 2)
-    batch = random_batch((5,))
-    params = [p for p in nets.parameters() if p.requires_grad]
+    nets, batch = Networks(cfg, (5,), 2), random_batch((5,))
     torch.manual_seed(1)
     loss, lv, m = losses.f_rl(nets, batch, cfg)
     torch.manual_seed(1)
@@ -371,11 +365,8 @@ def test_f_rl_is_f_plus_g_rl_plus_the_discounted_target_value():
     torch.testing.assert_close(lv, lv_plain)
     torch.testing.assert_close(m["F_RL"], plain.detach())
     assert min(abs(float(x.mean().detach())) for x in (g, v_next)) > 1e-3  # both count
-    for got, want in zip(torch.autograd.grad(loss + lv, params, allow_unused=True),
-                         torch.autograd.grad(plain + lv_plain, params, allow_unused=True)):
-        assert (got is None) == (want is None)
-        if got is not None:
-            torch.testing.assert_close(got, want)
+    assert_same_gradients(loss + lv, plain + lv_plain,
+                          [p for p in nets.parameters() if p.requires_grad])
 
 
 def test_action_errors_at_filtered_states_by_hand():
@@ -492,11 +483,7 @@ def test_f_il_shares_the_filtered_action_means_as_the_plain_path_would_compute_t
     torch.testing.assert_close(fast, plain)
     for k, v in errors.items():
         torch.testing.assert_close(m_fast[k], v)
-    for g_fast, g_plain in zip(torch.autograd.grad(fast, params, allow_unused=True),
-                               torch.autograd.grad(plain, params, allow_unused=True)):
-        assert (g_fast is None) == (g_plain is None)
-        if g_fast is not None:
-            torch.testing.assert_close(g_fast, g_plain)
+    assert_same_gradients(fast, plain, params)
     assert float(errors["mse/posterior"]) > 0
 
 
