@@ -190,6 +190,38 @@ def test_cem_through_the_model_rollout():
 
 
 @pytest.mark.parametrize("agent", ["bc_rnn", "bc_rnn_decoder"])
+def test_the_recurrent_bc_starts_its_gru_afresh_where_an_episode_begins(agent):
+    """BCAgent.losses resets h to zero at a chunk's marked episode start, as act does after
+    reset, and in that chunk only."""
+    cfg = BaselineConfig(agent=agent, obs="state", tiny=True).resolved()
+    bc = BCAgent(cfg, (5,), 2)
+    batch = random_batch((5,), B=3, L=8)
+    batch["is_first"] = torch.zeros(3, 8, dtype=torch.bool)
+    batch["is_first"][1, 4] = True
+    seen, step = [], bc.nets.step
+    bc.nets.step = lambda hidden, obs: (seen.append(hidden.detach().clone()), step(hidden, obs))[1]
+    bc.losses(batch, None, {"expert"})
+    assert (seen[4][1] == 0).all()  # h_{t-1} as o_4 comes in: the start of chunk 1's episode
+    assert (seen[4][[0, 2]] != 0).any(-1).all() and (seen[5][1] != 0).any()
+
+
+@pytest.mark.parametrize("agent,obs_shape,layers,conv", [
+    ("bc_rnn", (5,), 3, False), ("bc_rnn_decoder", (5,), 4, False),
+    ("bc_rnn", (64, 64, 3), 3, True), ("bc_rnn_decoder", (64, 64, 3), 4, True)])
+def test_the_recurrent_bc_networks_of_each_kind(agent, obs_shape, layers, conv):
+    """Sec. 4.2's two BC policies: PlaNet's encoder (convolutional from pixels), a GRU cell and
+    three dense layers; with the decoder four, and PlaNet's decoder for o_{t+1}."""
+    from rssm import ConvDecoder, ConvEncoder
+    cfg = BaselineConfig(agent=agent, obs="state", tiny=True).resolved()
+    net = BCAgent(cfg, obs_shape, 2).nets
+    assert sum(isinstance(m, torch.nn.Linear) for m in net.policy) == layers + 1
+    assert isinstance(net.encoder, ConvEncoder) == conv
+    assert (net.decoder is None) == (agent == "bc_rnn")
+    if net.decoder is not None:
+        assert isinstance(net.decoder, ConvDecoder) == conv
+
+
+@pytest.mark.parametrize("agent", ["bc_rnn", "bc_rnn_decoder"])
 def test_bc_memorises_a_tiny_dataset(agent):
     torch.manual_seed(0)
     cfg = BaselineConfig(agent=agent, obs="state", tiny=True, hidden_size=64, deter_size=64,
