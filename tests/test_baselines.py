@@ -6,6 +6,7 @@ import pytest
 import torch
 
 import baselines
+import losses
 from baselines import AGENTS, BaselineConfig, BCAgent, Rollout, cem, imagined_return
 from data import record_random
 from helpers import random_batch
@@ -187,6 +188,28 @@ def test_cem_through_the_model_rollout():
     plan = cem(lambda a: imagined_return(model, start, a), 4, 2, iters=10, candidates=1000,
                top=100, generator=g)
     assert (plan - target).abs().max() < 0.05  # every step of the plan reaches the target
+
+
+@pytest.mark.parametrize("agent,drawn", [("planet", {"agent"}),
+                                         ("planet_demos", {"agent", "expert"})])
+def test_planet_loss_is_f_t_with_the_reward_and_without_a_policy_prior_on_each_replay(
+        agent, drawn, monkeypatch):
+    """PlaNet's objective: -ln p(o_t) - ln p(r_{t-1}) + max(KL, free nats) (losses.free_energy
+    with the reward term, no policy prior), summed over the replays it draws."""
+    from baselines import PlaNetAgent
+    monkeypatch.setattr(torch, "randn_like", torch.zeros_like)  # draws in any order alike
+    cfg = BaselineConfig(agent=agent, obs="state", tiny=True).resolved()
+    planet = PlaNetAgent(cfg, (5,), 2)
+    e, a = random_batch((5,)), random_batch((5,), seed=1)
+    total, m = planet.losses(e, a, drawn)
+    want = 0.0
+    for name, batch in (("agent", a), ("expert", e)):
+        if name in drawn:
+            f, _, _ = losses.free_energy(planet.nets, batch, cfg, with_reward=True,
+                                         with_policy_prior=False)
+            want = want + f
+            assert f"{name}/F/reward" in m and f"{name}/F/policy_prior" not in m
+    torch.testing.assert_close(total, want)
 
 
 @pytest.mark.parametrize("agent", ["bc_rnn", "bc_rnn_decoder"])
