@@ -10,7 +10,7 @@ import losses
 from baselines import AGENTS, BaselineConfig, BCAgent, Rollout, cem, imagined_return
 from data import record_random
 from helpers import random_batch
-from rssm import Networks, State
+from rssm import ConvDecoder, ConvEncoder, Networks, State
 
 
 @pytest.fixture(scope="module")
@@ -196,10 +196,9 @@ def test_planet_loss_is_f_t_with_the_reward_and_without_a_policy_prior_on_each_r
         agent, drawn, monkeypatch):
     """PlaNet's objective: -ln p(o_t) - ln p(r_{t-1}) + max(KL, free nats) (losses.free_energy
     with the reward term, no policy prior), summed over the replays it draws."""
-    from baselines import PlaNetAgent
     monkeypatch.setattr(torch, "randn_like", torch.zeros_like)  # draws in any order alike
     cfg = BaselineConfig(agent=agent, obs="state", tiny=True).resolved()
-    planet = PlaNetAgent(cfg, (5,), 2)
+    planet = baselines.PlaNetAgent(cfg, (5,), 2)
     e, a = random_batch((5,)), random_batch((5,), seed=1)
     total, m = planet.losses(e, a, drawn)
     want = 0.0
@@ -234,7 +233,6 @@ def test_the_recurrent_bc_starts_its_gru_afresh_where_an_episode_begins(agent):
 def test_the_recurrent_bc_networks_of_each_kind(agent, obs_shape, layers, conv):
     """Sec. 4.2's two BC policies: PlaNet's encoder (convolutional from pixels), a GRU cell and
     three dense layers; with the decoder four, and PlaNet's decoder for o_{t+1}."""
-    from rssm import ConvDecoder, ConvEncoder
     cfg = BaselineConfig(agent=agent, obs="state", tiny=True).resolved()
     net = BCAgent(cfg, obs_shape, 2).nets
     assert sum(isinstance(m, torch.nn.Linear) for m in net.policy) == layers + 1

@@ -8,7 +8,7 @@ from torch.distributions import Normal, kl_divergence
 import losses
 from fenet import FENet
 from helpers import assert_same_gradients, random_batch, tiny_cfg
-from rssm import Networks, State
+from rssm import Networks, State, get_feat
 
 
 # -- Gaussian algebra against torch.distributions ------------------------------------------
@@ -92,7 +92,7 @@ def test_free_energy_by_torch_distributions():
     (posts, priors), = losses.filter_chunks(nets, [b], cfg)
     torch.manual_seed(1)
     loss, m, _ = losses.free_energy(nets, b, cfg, with_reward=True)
-    K, feat = cfg.burn_in, torch.cat([posts.stoch, posts.deter], -1)  # (3, 6, 20)
+    K, feat = cfg.burn_in, get_feat(posts)  # (3, 6, 20): [u_t, h_t]
 
     def nll(x, mean, std):
         return -Normal(mean, std).log_prob(x)
