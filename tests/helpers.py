@@ -5,13 +5,14 @@ import replay
 from config import Config
 
 
-def assert_same_gradients(a, b, params):
-    """d a / d p equals d b / d p for every p of `params`; a parameter neither reaches alike."""
+def assert_same_gradients(a, b, params, **tolerance):
+    """d a / d p equals d b / d p for every p of `params`; a parameter neither reaches alike.
+    `tolerance`: torch.testing.assert_close's rtol and atol, both or neither."""
     for grad_a, grad_b in zip(torch.autograd.grad(a, params, allow_unused=True),
                               torch.autograd.grad(b, params, allow_unused=True)):
         assert (grad_a is None) == (grad_b is None)
         if grad_a is not None:
-            torch.testing.assert_close(grad_a, grad_b)
+            torch.testing.assert_close(grad_a, grad_b, **tolerance)
 
 
 def tiny_cfg(**kw):

@@ -425,9 +425,6 @@ def test_one_unroll_of_both_batches_equals_filtering_each_alone(agent_cls, monke
     e["is_first"], a["is_first"] = torch.zeros(3, 8, dtype=torch.bool), torch.zeros(2, 8).bool()
     e["is_first"][0, 5] = a["is_first"][1, 3] = True
     params = [p for p in agent.nets.parameters() if p.requires_grad]
-
-    def grads(total):
-        return torch.autograd.grad(total, params, allow_unused=True)
     joint, m_joint = agent.losses(e, a, {"expert", "agent"})
     separate = (agent.losses(e, a, {"expert"}), agent.losses(e, a, {"agent"}))
     m_sep = {**separate[0][1], **separate[1][1]}
@@ -435,10 +432,8 @@ def test_one_unroll_of_both_batches_equals_filtering_each_alone(agent_cls, monke
     for k, v in m_sep.items():
         assert torch.allclose(m_joint[k], v, atol=1e-5), k
     assert torch.allclose(joint, separate[0][0] + separate[1][0], atol=1e-5)
-    for g_joint, g_sep in zip(grads(joint), grads(separate[0][0] + separate[1][0])):
-        assert (g_joint is None) == (g_sep is None)
-        if g_joint is not None:
-            assert torch.allclose(g_joint, g_sep, atol=1e-5)
+    # allclose's tolerance, as the metrics above: |a - b| <= 1e-5 + 1e-5 |b|
+    assert_same_gradients(joint, separate[0][0] + separate[1][0], params, rtol=1e-5, atol=1e-5)
 
 
 def test_policy_kl_at_filtered_states_by_hand_and_it_moves_psi_only():
