@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -58,8 +60,13 @@ def test_validation_names_problem(tmp_path, change, message):
     ep = fake_episode()
     change(ep)
     np.savez_compressed(tmp_path / "x.npz", **ep)
-    with pytest.raises(replay.EpisodeError, match=message):
+    with pytest.raises(replay.EpisodeError, match=message) as error:
         replay.load_episode(tmp_path / "x.npz")
+    assert str(error.value).startswith(str(tmp_path / "x.npz"))  # the file is named
+    with pytest.raises(replay.EpisodeError, match=message) as error:
+        replay.save_episode(tmp_path / "y.npz", ep)  # nothing invalid is written
+    assert str(error.value).startswith(str(tmp_path / "y.npz"))
+    assert not (tmp_path / "y.npz").exists()
 
 
 def test_vd4rl_style_column_rewards_load(tmp_path):
@@ -71,12 +78,56 @@ def test_vd4rl_style_column_rewards_load(tmp_path):
     assert back["reward"].shape == (11,) and back["action"].dtype == np.float32
 
 
+def test_loading_makes_column_rewards_flat_floats_float32_and_flags_bool(tmp_path):
+    ep = fake_episode(image=False)
+    wide = {k: ep[k].astype(np.float64) for k in ("action", "reward", "discount", "state")}
+    wide["dense_reward"] = wide["sparse_reward"] = wide["reward"]
+    ep.update(wide, reward=wide["reward"][:, None], discount=wide["discount"][:, None],
+              **{k: ep[k].astype(np.int64) for k in ("is_first", "is_last", "is_terminal")})
+    np.savez_compressed(tmp_path / "v.npz", **ep)
+    back = replay.load_episode(tmp_path / "v.npz")
+    for k in ("action", "reward", "discount", "state", "dense_reward", "sparse_reward"):
+        assert back[k].dtype == np.float32, k
+        np.testing.assert_array_equal(back[k], np.squeeze(ep[k]).astype(np.float32))
+    assert back["reward"].shape == back["discount"].shape == (11,)
+    for k in ("is_first", "is_last", "is_terminal"):
+        assert back[k].dtype == bool and (back[k] == ep[k]).all(), k
+    ep["reward"] = np.stack([wide["reward"]] * 2, 1)  # two columns: not V-D4RL's, refused
+    np.savez_compressed(tmp_path / "two.npz", **ep)
+    with pytest.raises(replay.EpisodeError, match="'reward' has shape"):
+        replay.load_episode(tmp_path / "two.npz")
+
+
+def test_loading_named_keys_a_file_lacks_a_missing_file_or_a_folder_is_an_episode_error(
+        tmp_path):
+    replay.save_episode(tmp_path / "e.npz", fake_episode())
+    assert set(replay.load_episode(tmp_path / "e.npz", keys=("state",))) == {
+        "state", *replay.REQUIRED}  # the keys asked for, and those every episode has
+    with pytest.raises(replay.EpisodeError, match=r"e.npz: missing key\(s\) \['sparse_reward'\]"):
+        replay.load_episode(tmp_path / "e.npz", keys=("state", "sparse_reward"))
+    for path in (tmp_path / "none.npz", tmp_path):
+        with pytest.raises(replay.EpisodeError, match="not a readable .npz episode"):
+            replay.load_episode(path)
+
+
+def test_an_episode_is_written_through_a_temporary_file_beside_it(tmp_path, monkeypatch):
+    # os.replace is atomic only within one file system: the temporary file sits in the folder
+    moves, real = [], replay.os.replace
+    monkeypatch.setattr(replay.os, "replace", lambda a, b: moves.append((a, b)) or real(a, b))
+    replay.save_episode(tmp_path / "ep.npz", fake_episode())
+    (tmp, dst), = moves
+    assert Path(tmp).parent == tmp_path and Path(tmp).name.startswith("ep.npz")
+    assert tmp.endswith(".tmp") and Path(dst) == tmp_path / "ep.npz"
+
+
 def test_episode_from_rows_time_indexing():
     rows = [{"state": np.full(3, t, np.float32), "reward": np.float32(t), "discount": 1.0,
              "is_first": t == 0, "is_last": t == 2, "is_terminal": False} for t in range(3)]
     ep = replay.episode_from_rows(rows, [[0.5], [-0.5]])
     np.testing.assert_array_equal(ep["action"][:, 0], [0.0, 0.5, -0.5])  # row t+1 holds a_t
     np.testing.assert_array_equal(ep["reward"], [0, 1, 2])
+    assert replay.episode_from_rows(rows, np.array([[0.5], [-0.5]]))["action"].dtype == \
+        np.float32  # float64 actions (numpy's default) are stored as float32
 
 
 @pytest.mark.parametrize("on_disk", [False, True])
@@ -123,6 +174,11 @@ def test_moments_pool_every_row_of_every_dataset():
     mean, std = replay.moments([a, b], "state")
     np.testing.assert_allclose(mean, np.concatenate(rows).mean(0), rtol=1e-6)
     np.testing.assert_allclose(std, np.concatenate(rows).std(0), rtol=1e-5)
+    far = replay.EpisodeDataset(keys=("state",))  # float64 sums: a std of 0.01 around 1e4
+    far.add({**ep, "state": (1e4 + 0.01 * np.array([[1.0], [-1.0]] * 3 + [[0.0]])).astype(
+        np.float32) * np.ones(4, np.float32)})
+    x = far.episode(0)["state"].astype(np.float64)
+    np.testing.assert_allclose(replay.moments([far], "state")[1], x.std(0), rtol=1e-3)
     with pytest.raises(ValueError, match="no 'state' rows"):
         replay.moments([replay.EpisodeDataset(keys=("state",))], "state")
 
@@ -177,6 +233,14 @@ def test_start_weight_makes_the_earliest_chunk_that_many_times_as_likely():
     counts = np.bincount(np.array(starts) + 3, minlength=8) / len(starts)
     # weights 5, 1, 1, ..., 1 over the 8 starts: 5/12 for -3, 1/12 for each other
     np.testing.assert_allclose(counts, [5 / 12] + [1 / 12] * 7, atol=0.015)
+    # by default uniform, by the same draws as before start weights: one integer in [0, 8)
+    rng, reference = np.random.default_rng(1), np.random.default_rng(1)
+    starts = [int(data.sample(1, 6, rng, before=3)["reward"][0, -1]) - 5 for _ in range(50)]
+    expected = []
+    for _ in range(50):
+        reference.choice(1, size=1, p=[1.0])  # the episode: the only one
+        expected.append(int(reference.integers(0, 8)) - 3)
+    assert starts == expected
 
 
 def test_an_episode_records_where_it_comes_from_and_keeps_it_on_disk(tmp_path):
@@ -233,6 +297,9 @@ def test_the_disk_cache_holds_what_its_bytes_allow_and_serves_from_memory(tmp_pa
     data.add(eps[3], tmp_path / "3.npz")  # written, and kept in the cache as the newest
     np.testing.assert_array_equal(data.episode(3)["state"], eps[3]["state"])
     assert len(loads) == 3 and list(data._cache) == [0, 3]
+    data.episode(1), data.episode(2)  # 3 leaves the cache, and is read back from its file
+    np.testing.assert_array_equal(data.episode(3)["state"], eps[3]["state"])
+    assert [p.name for p in loads[3:]] == ["1.npz", "2.npz", "3.npz"]
     one = replay.EpisodeDataset(tmp_path, keys=keys, cache_bytes=1)  # below one episode
     for i in range(4):
         one.episode(i)

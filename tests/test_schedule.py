@@ -14,6 +14,7 @@ from fenet import NonFiniteLoss
 def test_every_is_true_at_positive_multiples_only():
     every = schedule.Every(10)
     assert [c for c in range(0, 41) if every(c)] == [10, 20, 30, 40]
+    assert [c for c in range(0, 4) if schedule.Every(1)(c)] == [1, 2, 3]
 
 
 def test_evaluations_follow_every_kth_episode_and_the_last():
@@ -21,6 +22,8 @@ def test_evaluations_follow_every_kth_episode_and_the_last():
     assert [e for e in range(0, 26) if schedule.evaluation_due(cfg, e)] == [10, 20, 25]
     assert [schedule.evaluations_left(cfg, done) for done in (0, 9, 10, 20, 24, 25)] == \
         [3, 3, 2, 1, 1, 0]
+    odd = config_lib.Config(episodes=19, eval_every=10)  # the count stops at the last episode
+    assert schedule.evaluations_left(odd, 0) == 2  # at 10 and 19, not at 20
 
 
 def test_actions_left_counts_collected_and_test_episodes():
@@ -54,6 +57,7 @@ class FakeAgent:
         self.updates = self.acts = self.resets = 0
         self.loaded = None
         self.test_policies = {"posterior": None, "prior": None}
+        self.obs_shape = (5,)
 
     def state_dict(self):
         return {"weight": self.weight}
@@ -63,6 +67,7 @@ class FakeAgent:
         self.weight = state["weight"].clone()
 
     def batch_to_torch(self, chunks, key):
+        assert key == "state"
         assert chunks[key].shape == (3, 4, 5)  # B, L, state size of the fake config
         return chunks
 
@@ -78,7 +83,8 @@ class FakeAgent:
         self.resets += 1
 
     def act(self, obs, explore):
-        assert obs.shape == (5,) and not obs.any() and not explore
+        assert obs.shape == self.obs_shape and not obs.any() and not explore
+        assert obs.dtype == (np.uint8 if len(obs.shape) == 3 else np.float32)
         self.clock.now += self.first_act_s if (self.acts == 0 and self.first_act_s) \
             else self.act_s
         self.acts += 1
@@ -88,7 +94,11 @@ class FakeAgent:
 def fake_run(agent, obs="state", device="cpu", episodes=30, done=10):
     cfg = types.SimpleNamespace(batch_size=3, chunk_length=4, episodes=episodes,
                                 collect_interval=100, obs=obs, eval_every=10, eval_episodes=10)
-    return types.SimpleNamespace(cfg=cfg, agent=agent, datasets_of=lambda step: None,
+
+    def datasets_of(episode):
+        assert episode == 0  # the estimate's update reads what the first episode's would
+        return {"expert", "agent"}
+    return types.SimpleNamespace(cfg=cfg, agent=agent, datasets_of=datasets_of,
                                  obs_shape=(5,), key="state", device=device,
                                  env=types.SimpleNamespace(action_dim=2, max_steps=500),
                                  counters={"episode": done})
@@ -121,6 +131,11 @@ def test_a_first_update_of_10_s_or_more_is_the_one_timed(clock, capsys):
     agent = FakeAgent(clock, update_s=[10.0, 1.0], act_s=0.5)
     assert schedule.estimate_cost(fake_run(agent)) == 10.0
     assert agent.updates == 1
+    capsys.readouterr()
+    # 2000 updates of 1800 s, actions of no time: 1000.0 h, to the tenth of an hour
+    schedule.estimate_cost(fake_run(FakeAgent(clock, update_s=[1800.0], act_s=0.0)))
+    assert "2000 updates and 30000 actions (collected and test episodes) take about 1000.0 h" \
+        in capsys.readouterr().err
 
 
 def test_a_long_pixel_run_on_the_cpu_is_told_of_the_faster_ways(clock, capsys, monkeypatch):
@@ -129,6 +144,11 @@ def test_a_long_pixel_run_on_the_cpu_is_told_of_the_faster_ways(clock, capsys, m
     agent = FakeAgent(clock, update_s=[50.0], act_s=1.0)  # 2000 x 50 s alone is 27.8 h
     schedule.estimate_cost(fake_run(agent, obs="pixels"))
     assert "Use a GPU (--device cuda), or --obs state" in capsys.readouterr().err
+    # over 24 h, not at it: 1600 updates (16 episodes left) of 54 s are 24 h, of 55.125 s 24.5 h
+    for update_s, told in ((54.0, False), (55.125, True)):
+        schedule.estimate_cost(fake_run(FakeAgent(clock, [update_s], 0.0), obs="pixels",
+                                        done=14))
+        assert ("Use a GPU" in capsys.readouterr().err) == told
     for run in (fake_run(FakeAgent(clock, [50.0], 1.0), obs="pixels", device="cuda"),
                 fake_run(FakeAgent(clock, [50.0], 1.0), obs="state"),
                 fake_run(FakeAgent(clock, [1.0, 1.0], 0.01), obs="pixels")):  # 0.6 h
@@ -147,14 +167,18 @@ def test_an_update_not_finite_on_random_data_skips_the_estimate_and_keeps_the_ag
 
 def test_acting_is_timed_after_one_untimed_call_within_the_budget(clock):
     # the untimed first call (a compile, say) is left out of the mean
-    agent = FakeAgent(clock, update_s=[], act_s=0.3, first_act_s=7.0)
+    agent = FakeAgent(clock, update_s=[], act_s=0.25, first_act_s=7.0)
     run = fake_run(agent)
-    assert schedule.time_acting(run, budget_s=1.0) == pytest.approx(0.3)
-    assert agent.acts == 1 + 4  # 0.3, 0.6, 0.9 are under the budget, 1.2 is not
+    assert schedule.time_acting(run) == 0.25  # defaults: a budget of 1 s, at most 5 calls
+    assert agent.acts == 1 + 4  # 0.25, 0.5, 0.75 are under the budget, 1.0 is not
     assert agent.resets == 2  # before and after: the agent is left reset
     fast = FakeAgent(clock, update_s=[], act_s=0.01)
-    assert schedule.time_acting(fake_run(fast), budget_s=1.0, most=5) == pytest.approx(0.01)
+    assert schedule.time_acting(fake_run(fast)) == pytest.approx(0.01)
     assert fast.acts == 1 + 5  # at most `most` timed calls
     slow = FakeAgent(clock, update_s=[], act_s=3.0)
     assert schedule.time_acting(fake_run(slow), budget_s=1.0) == pytest.approx(3.0)
     assert slow.acts == 1 + 1  # at least one timed call
+    pixels = FakeAgent(clock, update_s=[], act_s=0.5)
+    pixels.obs_shape = (4, 4, 3)  # a blank frame of uint8
+    schedule.time_acting(types.SimpleNamespace(agent=pixels, obs_shape=(4, 4, 3), key="image"))
+    assert pixels.acts == 1 + 2
