@@ -69,6 +69,44 @@ def test_validation_names_problem(tmp_path, change, message):
     assert not (tmp_path / "y.npz").exists()
 
 
+SHAPES = {"action": 2, "reward": 1, "discount": 1, "is_first": 1, "is_last": 1,
+          "is_terminal": 1, "image": 4, "state": 2, "dense_reward": 1, "sparse_reward": 1}
+
+
+@pytest.mark.parametrize("key", SHAPES)
+def test_every_key_of_the_wrong_rows_or_dims_is_refused_by_name(key):
+    ep = fake_episode()
+    ep["dense_reward"] = ep["sparse_reward"] = ep["reward"]
+    short = {**ep, key: ep[key][:-1]}  # 'action' gives the rows: then 'reward' is named
+    deep = {**ep, key: ep[key][:, None]}
+    for bad, named in ((short, "reward" if key == "action" else key), (deep, key)):
+        with pytest.raises(replay.EpisodeError, match=f"<episode>: key '{named}' has shape"):
+            replay.validate(bad)
+    if key != "image":  # an episode without images is checked on: its states included
+        ep.pop("image")
+        with pytest.raises(replay.EpisodeError, match=f"key '{key}' has shape"):
+            replay.validate({**ep, key: ep[key][:, None]})
+
+
+@pytest.mark.parametrize("key", ["action", "reward", "state"])
+def test_integer_actions_rewards_or_states_are_refused(key):
+    ep = fake_episode()
+    with pytest.raises(replay.EpisodeError, match=f"<episode>: '{key}' must be floating point, "
+                                                  "got int64"):
+        replay.validate({**ep, key: ep[key].astype(np.int64)})
+
+
+def test_random_chunks_are_in_samples_format():
+    state = replay.random_chunks(2, 3, (5,), 4)
+    assert {k: (v.shape, v.dtype) for k, v in state.items()} == {
+        "state": ((2, 3, 5), np.float32), "action": ((2, 3, 4), np.float32),
+        "reward": ((2, 3), np.float32), "is_first": ((2, 3), bool)}
+    assert not state["is_first"].any() and np.abs(state["action"]).max() <= 1
+    image = replay.random_chunks(2, 3, (8, 8, 3), 4, seed=1)["image"]
+    assert image.dtype == np.uint8 and image.shape == (2, 3, 8, 8, 3)
+    assert image.min() == 0 and image.max() == 255  # every byte value can occur
+
+
 def test_vd4rl_style_column_rewards_load(tmp_path):
     ep = fake_episode()
     ep["reward"], ep["action"] = ep["reward"][:, None], ep["action"].astype(np.float64)
