@@ -44,8 +44,9 @@ def test_corrupt_file_error_names_file(tmp_path):
     path = tmp_path / "bad.npz"
     replay.save_episode(path, fake_episode())
     path.write_bytes(path.read_bytes()[:100])  # truncated, as a crash mid-copy would leave it
-    with pytest.raises(replay.EpisodeError, match="bad.npz.*not a readable"):
+    with pytest.raises(replay.EpisodeError, match="bad.npz.*not a readable") as error:
         replay.load_episode(path)
+    assert str(error.value).endswith("; delete or re-record it")  # the fix, named
 
 
 @pytest.mark.parametrize("change,message", [
@@ -193,8 +194,21 @@ def test_chunks_shapes_dtypes_and_never_cross_episodes(tmp_path, on_disk):
 def test_disk_dataset_needs_long_enough_episode(tmp_path):
     replay.save_episode(tmp_path / "0.npz", fake_episode(T=3))
     data = replay.EpisodeDataset(tmp_path)
-    with pytest.raises(ValueError, match="length 50"):
+    with pytest.raises(ValueError, match=r"length 50 \(longest has 4\)"):
         data.sample(2, 50, np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"length 2 \(longest has 0\)"):
+        replay.EpisodeDataset().sample(2, 2, np.random.default_rng(0))
+
+
+def test_an_alias_reads_a_key_of_the_file_under_the_datasets_name(tmp_path):
+    ep = fake_episode(image=False)
+    ep["sparse_reward"] = (ep["reward"] > 4).astype(np.float32)
+    replay.save_episode(tmp_path / "0.npz", ep)
+    data = replay.EpisodeDataset(tmp_path, keys=("state", "reward"),
+                                 aliases={"reward": "sparse_reward"})
+    assert set(data.episode(0)) == {"state", "reward"}
+    np.testing.assert_array_equal(data.episode(0)["reward"], ep["sparse_reward"])
+    np.testing.assert_array_equal(data.episode(0)["state"], ep["state"])
 
 
 def test_moments_pool_every_row_of_every_dataset():
