@@ -265,6 +265,67 @@ def test_bc_memorises_a_tiny_dataset(agent):
         assert metrics["expert/BC/obs"] - float(const) < 0.05
 
 
+@pytest.mark.parametrize("agent", ["bc_rnn", "bc_rnn_decoder"])
+def test_the_recurrent_bc_acts_from_its_gru_state_carried_step_to_step(agent):
+    """act: h_t = GRU(e(o_t), h_{t-1}) from h = 0 after reset, a_t = tanh(pi(h_t)); written
+    here with the cell and heads called one by one."""
+    cfg = BaselineConfig(agent=agent, obs="state", tiny=True).resolved()
+    bc = BCAgent(cfg, (5,), 2)
+    net = bc.nets
+    obs = torch.randn(4, 5)
+    bc.reset()
+    acted = [bc.act(o.numpy(), False) for o in obs]
+    with torch.no_grad():
+        h = torch.zeros(1, cfg.deter_size)
+        for o, a in zip(obs, acted):
+            h = net.cell(net.encoder(net.standardize(o[None])), h)
+            np.testing.assert_allclose(a, torch.tanh(net.policy(h))[0].numpy(), atol=1e-6)
+    bc.reset()  # afresh: the first action again
+    np.testing.assert_allclose(bc.act(obs[0].numpy(), False), acted[0], atol=1e-6)
+
+
+@pytest.mark.parametrize("obs_shape", [(5,), (64, 64, 3)])
+def test_the_recurrent_bc_decoder_term_is_the_gaussian_nll_of_the_next_observation(obs_shape):
+    """-ln N(o_{t+1}; dec(h_t), sigma_o), summed over the observation's dims, meaned over the
+    batch and the rows after the burn-in (torch.distributions as the reference)."""
+    cfg = BaselineConfig(agent="bc_rnn_decoder", obs="state", tiny=True, obs_std=0.5).resolved()
+    bc = BCAgent(cfg, obs_shape, 2)
+    net, K = bc.nets, cfg.burn_in
+    batch = random_batch(obs_shape, B=2, L=6)
+    batch["obs"] = bc.batch_to_torch({"image" if len(obs_shape) == 3 else "state":
+                                      batch["obs"].numpy(), "action": batch["action"].numpy(),
+                                      "reward": batch["reward"].numpy()},
+                                     "image" if len(obs_shape) == 3 else "state")["obs"]
+    _, metrics = bc.losses(batch, None, {"expert"})
+    with torch.no_grad():
+        h, hiddens = torch.zeros(2, cfg.deter_size), []
+        for t in range(5):
+            h = net.cell(net.encoder(net.standardize(batch["obs"][:, t])), h)
+            hiddens.append(h)
+        mean = net.decoder(torch.stack(hiddens[K:], 1))
+        target = net.standardize(batch["obs"][:, K + 1:])
+        dims = tuple(range(-len(obs_shape), 0))
+        want = -torch.distributions.Normal(mean, 0.5).log_prob(target).sum(dims).mean()
+    torch.testing.assert_close(metrics["expert/BC/obs"], want, rtol=1e-5, atol=1e-3)
+
+
+def test_planet_trains_its_world_model_and_not_the_unused_policy_heads():
+    cfg = BaselineConfig(obs="state", tiny=True).resolved()
+    planet = baselines.PlaNetAgent(cfg, (5,), 2)
+    trained = {id(p) for o in planet.optims.values() for g in o.param_groups
+               for p in g["params"]}
+    groups = planet.nets.param_groups()
+    prior = {id(p) for p in planet.nets.policy_prior.parameters()}
+    assert trained == {id(p) for p in groups["theta"] + groups["phi"]} - prior
+    assert not trained & {id(p) for p in groups["psi"] + groups["omega"]}
+
+
+def test_planet_compiles_its_planner_under_compile():
+    for compiled in (False, True):
+        cfg = BaselineConfig(obs="state", tiny=True, compile=compiled).resolved()
+        assert baselines.PlaNetAgent(cfg, (5,), 2).rollout.compiled == compiled
+
+
 def tiny_world_model():
     """A tiny state PlaNet's networks (seed 0) and a start state off the initial one: what the
     rollout tests plan from."""
