@@ -43,7 +43,8 @@ def test_planet_defaults():
     assert (cfg.planning_horizon, cfg.optimisation_iters, cfg.candidates,
             cfg.top_candidates) == (12, 10, 1000, 100)
     assert cfg.seed_episodes == 5 and cfg.batch_size == 50 and cfg.free_nats == 3
-    with pytest.raises(ValueError, match="--agent 'x'"):
+    assert BaselineConfig(batch_size=20).resolved().batch_size == 20  # B=50 only by default
+    with pytest.raises(ValueError, match="--agent 'x' is not one of " + ", ".join(AGENTS)):
         BaselineConfig(agent="x").resolved()
 
 
