@@ -16,6 +16,14 @@ def test_conv_encoder_decoder_paper_sizes():
     channels = [m.out_channels for m in enc.net if isinstance(m, torch.nn.Conv2d)]
     kernels = [m.kernel_size[0] for m in dec.net if isinstance(m, torch.nn.ConvTranspose2d)]
     assert channels == [32, 64, 128, 256] and kernels == [5, 5, 6, 6]
+    # each convolution but the decoder's last followed by a ReLU; kernel 4, stride 2 in
+    conv, deconv, relu = torch.nn.Conv2d, torch.nn.ConvTranspose2d, torch.nn.ReLU
+    assert [type(m) for m in enc.net] == [conv, relu] * 4 + [torch.nn.Flatten]
+    assert [type(m) for m in dec.net] == [deconv, relu] * 3 + [deconv]
+    assert {(m.kernel_size, m.stride) for m in enc.net if isinstance(m, conv)} == {((4, 4),
+                                                                                     (2, 2))}
+    assert [(m.out_channels, m.stride) for m in dec.net if isinstance(m, deconv)] == [
+        (128, (2, 2)), (64, (2, 2)), (32, (2, 2)), (3, (2, 2))]
 
 
 @pytest.mark.parametrize("obs_shape", [(5,), (64, 64, 3)])
