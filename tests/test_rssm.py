@@ -54,6 +54,25 @@ def test_paper_dense_layers():
     assert nets.value[0].in_features == 30  # V sees u_t only
 
 
+def test_the_rssm_layers_are_planets():
+    """PlaNet's RSSM: [u_{t-1}, a_{t-1}] -> dense + ReLU -> GRU cell -> h_t; the prior and
+    the posterior each dense + ReLU then dense to (mean, std); std = softplus + min_std. The
+    config's sizes, std floor and bfloat16 flag reach the networks they name."""
+    cfg = Config(obs="state", min_std=0.3).resolved()
+    r = Networks(cfg, (5,), 2).rssm
+    linear, relu = torch.nn.Linear, torch.nn.ReLU
+    assert [type(m) for m in r.transition_in] == [linear, relu]
+    assert r.transition_in[0].in_features == 30 + 2 and r.cell.hidden_size == 200
+    for head, inputs in ((r.prior_net, 200), (r.posterior_net, 200 + 1024)):
+        assert [type(m) for m in head] == [linear, relu, linear]
+        assert (head[0].in_features, head[0].out_features, head[-1].out_features) == (
+            inputs, 200, 60)
+    assert r.min_std == 0.3
+    pixels = Networks(Config(obs="pixels", amp=True).resolved(), (64, 64, 3), 2)
+    assert pixels.encoder.amp and pixels.decoder.amp
+    assert pixels.decoder.fc.out_features == 1024  # dense -> 1024, then the deconvolutions
+
+
 def test_parameter_groups_partition_and_are_named():
     nets = Networks(tiny_cfg(), (5,), 2)
     groups = nets.param_groups()
@@ -108,7 +127,9 @@ def test_standardize_states_and_pixels():
     assert torch.equal(s(x), x)  # identity until fitted
     s.fit(np.array([1.0, 0.0, 3.0]), np.array([2.0, 4.0, 0.0]))
     torch.testing.assert_close(s(x), torch.tensor([[0.0, 0.5, 0.0]]))
-    assert float(s.std[2]) == pytest.approx(s.min_std)  # a constant dimension stays finite
+    assert float(s.std[2]) == pytest.approx(0.01)  # a constant dimension stays finite
+    s.fit(np.zeros(3), np.array([0.005, 0.011, 2.0]))  # floored at 0.01, and only below it
+    torch.testing.assert_close(s.std, torch.tensor([0.01, 0.011, 2.0]))
     image = torch.full((2, 64, 64, 3), 255, dtype=torch.uint8)
     assert float(Standardize((64, 64, 3))(image).max()) == 0.5  # pixels: fixed scale
     image = torch.arange(256, dtype=torch.uint8).repeat(3)
