@@ -7,6 +7,7 @@ import torch
 
 import baselines
 import losses
+import replay
 from baselines import AGENTS, BaselineConfig, BCAgent, Rollout, cem, imagined_return
 from data import record_random
 from helpers import random_batch
@@ -292,11 +293,8 @@ def test_the_recurrent_bc_decoder_term_is_the_gaussian_nll_of_the_next_observati
     cfg = BaselineConfig(agent="bc_rnn_decoder", obs="state", tiny=True, obs_std=0.5).resolved()
     bc = BCAgent(cfg, obs_shape, 2)
     net, K = bc.nets, cfg.burn_in
-    batch = random_batch(obs_shape, B=2, L=6)
-    batch["obs"] = bc.batch_to_torch({"image" if len(obs_shape) == 3 else "state":
-                                      batch["obs"].numpy(), "action": batch["action"].numpy(),
-                                      "reward": batch["reward"].numpy()},
-                                     "image" if len(obs_shape) == 3 else "state")["obs"]
+    key = "image" if len(obs_shape) == 3 else "state"
+    batch = bc.batch_to_torch(replay.random_chunks(2, 6, obs_shape, 2), key)  # as sampled
     _, metrics = bc.losses(batch, None, {"expert"})
     with torch.no_grad():
         h, hiddens = torch.zeros(2, cfg.deter_size), []
