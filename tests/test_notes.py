@@ -1,4 +1,5 @@
-"""NOTES.md maps the paper to the code as `file.py:N text`; each reference must still hold."""
+"""NOTES.md maps the paper to the code as `file.py:N text`; each reference must still hold. The
+mutation audit's settings (pyproject.toml, NOTES section 6) must name every module."""
 import re
 from pathlib import Path
 
@@ -26,3 +27,17 @@ def test_every_paper_label_is_mapped():
                   "expectedRL", "expectedFE", "expectedFE2", "expectedIL2", "fe", "posterior",
                   "obs_expectation"):
         assert f"`{label}`" in notes, label
+
+
+def test_the_mutation_audit_copies_every_module_of_the_project():
+    # mutmut builds its copy under mutants/ from pyproject.toml's two lists; a module left out
+    # of both fails mutmut's first run at import, far from the cause (README, "mutmut run")
+    import tomllib
+    settings = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mutmut"]
+    listed = set(settings["source_paths"]) | set(settings["also_copy"])
+    modules = {p.name for p in ROOT.glob("*.py")}
+    assert modules <= listed, f"add to pyproject.toml's also_copy: {sorted(modules - listed)}"
+    assert all((ROOT / name).exists() for name in listed), sorted(
+        n for n in listed if not (ROOT / n).exists())
+    assert {p.name for p in (ROOT / "tests").glob("test_*.py")} >= {
+        Path(t).name for t in settings["pytest_add_cli_args_test_selection"]}
