@@ -55,7 +55,6 @@ class FakeAgent:
         self.first_act_s, self.fail = first_act_s, fail
         self.weight = torch.zeros(1)
         self.updates = self.acts = self.resets = 0
-        self.loaded = None
         self.test_policies = {"posterior": None, "prior": None}
         self.obs_shape = (5,)
 
@@ -63,7 +62,6 @@ class FakeAgent:
         return {"weight": self.weight}
 
     def load_state_dict(self, state):
-        self.loaded = state
         self.weight = state["weight"].clone()
 
     def batch_to_torch(self, chunks, key):
