@@ -267,6 +267,17 @@ def test_bc_memorises_a_tiny_dataset(agent):
         assert metrics["expert/BC/obs"] - float(const) < 0.05
 
 
+def gru_states(net, obs):
+    """h_t = GRU(e(o_t), h_{t-1}) from h = 0 for o_t of obs (B, T, ...), the recurrent BC's
+    encoder and cell called one by one: the reference its act and losses are held to."""
+    h, states = torch.zeros(obs.shape[0], net.cell.hidden_size), []
+    with torch.no_grad():
+        for t in range(obs.shape[1]):
+            h = net.cell(net.encoder(net.standardize(obs[:, t])), h)
+            states.append(h)
+    return states
+
+
 @pytest.mark.parametrize("agent", ["bc_rnn", "bc_rnn_decoder"])
 def test_the_recurrent_bc_acts_from_its_gru_state_carried_step_to_step(agent):
     """act: h_t = GRU(e(o_t), h_{t-1}) from h = 0 after reset, a_t = tanh(pi(h_t)); written
@@ -277,11 +288,8 @@ def test_the_recurrent_bc_acts_from_its_gru_state_carried_step_to_step(agent):
     obs = torch.randn(4, 5)
     bc.reset()
     acted = [bc.act(o.numpy(), False) for o in obs]
-    with torch.no_grad():
-        h = torch.zeros(1, cfg.deter_size)
-        for o, a in zip(obs, acted):
-            h = net.cell(net.encoder(net.standardize(o[None])), h)
-            np.testing.assert_allclose(a, torch.tanh(net.policy(h))[0].numpy(), atol=1e-6)
+    for a, h in zip(acted, gru_states(net, obs[None])):
+        np.testing.assert_allclose(a, torch.tanh(net.policy(h))[0].detach().numpy(), atol=1e-6)
     bc.reset()  # afresh: the first action again
     np.testing.assert_allclose(bc.act(obs[0].numpy(), False), acted[0], atol=1e-6)
 
@@ -296,12 +304,8 @@ def test_the_recurrent_bc_decoder_term_is_the_gaussian_nll_of_the_next_observati
     key = "image" if len(obs_shape) == 3 else "state"
     batch = bc.batch_to_torch(replay.random_chunks(2, 6, obs_shape, 2), key)  # as sampled
     _, metrics = bc.losses(batch, None, {"expert"})
-    with torch.no_grad():
-        h, hiddens = torch.zeros(2, cfg.deter_size), []
-        for t in range(5):
-            h = net.cell(net.encoder(net.standardize(batch["obs"][:, t])), h)
-            hiddens.append(h)
-        mean = net.decoder(torch.stack(hiddens[K:], 1))
+    with torch.no_grad():  # h_t of o_0 ... o_4, each predicting o_{t+1}
+        mean = net.decoder(torch.stack(gru_states(net, batch["obs"][:, :5])[K:], 1))
         target = net.standardize(batch["obs"][:, K + 1:])
         dims = tuple(range(-len(obs_shape), 0))
         want = -torch.distributions.Normal(mean, 0.5).log_prob(target).sum(dims).mean()

@@ -1,6 +1,7 @@
 """NOTES.md maps the paper to the code as `file.py:N text`; each reference must still hold. The
 mutation audit's settings (pyproject.toml, NOTES section 6) must name every module."""
 import re
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,7 +33,6 @@ def test_every_paper_label_is_mapped():
 def test_the_mutation_audit_copies_every_module_of_the_project():
     # mutmut builds its copy under mutants/ from pyproject.toml's two lists; a module left out
     # of both fails mutmut's first run at import, far from the cause (README, "mutmut run")
-    import tomllib
     settings = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mutmut"]
     listed = set(settings["source_paths"]) | set(settings["also_copy"])
     modules = {p.name for p in ROOT.glob("*.py")}
