@@ -12,14 +12,22 @@ KAIXHIN = Path(__file__).resolve().parents[2] / "shared" / "anchors" / "kaixhin-
 def native(request, monkeypatch):
     """The machine as one with AMX (bfloat16 and int8 plans) and as an AVX2-only CPU (float32
     plans: neither bfloat16 nor int8 products)."""
+    as_machine(monkeypatch, bfloat16=request.param, int8=request.param)
+    return request.param
+
+
+def as_machine(monkeypatch, bfloat16=None, int8=None):
+    """Each probe that bench.py and the agents it builds read, answering bfloat16 or int8 (None:
+    the machine's own)."""
     import baselines
     import fenet
     import rssm
-    for module in (rssm, fenet):  # bench reads rssm's probe, an agent fenet's
-        monkeypatch.setattr(module, "native_bfloat16", lambda device: request.param)
-    for module in (bench, baselines):  # bench reads int8's probe, the agent baselines'
-        monkeypatch.setattr(module, "native_int8", lambda device: request.param)
-    return request.param
+    if bfloat16 is not None:
+        for module in (rssm, fenet):  # bench reads rssm's probe, an agent fenet's
+            monkeypatch.setattr(module, "native_bfloat16", lambda device: bfloat16)
+    if int8 is not None:
+        for module in (bench, baselines):  # bench reads int8's probe, the agent baselines'
+            monkeypatch.setattr(module, "native_int8", lambda device: int8)
 
 
 def test_bench_tiny_runs_and_reports_every_number(capsys, native):
@@ -37,13 +45,7 @@ def test_bench_tiny_runs_and_reports_every_number(capsys, native):
 
 
 def test_bench_cem_times_every_precision_in_the_rounds_of_fp32(capsys, monkeypatch):
-    import fenet
-    import rssm
-    import baselines
-    for module in (rssm, fenet):  # a CPU with native bfloat16 and int8 products: every row
-        monkeypatch.setattr(module, "native_bfloat16", lambda device: True)
-    for module in (bench, baselines):  # bench reads int8's probe, the agent baselines'
-        monkeypatch.setattr(module, "native_int8", lambda device: True)
+    as_machine(monkeypatch, bfloat16=True, int8=True)  # native bfloat16 and int8: every row
     bench.main(["--tiny", "--repeats", "1", "--parts", "cem", "--compile"])
     out = capsys.readouterr().out
     for name in ("--amp", "--amp: its bfloat16 products alone", "--amp --compile",
@@ -55,9 +57,7 @@ def test_bench_cem_times_every_precision_in_the_rounds_of_fp32(capsys, monkeypat
 
 
 def test_bench_cem_says_why_it_does_not_time_int8_without_int8_products(capsys, monkeypatch):
-    import baselines
-    for module in (bench, baselines):  # an AVX2-only CPU
-        monkeypatch.setattr(module, "native_int8", lambda device: False)
+    as_machine(monkeypatch, int8=False)  # an AVX2-only CPU
     bench.main(["--tiny", "--repeats", "1", "--parts", "cem", "--compile"])
     out = capsys.readouterr().out
     assert "CEM action --plan-int8 --compile: not timed: this cpu has no AVX512_VNNI" in out
