@@ -383,7 +383,7 @@ def main(argv=None):
         if not native:
             print(f"CEM action --amp: not timed: this {device} has no native bfloat16, so --amp "
                   "and --plan-amp plan in float32 (the lines above)")
-        if args.compile and not int8 and torch.device(device).type == "cpu":
+        if args.compile and torch.device(device).type == "cpu" and not native_int8(device):
             print(f"CEM action {' '.join(INT8)}: not timed: this cpu has {NOT_NATIVE_INT8}, so "
                   "--plan-int8 plans in float32")
         import experiments

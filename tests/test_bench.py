@@ -62,6 +62,11 @@ def test_bench_cem_says_why_it_does_not_time_int8_without_int8_products(capsys, 
     out = capsys.readouterr().out
     assert "CEM action --plan-int8 --compile: not timed: this cpu has no AVX512_VNNI" in out
     assert out.count("CEM action --plan-int8 --compile:") == 1  # that line, no timed one
+    # int8 products, but a checkout without --plan-int8 (--code DIR): no int8 line, no reason
+    as_machine(monkeypatch, int8=True)
+    monkeypatch.setattr(bench, "baseline_knows", lambda field: field != "plan_int8")
+    bench.main(["--tiny", "--repeats", "1", "--parts", "cem", "--compile"])
+    assert "CEM action --plan-int8 --compile" not in capsys.readouterr().out
 
 
 def test_products_work_replays_each_product_of_a_call_alone_in_its_order():
