@@ -13,11 +13,6 @@
 They reuse rssm.py, losses.py, envs.py, replay.py and train.py's loop, run directory, logging,
 evaluation, checkpoints and plots, so their curves overlay FENet's in plot.py.
 """
-import runtime
-
-if __name__ == "__main__":  # first: a process takes its malloc as it starts, before torch loads
-    runtime.preload_tcmalloc("baselines.py")
-
 import copy
 import dataclasses
 import functools

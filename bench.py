@@ -29,11 +29,6 @@ runs back to back differ by 10-50%: `--against DIR` builds the update, cycle and
 of this code and of the checkout in DIR side by side in one process and times them in alternating
 rounds, printing the ratio of each round, which that noise leaves nearly untouched.
 """
-import runtime
-
-if __name__ == "__main__":  # first: a process takes its malloc as it starts, before torch loads
-    runtime.preload_tcmalloc("bench.py")
-
 import argparse
 import dataclasses
 import importlib.util
@@ -51,7 +46,7 @@ import torch
 import kaixhin
 import timing
 from int8 import NOT_NATIVE_INT8, native_int8  # the machine's, whichever checkout is timed
-from runtime import refuse_below_one, release_free_memory
+from runtime import malloc, refuse_below_one
 
 PARTS = ("update", "cycle", "cem", "env", "kaixhin")
 
@@ -93,11 +88,7 @@ def update_steps(cfg, obs_shape, B, L, device):
 def bench_updates(cfg, obs_shape, B, L, device, repeats):
     """Seconds per call of each of update_steps: (FENet update, world-model update)."""
     steps = update_steps(cfg, obs_shape, B, L, device)
-    full = timing.timed(steps["fenet"], repeats)
-    release_free_memory()  # each workload's own peak, as in a run of it alone
-    wm = timing.timed(steps["wm"], repeats)
-    release_free_memory()
-    return full, wm
+    return timing.timed(steps["fenet"], repeats), timing.timed(steps["wm"], repeats)
 
 
 def world_model_update(agent, cfg, obs_shape, B, L, device):
@@ -316,7 +307,7 @@ def main(argv=None):
     print(f"# fenet bench  {time.strftime('%Y-%m-%d %H:%M')}  code {Path(envs.__file__).parent}"
           f"  torch {torch.__version__}  device {device}  "
           f"{platform.processor() or platform.machine()}  threads {torch.get_num_threads()}  "
-          f"malloc {runtime.malloc()}")
+          f"malloc {malloc()}")
     sizes = [(3, 8)] if tiny else [(25, 50), (8, 20)]
     if args.against:
         bench_against(parts, Path(envs.__file__).resolve().parent, Path(args.against).resolve(),
@@ -337,7 +328,6 @@ def main(argv=None):
                       f"imitation RL {full:.3f} s; world model alone (F_t on {2 * B} chunks, no "
                       f"burn-in) {wm:.3f} s")
     if "cycle" in parts:
-        release_free_memory()  # the last part's cached pages go back first
         C = 2 if tiny else args.updates
         up, act, test, steps, flops = bench_cycle(base, device, C, 20 if tiny else None)
         rate = timing.matmul_gflops(device)
@@ -347,7 +337,6 @@ def main(argv=None):
               f"matmul rate ({rate:.0f} GFLOPS) the {C} updates take at least "
               f"{C * flops / (rate * 1e9):.1f} s")
     if "cem" in parts:  # the matmul rate measured in the same interleaved rounds as CEM
-        release_free_memory()
         act = planet_act(tiny, (64, 64, 3), device)
         flops = timing.flops_of(act)
         products, count = timing.products_work(act)
@@ -412,12 +401,10 @@ def main(argv=None):
                   f"preset ({' '.join(flags['cpu'])}) {1000 * state['cpu']:.0f} ms: "
                   f"x{state['paper'] / state['cpu']:.1f} less")
     if "env" in parts:
-        release_free_memory()
         ours, raw, R = bench_env(args.task, 20 if tiny else 300)
         print(f"env {args.task} R={R}: {ours:.1f} agent steps/s with fast 64x64 pixels; raw "
               f"simulator + default render {raw:.1f}/s")
     if "kaixhin" in parts:  # theirs and ours in alternating rounds, as --against
-        release_free_memory()
         models, planner = theirs_modules
         note = "  (--tiny: our networks are tiny, theirs full: no ratio to read)" if tiny else ""
         rounds = 1 if tiny else args.rounds

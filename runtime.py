@@ -2,72 +2,21 @@
 them, so imports run one way."""
 import os
 import signal
-import sys
 
 from config import flag
 
 _stop_asked = False  # set by the handler; also when the KeyboardInterrupt it raised was lost
 
 
-TCMALLOC = "libtcmalloc_minimal.so.4"  # gperftools' malloc (Debian: libtcmalloc-minimal4)
-
-
-def tcmalloc_path():
-    """Where this machine keeps TCMALLOC: an environment's own lib/ (conda), else a name that
-    the dynamic linker finds (ldconfig's cache); None where it has none."""
-    import ctypes.util
-    own = os.path.join(sys.prefix, "lib", TCMALLOC)
-    return own if os.path.exists(own) else ctypes.util.find_library("tcmalloc_minimal")
-
-
-def preload_tcmalloc(script):
-    """Run this command again, in this process (exec: the same pid, so `kill PID` still stops
-    it), with gperftools' tcmalloc as its malloc; a script's first call, before torch loads.
-    glibc's malloc gives every freed block above 32 MiB back to the kernel, and a pixel update's
-    activations are such blocks: each update faults them in again, 0.7-0.9 million page faults
-    and 2-3 s of kernel time an update, which tcmalloc, keeping freed pages for reuse, does not
-    pay (x0.71-0.72 of the update's time at no more peak memory: NOTES.md section 8, session
-    42). Nothing happens off Linux, where LD_PRELOAD already names tcmalloc, or with
-    FENET_MALLOC=system (glibc's malloc); where tcmalloc is not installed, one line says so."""
-    if (sys.platform != "linux" or os.environ.get("FENET_MALLOC") == "system"
-            or "tcmalloc" in os.environ.get("LD_PRELOAD", "")):
-        return
-    path = tcmalloc_path()
-    if path is None:
-        print(f"{script}: tcmalloc not found, so glibc's malloc (CPU pixel updates up to 1.4x "
-              "slower): apt-get install libtcmalloc-minimal4, or FENET_MALLOC=system to hide "
-              "this line", file=sys.stderr)
-        return
-    env = dict(os.environ, LD_PRELOAD=":".join(filter(None, (path, os.environ.get("LD_PRELOAD")))))
-    # tcmalloc reports each block above 1 GiB on stderr; a pixel replay buffer's array is no news
-    env.setdefault("TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD", str(1 << 40))
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os.execve(sys.executable, sys.orig_argv, env)
-
-
 def malloc():
-    """The malloc this process runs: "tcmalloc" where it is loaded, else "glibc" (Linux) or
-    "the system's"."""
+    """The malloc this process runs, as bench.py's first line names it: "tcmalloc" or
+    "jemalloc" where one is loaded (LD_PRELOAD: README, "Pixels on a CPU"), else "glibc" on
+    Linux, "the system's" elsewhere."""
     if not os.path.exists("/proc/self/maps"):
         return "the system's"
     with open("/proc/self/maps") as f:
-        return "tcmalloc" if "tcmalloc" in f.read() else "glibc"
-
-
-def release_free_memory():
-    """Hand back to the kernel the free pages tcmalloc keeps for reuse (gperftools'
-    MallocExtension_ReleaseFreeMemory); True if it did, False under another malloc. bench.py
-    calls it between its workloads, each of which a run holds alone: without it, the pages
-    cached by one (a FENet pixel update) sit beside the next one's blocks of other sizes (the
-    world-model update), a peak that no run reaches (NOTES.md section 8, session 42)."""
-    import ctypes
-    try:
-        release = ctypes.CDLL(None).MallocExtension_ReleaseFreeMemory  # the process's symbols
-    except AttributeError:
-        return False
-    release()
-    return True
+        maps = f.read()
+    return next((name for name in ("tcmalloc", "jemalloc") if name in maps), "glibc")
 
 
 def stop_on_sigterm():

@@ -10,11 +10,6 @@ and per evaluation), tb/ (TensorBoard), episodes/ (D_A as .npz), videos/ and che
 rundir.py writes and restores metrics.jsonl, tb/ and checkpoint.pt; schedule.py says when a run
 evaluates and what is left.
 """
-import runtime
-
-if __name__ == "__main__":  # first: a process takes its malloc as it starts, before torch loads
-    runtime.preload_tcmalloc("train.py")
-
 import argparse
 import collections
 import dataclasses

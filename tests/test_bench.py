@@ -4,6 +4,7 @@ from pathlib import Path
 import pytest
 
 import bench
+import runtime
 
 KAIXHIN = Path(__file__).resolve().parents[2] / "shared" / "anchors" / "kaixhin-planet"
 
@@ -36,6 +37,7 @@ def test_bench_tiny_runs_and_reports_every_number(capsys, native):
     for text in ("update pixels", "update state", "per episode cycle", "CEM action", "GFLOP",
                  "% of it reached", "take at least", "agent steps/s", "peak memory"):
         assert text in out
+    assert out.splitlines()[0].endswith(f"  malloc {runtime.malloc()}")  # what it ran under
     # the fp32 limit's fraction, timed with the matmul in the same rounds
     assert out.count("% of it reached (medians of 1 interleaved rounds") == 2  # and its products
     assert "products alone (its " in out and "CEM action over its products alone" in out

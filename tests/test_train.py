@@ -12,7 +12,6 @@ import losses
 import beliefs
 import plot
 import rundir
-import runtime
 import schedule
 import train
 import demonstrations
@@ -295,97 +294,19 @@ def test_sigterm_stops_a_run_with_a_checkpoint(expert_dir, tmp_path):
     assert "interrupted: checkpoint saved" in err and "--resume" in err
 
 
-PROBE = ("import os, runtime\n"
-         "print('start', os.getpid(), runtime.malloc(), flush=True)\n"
-         "runtime.preload_tcmalloc('probe.py')\n"
-         "print('after', os.getpid(), runtime.malloc())\n")
-
-
-@pytest.mark.skipif(runtime.tcmalloc_path() is None, reason="tcmalloc is not installed")
-@pytest.mark.parametrize("malloc", [None, "system"])
-def test_a_script_runs_again_in_its_own_process_under_tcmalloc_unless_told_not_to(malloc,
-                                                                                  tmp_path):
+@pytest.mark.parametrize("preload", ["", "libtcmalloc_minimal.so.4", "libjemalloc.so.2"])
+def test_malloc_names_the_allocator_the_process_runs(preload):
+    import ctypes.util
     import os
-    (tmp_path / "probe.py").write_text(PROBE)
-    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "FENET_MALLOC")}
-    env.update(PYTHONPATH=str(ROOT), **({"FENET_MALLOC": malloc} if malloc else {}))
-    out = subprocess.run([sys.executable, "probe.py"], cwd=tmp_path, env=env,
+    name = {"": "glibc", "libtcmalloc_minimal.so.4": "tcmalloc",
+            "libjemalloc.so.2": "jemalloc"}[preload]
+    if preload and not ctypes.util.find_library(preload[3:].split(".so")[0]):
+        pytest.skip(f"{preload} is not installed")
+    out = subprocess.run([sys.executable, "-c", "import runtime; print(runtime.malloc())"],
+                         cwd=ROOT, env=dict(os.environ, LD_PRELOAD=preload),
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    lines = [line.split() for line in out.stdout.splitlines()]
-    pid = lines[0][1]
-    if malloc == "system":
-        assert lines == [["start", pid, "glibc"], ["after", pid, "glibc"]]
-    else:  # the same command again, in the same process, now with tcmalloc; once
-        assert lines == [["start", pid, "glibc"], ["start", pid, "tcmalloc"],
-                         ["after", pid, "tcmalloc"]]
-    assert "tcmalloc not found" not in out.stderr
-
-
-RELEASE = ("import runtime\n"
-           "def rss():\n"
-           "    return next(int(l.split()[1]) for l in open('/proc/self/status')\n"
-           "                if l.startswith('VmRSS')) // 1024\n"
-           "runtime.preload_tcmalloc('probe.py')\n"
-           "before = rss()\n"
-           "block = bytearray(300 * 2 ** 20)\n"  # 300 MiB, every page touched
-           "del block\n"
-           "kept = rss() - before\n"
-           "print(kept, runtime.release_free_memory(), rss() - before)\n")
-
-
-@pytest.mark.skipif(runtime.tcmalloc_path() is None, reason="tcmalloc is not installed")
-def test_release_free_memory_hands_tcmallocs_cached_pages_back(tmp_path):
-    import os
-    (tmp_path / "probe.py").write_text(RELEASE)
-    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "FENET_MALLOC")}
-    env.update(PYTHONPATH=str(ROOT))
-    out = subprocess.run([sys.executable, "probe.py"], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    kept, released, after = out.stdout.split()
-    assert int(kept) > 250 and released == "True" and int(after) < 50  # MiB
-    env["FENET_MALLOC"] = "system"  # glibc's malloc: nothing of tcmalloc's to call
-    out = subprocess.run([sys.executable, "probe.py"], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=60)
-    assert out.stdout.split()[1] == "False", out.stderr
-
-
-def test_preload_tcmalloc_puts_it_before_the_users_preload_and_keeps_their_settings(
-        monkeypatch):
-    calls = []
-    monkeypatch.setattr(runtime, "tcmalloc_path", lambda: "/x/libtcmalloc_minimal.so.4")
-    monkeypatch.setattr(runtime.os, "execve", lambda *a: calls.append(a))
-    monkeypatch.delenv("FENET_MALLOC", raising=False)
-    monkeypatch.setenv("LD_PRELOAD", "/y/other.so")
-    monkeypatch.setenv("TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD", "123")
-    runtime.preload_tcmalloc("train.py")
-    (path, argv, env), = calls
-    assert path == sys.executable and argv == sys.orig_argv
-    assert env["LD_PRELOAD"] == "/x/libtcmalloc_minimal.so.4:/y/other.so"
-    assert env["TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD"] == "123"
-    monkeypatch.delenv("TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD")
-    monkeypatch.delenv("LD_PRELOAD")
-    runtime.preload_tcmalloc("train.py")
-    assert calls[1][2]["LD_PRELOAD"] == "/x/libtcmalloc_minimal.so.4"
-    assert calls[1][2]["TCMALLOC_LARGE_ALLOC_REPORT_THRESHOLD"] == str(1 << 40)
-    monkeypatch.setenv("LD_PRELOAD", "/x/libtcmalloc_minimal.so.4")  # its own second start
-    runtime.preload_tcmalloc("train.py")
-    assert len(calls) == 2
-
-
-def test_without_tcmalloc_a_script_says_how_to_get_it_and_goes_on(monkeypatch, capsys):
-    monkeypatch.setattr(runtime, "tcmalloc_path", lambda: None)
-    monkeypatch.setattr(runtime.os, "execve", lambda *a: pytest.fail("exec without tcmalloc"))
-    monkeypatch.delenv("FENET_MALLOC", raising=False)
-    monkeypatch.delenv("LD_PRELOAD", raising=False)
-    runtime.preload_tcmalloc("train.py")
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("train.py: tcmalloc not found")
-    assert "apt-get install libtcmalloc-minimal4" in err and "FENET_MALLOC=system" in err
-    monkeypatch.setenv("FENET_MALLOC", "system")
-    runtime.preload_tcmalloc("train.py")
-    assert capsys.readouterr().err == ""
+    assert out.stdout.strip() == name
 
 
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
