@@ -138,6 +138,28 @@ def native_bfloat16(device):
                for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
 
 
+# glibc's malloc serves each block above its largest mmap threshold, 32 MiB, by a fresh mmap and
+# gives it back on free, so a pixel update that allocates such blocks faults them in again, a
+# page at a time, every update (NOTES.md section 8, sessions 41-42)
+MMAP_THRESHOLD = 32 * 2 ** 20
+
+
+def frames_per_call(floats_per_frame):
+    """Frames per call of a convolutional net on a CPU that keep an activation of this many
+    float32s a frame below MMAP_THRESHOLD: 272 for the encoder, 291 for the decoder."""
+    return max(1, MMAP_THRESHOLD // (4 * floats_per_frame))
+
+
+def in_pieces(fn, x, frames):
+    """fn(x) for a fn that maps each frame (row of x) on its own, called on pieces of `frames`
+    rows on a CPU, so that its activations (kept for the backward) and their gradients stay
+    blocks that malloc reuses (MMAP_THRESHOLD): the same map, its weight gradients summed over
+    the pieces (tested). One call on a GPU, whose caching allocator keeps its blocks."""
+    if x.device.type != "cpu" or x.shape[0] <= frames:
+        return fn(x)
+    return torch.cat([fn(piece) for piece in x.split(frames)])
+
+
 class ConvEncoder(nn.Module):
     """World Models / PlaNet encoder: 32-64-128-256 channels, kernel 4, stride 2 -> 1024."""
 
@@ -149,12 +171,13 @@ class ConvEncoder(nn.Module):
                                  relu(), nn.Conv2d(2 * d, 4 * d, 4, 2), relu(),
                                  nn.Conv2d(4 * d, 8 * d, 4, 2), relu(), nn.Flatten())
         self.out_size = 8 * d * 2 * 2  # 1024 for depth 32 on 64x64 images
+        self.frames = frames_per_call(d * 31 * 31)  # the first conv's output is the largest
 
     def forward(self, obs):  # (..., 64, 64, 3) float -> (..., 1024)
         lead = obs.shape[:-3]
         x = obs.reshape(-1, *obs.shape[-3:]).permute(0, 3, 1, 2)
         with autocast(x, self.amp):
-            out = self.net(x)
+            out = in_pieces(self.net, x, self.frames)
         return out.float().reshape(*lead, self.out_size)
 
     def project(self, obs, weight):
@@ -175,14 +198,17 @@ class ConvDecoder(nn.Module):
                                  nn.ConvTranspose2d(4 * d, 2 * d, 5, 2), relu(),
                                  nn.ConvTranspose2d(2 * d, d, 6, 2), relu(),
                                  nn.ConvTranspose2d(d, 3, 6, 2))
+        self.frames = frames_per_call(d * 30 * 30)  # the third deconv's output is the largest
 
     def forward(self, feat):  # (..., feat) -> mean of p(o_t|u_t,h_t), (..., 64, 64, 3)
         lead = feat.shape[:-1]
         with autocast(feat, self.amp):
-            x = self.fc(feat.reshape(-1, feat.shape[-1]))  # (N, 1024)
-            out = self.net[1:-1](self.first_deconv(x))
-            out = deconv_as_conv(out, self.net[-1])
+            out = in_pieces(self.frames_of, feat.reshape(-1, feat.shape[-1]), self.frames)
         return out.float().permute(0, 2, 3, 1).reshape(*lead, 64, 64, 3)
+
+    def frames_of(self, feat):  # (N, feat) -> (N, 3, 64, 64), laid out channels_last
+        out = self.net[1:-1](self.first_deconv(self.fc(feat)))
+        return deconv_as_conv(out, self.net[-1])
 
     def first_deconv(self, x):  # (N, 1024) -> (N, 128, 5, 5)
         """net[0] on a 1x1 input, written as the product it is: out[o, y, x] = sum_i W[i, o, y, x]

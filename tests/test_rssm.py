@@ -274,6 +274,35 @@ def test_decoder_first_and_last_layers_rewritten_equal_the_deconvolutions():
     assert dec.first_deconv(x[:, :, 0, 0]).shape == (6, 16, 5, 5)
 
 
+def test_conv_nets_take_a_cpu_batch_in_pieces_below_the_mmap_threshold_the_same_map():
+    import copy
+    from rssm import MMAP_THRESHOLD
+    enc, dec = ConvEncoder(32), ConvDecoder(230, 32)
+    # the largest activation of a piece: the encoder's first conv, the decoder's third deconv
+    assert (enc.frames, dec.frames) == (272, 291)
+    assert 4 * 32 * 31 * 31 * 272 <= MMAP_THRESHOLD < 4 * 32 * 31 * 31 * 273
+    assert 4 * 32 * 30 * 30 * 291 <= MMAP_THRESHOLD < 4 * 32 * 30 * 30 * 292
+    torch.manual_seed(2)
+    enc, dec = ConvEncoder(4), ConvDecoder(10, 4)
+    whole_enc, whole_dec = copy.deepcopy(enc), copy.deepcopy(dec)
+    enc.frames = dec.frames = 2  # 7 frames: pieces of 2, 2, 2 and 1
+    whole_enc.frames = whole_dec.frames = 7
+    calls = []
+    enc.net.register_forward_hook(lambda m, i, o: calls.append(("enc", len(i[0]))))
+    dec.net[2].register_forward_pre_hook(lambda m, i: calls.append(("dec", len(i[0]))))
+    obs, feat = torch.rand(7, 64, 64, 3), torch.randn(7, 10)
+    outs = enc(obs), dec(feat)
+    assert calls == [("enc", 2)] * 3 + [("enc", 1)] + [("dec", 2)] * 3 + [("dec", 1)]
+    refs = whole_enc(obs), whole_dec(feat)
+    assert len(calls) == 8  # the whole batch: no pieces
+    for out, ref, a, b in zip(outs, refs, (enc, dec), (whole_enc, whole_dec)):
+        torch.testing.assert_close(out, ref, atol=1e-6, rtol=1e-5)
+        g = torch.randn_like(ref)
+        grads = torch.autograd.grad(out, list(a.parameters()), g)
+        for x, y in zip(grads, torch.autograd.grad(ref, list(b.parameters()), g)):
+            torch.testing.assert_close(x, y, atol=1e-5, rtol=1e-5)
+
+
 @pytest.mark.parametrize("ci, co, k, h, w", [(3, 2, 6, 5, 7), (4, 5, 4, 1, 3), (2, 3, 2, 4, 4)])
 def test_stride_2_deconvolution_as_a_shuffled_convolution(ci, co, k, h, w):
     torch.manual_seed(1)
