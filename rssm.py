@@ -146,7 +146,8 @@ MMAP_THRESHOLD = 32 * 2 ** 20
 
 def frames_per_call(floats_per_frame):
     """Frames per call of a convolutional net on a CPU that keep an activation of this many
-    float32s a frame below MMAP_THRESHOLD: 272 for the encoder, 291 for the decoder."""
+    float32s a frame below MMAP_THRESHOLD: at depth 32, 272 for the encoder, 291 for the
+    decoder."""
     return max(1, MMAP_THRESHOLD // (4 * floats_per_frame))
 
 

@@ -10,8 +10,8 @@ _stop_asked = False  # set by the handler; also when the KeyboardInterrupt it ra
 
 def malloc():
     """The malloc this process runs, as bench.py's first line names it: "tcmalloc" or
-    "jemalloc" where one is loaded (LD_PRELOAD: README, "Pixels on a CPU"), else "glibc" on
-    Linux, "the system's" elsewhere."""
+    "jemalloc" where one is loaded (LD_PRELOAD: README, "Does it imitate?", its pixel runs),
+    else "glibc" on Linux, "the system's" elsewhere."""
     if not os.path.exists("/proc/self/maps"):
         return "the system's"
     with open("/proc/self/maps") as f:
