@@ -75,7 +75,7 @@ def test_seed_gives_identical_first_observation():
 
 
 def test_unknown_task_lists_valid_tasks():
-    with pytest.raises(ValueError, match="unknown task 'walker_fly'.*walker_walk"):
+    with pytest.raises(ValueError, match="unknown task 'walker_fly'.*walker_stand, walker_walk"):
         envs.make("walker_fly")
 
 
@@ -161,3 +161,140 @@ def test_close_frees_the_rendering_contexts():
     assert env._env.physics._contexts  # the camera made them
     env.close()
     assert env._camera is None and not env._env.physics._contexts
+
+
+def _recording(env):
+    """Wrap the task's own step to record each simulator step's reward (R per agent step)."""
+    rewards = []
+    step = env._env.step
+    env._env.step = lambda a: (lambda ts: (rewards.append(ts.reward), ts)[1])(step(a))
+    return rewards
+
+
+def test_rows_in_replay_format_at_reset_and_after_each_step():
+    env = envs.make("walker_walk", obs="state", render=False, max_steps=3)
+    first = env.reset()
+    keys = {"state", "reward", "dense_reward", "sparse_reward", "discount", "is_first",
+            "is_last", "is_terminal"}
+    assert set(first) == keys  # no image: a state run that renders nothing
+    assert (first["reward"], first["dense_reward"], first["sparse_reward"]) == (0, 0, 0)
+    assert first["discount"] == 1.0  # dm_control's first time step has none
+    assert first["is_first"] is True and not first["is_last"] and not first["is_terminal"]
+    rows = [env.step(np.zeros(env.action_dim)) for _ in range(3)]
+    assert all(set(r) == keys for r in rows)
+    assert [r["is_first"] for r in rows] == [False] * 3
+    assert [r["is_last"] for r in rows] == [False, False, True]
+    assert [r["is_terminal"] for r in rows] == [False] * 3
+    assert [r["discount"] for r in rows] == [1.0] * 3
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_reward_is_the_dense_or_sparse_sum_of_the_simulator_steps(sparse):
+    env = envs.make("walker_walk", obs="state", sparse=sparse, render=False, seed=0)
+    env.reset()
+    sim = _recording(env)
+    for t in range(5):
+        row = env.step(np.zeros(env.action_dim))
+        mine = sim[2 * t:2 * t + 2]  # R = 2 simulator steps an agent step
+        assert row["dense_reward"] == pytest.approx(sum(mine))
+        assert row["sparse_reward"] == pytest.approx(envs.sparse_reward(mine))
+        assert row["reward"] == (row["sparse_reward"] if sparse else row["dense_reward"])
+    assert row["dense_reward"] > 0.1 and row["sparse_reward"] == 0  # the two kinds differ here
+
+
+def test_a_real_termination_is_terminal_with_discount_zero():
+    import dm_env
+    env = envs.make("cheetah_run", obs="state", render=False)
+    env.reset()
+    sim = _recording(env)
+    step = env._env.step
+    env._env.step = lambda a: step(a)._replace(step_type=dm_env.StepType.LAST, discount=0.0)
+    row = env.step(np.zeros(env.action_dim))
+    assert row["is_terminal"] is True and row["is_last"] is True and row["discount"] == 0.0
+    assert env.action_repeat == 4 and len(sim) == 1  # the repeat stops at the episode's end
+
+
+def test_out_of_box_actions_are_clipped_to_it():
+    env = envs.make("quadruped_walk", obs="state", render=False)  # bounds [-1, 1.1], [-.8, .8]
+    env.reset()
+    seen = []
+    env._env.step = lambda a: (seen.append(a), env._env.__class__.step(env._env, a))[1]
+    spec = env._env.action_spec()
+    env.step(np.full(env.action_dim, 5.0))
+    env.step(np.full(env.action_dim, -5.0))
+    np.testing.assert_allclose(seen[0], spec.maximum)
+    np.testing.assert_allclose(seen[2], spec.minimum)  # R = 2: the third is the second action's
+
+
+def test_dmcenv_defaults_are_makes():
+    env, made = envs.DMCEnv("cheetah_run"), envs.make("cheetah_run", seed=0)
+    assert (env.obs_kind, env.sparse, env.size) == ("pixels", False, 64)
+    assert made.sparse is False and made.obs_kind == "pixels"
+    a, b = env.reset(), made.reset()
+    assert a["image"].shape == (64, 64, 3)
+    np.testing.assert_array_equal(a["state"], b["state"])  # seed 0 by default
+
+
+def test_a_chosen_action_repeat_sets_the_episode_length():
+    assert envs.episode_steps("walker_walk") == 500 and envs.episode_steps("cheetah_run") == 250
+    assert envs.episode_steps("walker_walk", 3) == 334  # the last agent step is cut short
+    assert type(envs.episode_steps("walker_walk", 3)) is int
+    assert envs.episode_steps("walker_walk", 4, max_steps=7) == 7
+    env = envs.make("walker_walk", obs="state", render=False, action_repeat=4)
+    assert env.action_repeat == 4 and env.max_steps == 250
+    env.reset()
+    sim = _recording(env)
+    env.step(np.zeros(env.action_dim))
+    assert len(sim) == 4
+    assert envs.make("walker_walk", obs="state", render=False, action_repeat=1).max_steps == 1000
+    with pytest.raises(ValueError, match="action_repeat must be >= 1, got -1"):
+        envs.make("walker_walk", obs="state", render=False, action_repeat=-1)
+
+
+def test_bad_obs_kind_is_named():
+    with pytest.raises(ValueError, match="obs must be 'pixels' or 'state', got 'rgb'"):
+        envs.make("walker_walk", obs="rgb")
+
+
+def test_camera_per_domain_unless_chosen():
+    assert envs.make("quadruped_walk", obs="state", render=False).camera == 2
+    assert envs.make("walker_walk", obs="state", render=False).camera == 0
+    assert envs.make("quadruped_walk", obs="state", render=False, camera=1).camera == 1
+
+
+def test_images_when_pixels_or_asked_for():
+    kinds = {("pixels", True): True, ("pixels", False): True, ("state", True): True,
+             ("state", False): False}
+    for (obs, render), has_image in kinds.items():
+        row = envs.make("cheetah_run", obs=obs, render=render, max_steps=2).reset()
+        assert ("image" in row) == has_image, (obs, render)
+    assert "image" in envs.make("cheetah_run", obs="state", max_steps=2).reset()  # render=True
+
+
+def test_seed_zero_by_default_and_the_task_rng_restores_a_reset():
+    a = envs.make("walker_walk", obs="state", render=False)
+    b = envs.make("walker_walk", obs="state", render=False, seed=0)
+    first = a.reset()["state"]
+    np.testing.assert_array_equal(first, b.reset()["state"])
+    saved = a.rng_state()
+    second = a.reset()["state"]
+    assert not np.array_equal(first, second)  # each reset draws a new initial state
+    a.set_rng_state(saved)
+    np.testing.assert_array_equal(a.reset()["state"], second)
+
+
+def test_state_names_one_per_entry_of_the_flat_state():
+    env = envs.make("walker_walk", obs="state", render=False)
+    names = env.state_names()
+    assert len(names) == env.state_dim == 24 and len(set(names)) == 24
+    assert names[:2] == ["orientations[0]", "orientations[1]"] and "height" in names
+    assert names.index("height") == env.state_index("height")
+
+
+def test_headless_gl_only_where_the_user_chose_none(monkeypatch):
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    envs.use_headless_gl()
+    assert os.environ["MUJOCO_GL"] == "egl"
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    envs.use_headless_gl()
+    assert os.environ["MUJOCO_GL"] == "osmesa"

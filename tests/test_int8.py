@@ -33,6 +33,17 @@ def test_int8_product_with_a_bound_uses_a_fixed_scale():
     # beyond the bound, x is clamped to it, never wrapped round int8
     torch.testing.assert_close(Int8Weight(W, bound=1.0)(torch.tensor([[3.0, -0.25]])),
                                Int8Weight(W)(torch.tensor([[1.0, -0.25]])))
+    torch.testing.assert_close(Int8Weight(W, bound=1.0)(torch.tensor([[-3.0, 0.25]])),
+                               Int8Weight(W)(torch.tensor([[-1.0, 0.25]])))
+
+
+def test_int8_scale_is_each_rows_own():
+    # row 2 is row 1 halved: its own s_x = 0.5/127 gives the same x_q = [127, -32], so its
+    # product is row 1's halved to the bit; one scale for all rows would round it as [64, -16]
+    q = Int8Weight(W)
+    out = q(torch.tensor([[1.0, -0.25], [0.5, -0.125]]))
+    assert torch.equal(out[1], out[0] / 2)
+    assert torch.equal(out[0], q(torch.tensor([[1.0, -0.25]]))[0])
 
 
 def test_int8_product_keeps_leading_dims_zeros_and_follows_requantizing():
@@ -55,6 +66,8 @@ def test_quantize_replaces_a_parameter_by_its_int8_weight():
     layer = nn.Linear(2, 2)
     with torch.no_grad():
         layer.weight.copy_(W)
+    bounded = quantize(nn.Linear(2, 2), "weight", bound=1.0)
+    assert bounded.bound == 1.0  # h_t's bound reaches the copy
     q = quantize(layer, "weight")
     assert layer.weight is q and isinstance(q, Int8Weight)
     assert [n for n, _ in layer.named_parameters()] == ["bias"]  # the bias stays float32
