@@ -21,7 +21,8 @@ def final_returns(runs):
 def verdicts(name, final):
     """One line per claim of Sec. 4.1-4.4: supported or not, with the numbers. A comparison
     whose gap is smaller than the seeds' spread (the larger standard deviation over seeds of
-    the two sides) says so: at 3 seeds such an order is not a finding either way."""
+    the two sides) says so: at 3 seeds such an order is not a finding either way. A claim
+    about an agent with no final return (no finished run) is not supported."""
     mean = {t: {a: float(np.mean(v)) for a, v in agents.items()} for t, agents in final.items()}
 
     def best(task, *agents):
@@ -33,7 +34,7 @@ def verdicts(name, final):
     for task, m in sorted(mean.items()):
         if name == "dense":
             checks.append((task, "PlaNet with demonstrations above PlaNet",
-                           m.get("planet_demos", -1) > m.get("planet", np.inf),
+                           m.get("planet_demos", -np.inf) > m.get("planet", np.inf),
                            [("planet_demos", "planet")]))
             if task == "quadruped_walk":
                 checks.append((task, "FENet best", best(task, *m) == "fenet",
@@ -41,7 +42,7 @@ def verdicts(name, final):
             if task == "cheetah_run":
                 top = 0.9 * max(m.values())
                 checks.append((task, "FENet within 10% of the best",
-                               m.get("fenet", -1) >= top, [("fenet", top)]))
+                               m.get("fenet", -np.inf) >= top, [("fenet", top)]))
         elif name == "sparse":
             checks.append((task, "FENet above PlaNet and PlaNet with demonstrations",
                            best(task, *m) == "fenet", [("fenet", runner_up(task, "fenet"))]))
@@ -49,13 +50,13 @@ def verdicts(name, final):
                 for agent, label in (("planet", "PlaNet"),
                                      ("planet_demos", "PlaNet with demonstrations")):
                     checks.append((task, f"{label} gets no reward (< 1)",
-                                   m.get(agent, 1) < 1, []))
+                                   m.get(agent, np.inf) < 1, []))
         elif name == "suboptimal":
             expert = plot.expert_return(task, "suboptimal")
             checks.append((task, f"FENet above the suboptimal expert's {expert:.0f}",
-                           m.get("fenet", -1) > expert, [("fenet", expert)]))
+                           m.get("fenet", -np.inf) > expert, [("fenet", expert)]))
             for bc in ("bc_rnn", "bc_rnn_decoder"):
-                checks.append((task, f"{bc} not above the expert", m.get(bc, 0) <= expert,
+                checks.append((task, f"{bc} not above the expert", m.get(bc, np.inf) <= expert,
                                [(bc, expert)]))
         elif name == "planner":
             for preset in sorted(a for a in m if a.startswith("planet_") and a != "planet_paper"):

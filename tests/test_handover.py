@@ -37,9 +37,10 @@ def test_the_controller_hands_over_after_k_policy_steps():
     for t in range(4):
         c.act(t, False, None)
     assert agent.asked == ["prior", "prior", "posterior", "posterior"]
-    c.reset()  # a new episode begins with the prior again
-    c.act(0, False, None)
-    assert agent.asked[-1] == "prior" and agent.resets == 1
+    c.reset()  # a new episode begins with the prior again, for K steps again
+    for t in range(3):
+        c.act(t, False, None)
+    assert agent.asked[-3:] == ["prior", "prior", "posterior"] and agent.resets == 1
     assert handover.controllers([5, 9], 20) == {
         "posterior": 0, "prior": 20, "prior 5, then posterior": 5, "prior 9, then posterior": 9}
 
@@ -61,12 +62,14 @@ def test_columns_are_paired_by_start_state_and_draws(run_dir):
 
 def test_cli_prints_and_writes_the_rows(run_dir, tmp_path, capsys):
     out = tmp_path / "h.csv"
-    handover.main([str(run_dir), "--episodes", "2", "--handover", "3", "--csv", str(out)])
+    handover.main([str(run_dir), "--episodes", "2", "--handover", "1", "3", "--csv", str(out)])
     printed = capsys.readouterr().out
-    assert "episode | posterior | prior | prior 3, then posterior" in printed
+    assert ("episode | posterior | prior | prior 1, then posterior | prior 3, then posterior"
+            in printed)  # K = 1, the least, is a column
     assert "mean ± std" in printed
     rows = list(csv.reader(out.open()))
-    assert rows[0] == ["episode", "posterior", "prior", "prior 3, then posterior"]
+    assert rows[0] == ["episode", "posterior", "prior", "prior 1, then posterior",
+                       "prior 3, then posterior"]
     assert len(rows) == 3
 
 
@@ -74,6 +77,9 @@ def test_bad_input_is_refused_before_any_episode(run_dir, tmp_path, capsys):
     with pytest.raises(SystemExit):  # --tiny episodes have 20 policy steps
         handover.main([str(run_dir), "--handover", "20"])
     assert "has 20 policy steps" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        handover.main([str(run_dir), "--handover", "3", "0"])
+    assert "each K is a number of policy steps, at least 1" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         handover.main([str(run_dir), "--episodes", "0"])
     with pytest.raises(SystemExit):

@@ -37,3 +37,128 @@ def test_verdicts_follow_the_papers_claims():
     lines, _ = verdicts.verdicts("suboptimal", {"cheetah_run": {"fenet": [10 ** 4],
                                                              "bc_rnn": [0], "bc_rnn_decoder": [0]}})
     assert all(x.startswith("- supported") for x in lines) and len(lines) == 3
+
+
+def test_dense_claims_per_task():
+    lines, numbers = verdicts.verdicts("dense", {
+        "cheetah_run": {"fenet": [810], "planet": [600], "planet_demos": [900]},
+        "quadruped_walk": {"fenet": [500], "planet": [520], "planet_demos": [300]},
+        "walker_walk": {"fenet": [900], "planet": [700], "planet_demos": [650]}})
+    assert lines == ["- supported: cheetah_run: PlaNet with demonstrations above PlaNet",
+                     "- supported: cheetah_run: FENet within 10% of the best",  # 810 >= 0.9 x 900
+                     "- not supported: quadruped_walk: PlaNet with demonstrations above PlaNet",
+                     "- not supported: quadruped_walk: FENet best",
+                     "- not supported: walker_walk: PlaNet with demonstrations above PlaNet"]
+    assert numbers == ("cheetah_run: fenet 810 (810), planet 600 (600), planet_demos 900 (900); "
+                       "quadruped_walk: fenet 500 (500), planet 520 (520), planet_demos 300 "
+                       "(300); walker_walk: fenet 900 (900), planet 700 (700), planet_demos 650 "
+                       "(650)")
+    lines, _ = verdicts.verdicts("dense", {
+        "cheetah_run": {"fenet": [809], "planet": [600], "planet_demos": [900]},
+        "quadruped_walk": {"fenet": [600], "planet": [520], "planet_demos": [300]}})
+    assert lines[1] == "- not supported: cheetah_run: FENet within 10% of the best"
+    assert lines[3] == "- supported: quadruped_walk: FENet best"
+
+
+def test_dense_claims_name_a_tie_with_the_runner_up_or_the_bar():
+    lines, _ = verdicts.verdicts("dense", {
+        "cheetah_run": {"fenet": [790, 830], "planet": [600], "planet_demos": [900]},
+        "quadruped_walk": {"fenet": [560, 600], "planet": [520, 590], "planet_demos": [300]}})
+    # fenet's mean 810 against the bar 0.9 x 900; fenet 580 against planet's 555 (std 49)
+    assert lines[1] == ("- supported: cheetah_run: FENet within 10% of the best (fenet - 810 = 0, "
+                        "within the seeds' spread, std 28)")
+    assert lines[3] == ("- supported: quadruped_walk: FENet best (fenet - planet = 25, within the "
+                        "seeds' spread, std 49)")
+    lines, _ = verdicts.verdicts("dense", {  # ahead by more than the spread: no note
+        "quadruped_walk": {"fenet": [700, 710], "planet": [520, 530], "planet_demos": [300]}})
+    assert lines[1] == "- supported: quadruped_walk: FENet best"
+
+
+def test_a_claim_about_an_agent_without_runs_is_not_supported():
+    lines, _ = verdicts.verdicts("dense", {"quadruped_walk": {"fenet": [500]},
+                                           "walker_walk": {"planet": [-10]},
+                                           "cheetah_run": {"planet": [-10]}})
+    assert lines == ["- not supported: cheetah_run: PlaNet with demonstrations above PlaNet",
+                     "- not supported: cheetah_run: FENet within 10% of the best",
+                     "- not supported: quadruped_walk: PlaNet with demonstrations above PlaNet",
+                     "- supported: quadruped_walk: FENet best",  # alone: no runner-up to name
+                     "- not supported: walker_walk: PlaNet with demonstrations above PlaNet"]
+    lines, _ = verdicts.verdicts("suboptimal", {"cheetah_run": {"bc_rnn": [-10 ** 4],
+                                                               "bc_rnn_decoder": [-10 ** 4]}})
+    assert lines[0].startswith("- not supported: cheetah_run: FENet above")
+    lines, _ = verdicts.verdicts("sparse", {"cheetah_run": {"fenet": [400]}})
+    assert lines[1:] == ["- not supported: cheetah_run: PlaNet gets no reward (< 1)",
+                         "- not supported: cheetah_run: PlaNet with demonstrations gets no "
+                         "reward (< 1)"]
+    lines, _ = verdicts.verdicts("suboptimal", {"cheetah_run": {"bc_rnn": [0]}})
+    assert [x.split(": ", 1)[0] for x in lines] == ["- not supported", "- supported",
+                                                    "- not supported"]
+    lines, _ = verdicts.verdicts("planner", {"walker_walk": {"planet_cpu": [100]}})
+    assert lines == ["- not supported: walker_walk: PlaNet with the cpu planner within 20% of "
+                     "the paper's planner"]
+
+
+def test_each_bound_of_a_claim_is_where_the_paper_puts_it():
+    lines, _ = verdicts.verdicts("sparse", {"cheetah_run": {
+        "fenet": [400], "planet": [0.99], "planet_demos": [1.0]}})
+    assert lines[1:] == ["- supported: cheetah_run: PlaNet gets no reward (< 1)",
+                         "- not supported: cheetah_run: PlaNet with demonstrations gets no "
+                         "reward (< 1)"]
+    lines, _ = verdicts.verdicts("sparse", {"cheetah_run": {
+        "fenet": [400], "planet": [1.0], "planet_demos": [0.5]}})
+    assert lines[1:] == ["- not supported: cheetah_run: PlaNet gets no reward (< 1)",
+                         "- supported: cheetah_run: PlaNet with demonstrations gets no "
+                         "reward (< 1)"]
+    lines, _ = verdicts.verdicts("dense", {"walker_walk": {"planet": [300], "planet_demos": [300],
+                                                           "fenet": [0]}})
+    assert lines == ["- not supported: walker_walk: PlaNet with demonstrations above PlaNet"]
+    expert = verdicts.plot.expert_return("cheetah_run", "suboptimal")
+    lines, _ = verdicts.verdicts("suboptimal", {"cheetah_run": {
+        "fenet": [expert], "bc_rnn": [expert], "bc_rnn_decoder": [expert + 1]}})
+    assert [x.split(": ", 1)[0] for x in lines] == ["- not supported", "- supported",
+                                                    "- not supported"]
+    lines, _ = verdicts.verdicts("planner", {"walker_walk": {
+        "planet_cpu": [40], "planet_fast": [39], "planet_paper": [50], "planet": [0]}})
+    assert lines == ["- supported: walker_walk: PlaNet with the cpu planner within 20% of the "
+                     "paper's planner",  # |40 - 50| = 0.2 x 50 exactly
+                     "- not supported: walker_walk: PlaNet with the fast planner within 20% of "
+                     "the paper's planner"]
+
+
+def test_ties_by_the_larger_spread_with_one_seed_a_spread_of_zero():
+    # one seed against three: the three's std decides; a gap equal to it is not within it
+    lines, _ = verdicts.verdicts("sparse", {"walker_walk": {
+        "fenet": [15], "planet": [0, 10, 20], "planet_demos": [-5]}})
+    assert lines == ["- supported: walker_walk: FENet above PlaNet and PlaNet with "
+                     "demonstrations (fenet - planet = 5, within the seeds' spread, std 10)"]
+    lines, _ = verdicts.verdicts("sparse", {"walker_walk": {
+        "fenet": [20], "planet": [0, 10, 20], "planet_demos": [-5]}})
+    assert lines == ["- supported: walker_walk: FENet above PlaNet and PlaNet with "
+                     "demonstrations"]  # gap 10 = std 10
+    lines, _ = verdicts.verdicts("sparse", {"walker_walk": {  # one seed each: no spread at all
+        "fenet": [2.0], "planet": [1.5], "planet_demos": [-5]}})
+    assert lines == ["- supported: walker_walk: FENet above PlaNet and PlaNet with "
+                     "demonstrations"]
+
+
+def test_the_cheetah_ablation_names_both_gaps_of_its_order():
+    lines, _ = verdicts.verdicts("ablation", {"cheetah_run": {
+        "fenet_imitation_only": [600, 640], "fenet": [590, 630], "fenet_rl_only": [580, 620],
+        "fenet_imitation_pretrained_rl": [570, 610]}})
+    assert lines == ["- supported: cheetah_run: imitation only best, imitation RL second "
+                     "(fenet_imitation_only - fenet = 10, within the seeds' spread, std 28; "
+                     "fenet - fenet_rl_only = 10, within the seeds' spread, std 28)"]
+
+
+def test_ablation_on_walker_and_a_dense_tie_name_their_sides():
+    lines, _ = verdicts.verdicts("ablation", {"walker_walk": {
+        "fenet": [950, 960], "fenet_imitation_only": [900, 910], "fenet_rl_only": [5, 6]}})
+    assert lines == ["- supported: walker_walk: imitation RL best"]  # ahead by more than std 7
+    lines, _ = verdicts.verdicts("ablation", {"walker_walk": {
+        "fenet": [950, 990], "fenet_imitation_only": [940, 950], "fenet_rl_only": [5, 6]}})
+    assert lines == ["- supported: walker_walk: imitation RL best (fenet - fenet_imitation_only "
+                     "= 25, within the seeds' spread, std 28)"]
+    lines, _ = verdicts.verdicts("dense", {"walker_walk": {
+        "planet_demos": [300, 340], "planet": [310], "fenet": [0]}})
+    assert lines == ["- supported: walker_walk: PlaNet with demonstrations above PlaNet "
+                     "(planet_demos - planet = 10, within the seeds' spread, std 28)"]
