@@ -43,6 +43,49 @@ def test_sac_update_changes_actor_and_critics():
         torch.testing.assert_close(t1, t0 + cfg.tau * (q - t0))  # Polyak step
 
 
+def test_sac_update_losses_by_hand():
+    """The soft Bellman target y = r + gamma (1 - d) (min_j Q'_j(s', a') - alpha log pi(a'|s')),
+    a' ~ pi(.|s'); the critics' loss sum_j mean (Q_j(s, a) - y)^2; the actor's mean of
+    alpha log pi(a~|s) - min_j Q_j(s, a~), a~ ~ pi(.|s), with the critics just updated; and
+    the temperature's first Adam step, lr * sign(mean log pi + target entropy) for log alpha."""
+    import copy
+    import torch.nn.functional as F
+    torch.manual_seed(0)
+    cfg = sac.SACConfig(hidden=8, gamma=0.9, lr=1e-3)
+    agent = sac.SAC(3, 2, cfg)
+    with torch.no_grad():
+        agent.log_alpha.fill_(np.log(0.5))
+        for p in (*agent.q1_targ.parameters(), *agent.q2_targ.parameters()):
+            p.add_(0.3 * torch.randn_like(p))  # the targets apart from the critics
+    s, a, s2 = torch.randn(6, 3), torch.rand(6, 2) * 2 - 1, torch.randn(6, 3)
+    r, d = torch.randn(6), torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0, 0.0])
+    before = copy.deepcopy(agent)
+    torch.manual_seed(1)
+    info = agent.update(s, a, r, s2, d)
+    torch.manual_seed(1)  # the same draws: pi(.|s') first, then pi(.|s)
+    with torch.no_grad():
+        a2, logp2 = before.actor(s2)
+        q_targ = torch.min(before.q1_targ(torch.cat([s2, a2], -1)),
+                           before.q2_targ(torch.cat([s2, a2], -1))).squeeze(-1)
+        y = r + 0.9 * (1 - d) * (q_targ - 0.5 * logp2)
+        sa = torch.cat([s, a], -1)
+        q_loss = (F.mse_loss(before.q1(sa).squeeze(-1), y)
+                  + F.mse_loss(before.q2(sa).squeeze(-1), y))
+        pa, logp = before.actor(s)
+        spa = torch.cat([s, pa], -1)
+        actor_loss = (0.5 * logp - torch.min(agent.q1(spa), agent.q2(spa)).squeeze(-1)).mean()
+    assert info["q_loss"] == pytest.approx(float(q_loss), rel=1e-5)
+    assert info["actor_loss"] == pytest.approx(float(actor_loss), rel=1e-5)
+    assert info["alpha"] == pytest.approx(0.5) and info["entropy"] == pytest.approx(
+        float(-logp.mean()), rel=1e-5)
+    step = 1e-3 * np.sign(float(logp.mean()) + agent.target_entropy)
+    assert float(agent.log_alpha.detach()) == pytest.approx(np.log(0.5) + step, abs=1e-6)
+    assert agent.target_entropy == -2.0
+    for p, pt, p0 in zip(agent.q2.parameters(), agent.q2_targ.parameters(),
+                         before.q2_targ.parameters()):
+        torch.testing.assert_close(pt, p0 + cfg.tau * (p - p0))  # the second target's Polyak
+
+
 def test_shaped_reward_hand_values_and_telescoping():
     s = torch.tensor([[5.0, 0.0], [5.0, 1.0]])
     s2 = torch.tensor([[5.0, 1.0], [5.0, 0.5]])
@@ -137,6 +180,32 @@ def test_evaluate_resets_the_policy_every_episode():
     actor.reset = lambda: resets.append(1)
     assert len(experts.evaluate_policy(actor, "cheetah_run", 2, max_steps=3)) == 2
     assert len(resets) == 2
+
+
+def test_evaluate_returns_each_episodes_sum_of_dense_rewards_or_of_torso_upright():
+    import envs
+    torch.manual_seed(0)
+    actor = sac.Actor(78, 12, hidden=8)  # quadruped_walk's states and actions
+
+    def by_hand(key, seed=10_000, episodes=2, steps=4):
+        env, out = envs.make("quadruped_walk", obs="state", render=False, seed=seed,
+                             max_steps=steps), []
+        for _ in range(episodes):
+            row, total = env.reset(), 0.0
+            while not row["is_last"]:
+                row = env.step(actor.act(row["state"]))
+                total += float(key(row))
+            out.append(total)
+        return out
+    task = by_hand(lambda r: r["dense_reward"])
+    assert sac.evaluate_policy(actor, "quadruped_walk", 2, max_steps=4) == pytest.approx(task)
+    assert task[0] != task[1]  # two start states, each episode summed from 0 on its own
+    i = envs.make("quadruped_walk", obs="state", render=False).state_index("torso_upright")
+    up = by_hand(lambda r: r["state"][i])
+    assert sac.evaluate_policy(actor, "quadruped_walk", 2, objective="getup",
+                               max_steps=4) == pytest.approx(up)
+    assert sac.evaluate_policy(actor, "quadruped_walk", 1, seed=3, max_steps=4) == \
+        pytest.approx(by_hand(lambda r: r["dense_reward"], seed=3, episodes=1))
 
 
 def test_export_ships_righted_experts_where_a_righting_sequence_exists(tmp_path, monkeypatch):
@@ -256,6 +325,47 @@ def test_export_ships_the_best_measured_of_the_top_snapshots(tmp_path, monkeypat
     assert sorted(calls) == [38.0, 45.0, 50.0, 90.0, 95.0]  # each measured once; never 10
     assert summary["optimal"]["train_step"] == 5 and summary["optimal"]["return_mean"] == 100
     assert summary["suboptimal"]["train_step"] == 3 and summary["suboptimal"]["returns"] == [41] * 2
+
+
+def test_export_picks_by_the_curve_not_the_order_and_keeps_the_shipped_suboptimal(
+        tmp_path, monkeypatch):
+    """Curve returns 30, 97, 41, 60, 10, 20 at steps 1..6, and the shipped suboptimal (step 0,
+    curve 39) whose snapshot a resumed training no longer holds: the top three by the curve are
+    steps 2, 4, 3 (not the last three); step 2 measures best (100), so the goal is 40; of the
+    snapshots before it, the shipped one measures nearest (42 against step 1's 25) and ships
+    again as the suboptimal."""
+    measured = {30: 25.0, 97: 100.0, 41: 45.0, 60: 70.0, 10: 1.0, 20: 2.0, 39: 42.0}
+    (tmp_path / "run" / "snapshots").mkdir(parents=True)
+
+    def snapshot(curve_return, step):
+        actor = sac.Actor(3, 1, hidden=4)
+        torch.nn.init.constant_(actor.net[-1].bias, curve_return)  # marks the snapshot
+        return {"actor": actor.state_dict(), "dims": actor.dims, "step": step,
+                "return_mean": curve_return}
+    for step, curve_return in enumerate([30, 97, 41, 60, 10, 20], 1):
+        torch.save(snapshot(curve_return, step),
+                   tmp_path / "run" / "snapshots" / f"step_{step:08d}.pt")
+    old = snapshot(39, 0)
+    (tmp_path / "out").mkdir()
+    torch.save({**old, "train_step": 0} | {"return_mean": 39},
+               tmp_path / "out" / "cheetah_run_suboptimal.pt")
+    calls = []
+
+    def fake_evaluate(actor, task, episodes, seed=10_000, deterministic=True):
+        calls.append(mark := actor.net[-1].bias[0].item())
+        return [measured[mark]] * episodes
+
+    monkeypatch.setattr(experts, "evaluate_policy", fake_evaluate)
+    summary = experts.export("cheetah_run", tmp_path / "run", episodes=2,
+                             out_dir=tmp_path / "out", candidates=3)
+    assert sorted(calls) == [30.0, 39.0, 41.0, 60.0, 97.0]
+    assert summary["optimal"] == {"train_step": 2, "episodes": 2, "return_mean": 100.0,
+                                  "return_std": 0.0, "returns": [100.0, 100.0]}
+    assert summary["suboptimal"]["train_step"] == 0
+    assert summary["suboptimal"]["returns"] == [42] * 2
+    shipped = torch.load(tmp_path / "out" / "cheetah_run_suboptimal.pt", weights_only=False)
+    assert shipped["actor"]["net.4.bias"].tolist() == [39.0, 39.0]
+    assert shipped["expert"] == "suboptimal"
 
 
 def test_record_writes_episodes_that_load_as_expert_data(trained, tmp_path):
