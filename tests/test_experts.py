@@ -300,18 +300,21 @@ def test_export_writes_policies_with_measured_returns(trained):
     assert (root / "policies" / "cheetah_run_curve.csv").exists()
 
 
-def test_export_ships_the_best_measured_of_the_top_snapshots(tmp_path, monkeypatch):
-    """Curve returns 38, 10, 45, 50, 90, 95 at steps 1..6: the top three by the curve (95, 90, 50)
-    are measured again; step 5 measures best (100 > 80) and ships as optimal although step 6 led
-    the curve. The goal for the suboptimal is 40% of 100: of steps 1..4 the three whose curve
-    returns are nearest 40 (38, 45, 50) are measured, and step 3, measured at 41, ships."""
-    measured = {38: 20.0, 10: 4.0, 45: 41.0, 50: 60.0, 90: 100.0, 95: 80.0}  # curve -> measured
+def marked_snapshot(curve_return, step):
+    """A snapshot whose actor's output bias is its curve return, so that a fake evaluation can
+    tell which snapshot it measures."""
+    actor = sac.Actor(3, 1, hidden=4)
+    torch.nn.init.constant_(actor.net[-1].bias, curve_return)
+    return {"actor": actor.state_dict(), "dims": actor.dims, "step": step,
+            "return_mean": curve_return}
+
+
+def export_marked(tmp_path, monkeypatch, curve_returns, measured):
+    """experts.export over snapshots of these curve returns at steps 1, 2, ..., each measured
+    as measured[its curve return]; returns (summary, the curve returns measured)."""
     (tmp_path / "run" / "snapshots").mkdir(parents=True)
-    for step, curve_return in enumerate(measured, 1):
-        actor = sac.Actor(3, 1, hidden=4)
-        torch.nn.init.constant_(actor.net[-1].bias, curve_return)  # marks the snapshot
-        torch.save({"actor": actor.state_dict(), "dims": actor.dims, "step": step,
-                    "return_mean": curve_return},
+    for step, curve_return in enumerate(curve_returns, 1):
+        torch.save(marked_snapshot(curve_return, step),
                    tmp_path / "run" / "snapshots" / f"step_{step:08d}.pt")
     calls = []
 
@@ -322,7 +325,17 @@ def test_export_ships_the_best_measured_of_the_top_snapshots(tmp_path, monkeypat
     monkeypatch.setattr(experts, "evaluate_policy", fake_evaluate)
     summary = experts.export("cheetah_run", tmp_path / "run", episodes=2,
                              out_dir=tmp_path / "out", candidates=3)
-    assert sorted(calls) == [38.0, 45.0, 50.0, 90.0, 95.0]  # each measured once; never 10
+    return summary, sorted(calls)
+
+
+def test_export_ships_the_best_measured_of_the_top_snapshots(tmp_path, monkeypatch):
+    """Curve returns 38, 10, 45, 50, 90, 95 at steps 1..6: the top three by the curve (95, 90, 50)
+    are measured again; step 5 measures best (100 > 80) and ships as optimal although step 6 led
+    the curve. The goal for the suboptimal is 40% of 100: of steps 1..4 the three whose curve
+    returns are nearest 40 (38, 45, 50) are measured, and step 3, measured at 41, ships."""
+    measured = {38: 20.0, 10: 4.0, 45: 41.0, 50: 60.0, 90: 100.0, 95: 80.0}  # curve -> measured
+    summary, calls = export_marked(tmp_path, monkeypatch, list(measured), measured)
+    assert calls == [38.0, 45.0, 50.0, 90.0, 95.0]  # each measured once; never 10
     assert summary["optimal"]["train_step"] == 5 and summary["optimal"]["return_mean"] == 100
     assert summary["suboptimal"]["train_step"] == 3 and summary["suboptimal"]["returns"] == [41] * 2
 
@@ -335,30 +348,11 @@ def test_export_picks_by_the_curve_not_the_order_and_keeps_the_shipped_suboptima
     snapshots before it, the shipped one measures nearest (42 against step 1's 25) and ships
     again as the suboptimal."""
     measured = {30: 25.0, 97: 100.0, 41: 45.0, 60: 70.0, 10: 1.0, 20: 2.0, 39: 42.0}
-    (tmp_path / "run" / "snapshots").mkdir(parents=True)
-
-    def snapshot(curve_return, step):
-        actor = sac.Actor(3, 1, hidden=4)
-        torch.nn.init.constant_(actor.net[-1].bias, curve_return)  # marks the snapshot
-        return {"actor": actor.state_dict(), "dims": actor.dims, "step": step,
-                "return_mean": curve_return}
-    for step, curve_return in enumerate([30, 97, 41, 60, 10, 20], 1):
-        torch.save(snapshot(curve_return, step),
-                   tmp_path / "run" / "snapshots" / f"step_{step:08d}.pt")
-    old = snapshot(39, 0)
     (tmp_path / "out").mkdir()
-    torch.save({**old, "train_step": 0} | {"return_mean": 39},
+    torch.save(marked_snapshot(39, 0) | {"train_step": 0},
                tmp_path / "out" / "cheetah_run_suboptimal.pt")
-    calls = []
-
-    def fake_evaluate(actor, task, episodes, seed=10_000, deterministic=True):
-        calls.append(mark := actor.net[-1].bias[0].item())
-        return [measured[mark]] * episodes
-
-    monkeypatch.setattr(experts, "evaluate_policy", fake_evaluate)
-    summary = experts.export("cheetah_run", tmp_path / "run", episodes=2,
-                             out_dir=tmp_path / "out", candidates=3)
-    assert sorted(calls) == [30.0, 39.0, 41.0, 60.0, 97.0]
+    summary, calls = export_marked(tmp_path, monkeypatch, [30, 97, 41, 60, 10, 20], measured)
+    assert calls == [30.0, 39.0, 41.0, 60.0, 97.0]
     assert summary["optimal"] == {"train_step": 2, "episodes": 2, "return_mean": 100.0,
                                   "return_std": 0.0, "returns": [100.0, 100.0]}
     assert summary["suboptimal"]["train_step"] == 0
