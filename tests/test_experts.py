@@ -51,8 +51,9 @@ def test_sac_update_losses_by_hand():
     import copy
     import torch.nn.functional as F
     torch.manual_seed(0)
-    cfg = sac.SACConfig(hidden=8, gamma=0.9, lr=1e-3)
+    cfg = sac.SACConfig(hidden=8, gamma=0.9, lr=2e-3)  # lr apart from Adam's default 1e-3
     agent = sac.SAC(3, 2, cfg)
+    assert agent.actor.dims == (3, 2, 8)
     with torch.no_grad():
         agent.log_alpha.fill_(np.log(0.5))
         for p in (*agent.q1_targ.parameters(), *agent.q2_targ.parameters()):
@@ -78,9 +79,13 @@ def test_sac_update_losses_by_hand():
     assert info["actor_loss"] == pytest.approx(float(actor_loss), rel=1e-5)
     assert info["alpha"] == pytest.approx(0.5) and info["entropy"] == pytest.approx(
         float(-logp.mean()), rel=1e-5)
-    step = 1e-3 * np.sign(float(logp.mean()) + agent.target_entropy)
+    step = 2e-3 * np.sign(float(logp.mean()) + agent.target_entropy)
     assert float(agent.log_alpha.detach()) == pytest.approx(np.log(0.5) + step, abs=1e-6)
     assert agent.target_entropy == -2.0
+    for net, old in ((agent.actor, before.actor), (agent.q1, before.q1), (agent.q2, before.q2)):
+        moved = max(float((p - p0).detach().abs().max()) for p, p0 in zip(net.parameters(),
+                                                                 old.parameters()))
+        assert moved == pytest.approx(2e-3, rel=1e-3)  # Adam's first step: lr x sign(gradient)
     for p, pt, p0 in zip(agent.q2.parameters(), agent.q2_targ.parameters(),
                          before.q2_targ.parameters()):
         torch.testing.assert_close(pt, p0 + cfg.tau * (p - p0))  # the second target's Polyak
