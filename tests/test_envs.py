@@ -95,14 +95,29 @@ def test_max_steps_shortens_episode():
     assert [env.step(np.zeros(6))["is_last"] for _ in range(3)] == [False, False, True]
 
 
-def test_actions_in_unit_box_map_onto_domain_bounds():
-    env = envs.make("quadruped_walk", obs="state", render=False)
+def _steps_seen(env):
+    """Wrap the task's own step: the list returned fills with (action, time step) of each
+    simulator step (R per agent step), as the task received and returned them."""
+    seen, step = [], env._env.step
+
+    def spy(action):
+        ts = step(action)
+        seen.append((action, ts))
+        return ts
+    env._env.step = spy
+    return seen
+
+
+def test_actions_in_unit_box_map_onto_domain_bounds_and_beyond_it_are_clipped():
+    env = envs.make("quadruped_walk", obs="state", render=False)  # bounds [-1, 1.1], [-.8, .8]
     env.reset()
-    seen = []
-    env._env.step = lambda a: (seen.append(a), env._env.__class__.step(env._env, a))[1]
-    env.step(np.ones(env.action_dim))
+    seen = _steps_seen(env)
+    for a in (1.0, 5.0, -5.0):  # R = 2 simulator steps each
+        env.step(np.full(env.action_dim, a))
     spec = env._env.action_spec()
-    np.testing.assert_allclose(seen[0], spec.maximum)
+    np.testing.assert_allclose(seen[0][0], spec.maximum)
+    np.testing.assert_allclose(seen[2][0], spec.maximum)
+    np.testing.assert_allclose(seen[4][0], spec.minimum)
 
 
 @pytest.mark.parametrize("backend", ["glfw", "nonsense"])
@@ -163,14 +178,6 @@ def test_close_frees_the_rendering_contexts():
     assert env._camera is None and not env._env.physics._contexts
 
 
-def _recording(env):
-    """Wrap the task's own step to record each simulator step's reward (R per agent step)."""
-    rewards = []
-    step = env._env.step
-    env._env.step = lambda a: (lambda ts: (rewards.append(ts.reward), ts)[1])(step(a))
-    return rewards
-
-
 def test_rows_in_replay_format_at_reset_and_after_each_step():
     env = envs.make("walker_walk", obs="state", render=False, max_steps=3)
     first = env.reset()
@@ -192,10 +199,10 @@ def test_rows_in_replay_format_at_reset_and_after_each_step():
 def test_reward_is_the_dense_or_sparse_sum_of_the_simulator_steps(sparse):
     env = envs.make("walker_walk", obs="state", sparse=sparse, render=False, seed=0)
     env.reset()
-    sim = _recording(env)
+    seen = _steps_seen(env)
     for t in range(5):
         row = env.step(np.zeros(env.action_dim))
-        mine = sim[2 * t:2 * t + 2]  # R = 2 simulator steps an agent step
+        mine = [ts.reward for _, ts in seen[2 * t:2 * t + 2]]  # R = 2 simulator steps
         assert row["dense_reward"] == pytest.approx(sum(mine))
         assert row["sparse_reward"] == pytest.approx(envs.sparse_reward(mine))
         assert row["reward"] == (row["sparse_reward"] if sparse else row["dense_reward"])
@@ -206,24 +213,12 @@ def test_a_real_termination_is_terminal_with_discount_zero():
     import dm_env
     env = envs.make("cheetah_run", obs="state", render=False)
     env.reset()
-    sim = _recording(env)
+    seen = _steps_seen(env)
     step = env._env.step
     env._env.step = lambda a: step(a)._replace(step_type=dm_env.StepType.LAST, discount=0.0)
     row = env.step(np.zeros(env.action_dim))
     assert row["is_terminal"] is True and row["is_last"] is True and row["discount"] == 0.0
-    assert env.action_repeat == 4 and len(sim) == 1  # the repeat stops at the episode's end
-
-
-def test_out_of_box_actions_are_clipped_to_it():
-    env = envs.make("quadruped_walk", obs="state", render=False)  # bounds [-1, 1.1], [-.8, .8]
-    env.reset()
-    seen = []
-    env._env.step = lambda a: (seen.append(a), env._env.__class__.step(env._env, a))[1]
-    spec = env._env.action_spec()
-    env.step(np.full(env.action_dim, 5.0))
-    env.step(np.full(env.action_dim, -5.0))
-    np.testing.assert_allclose(seen[0], spec.maximum)
-    np.testing.assert_allclose(seen[2], spec.minimum)  # R = 2: the third is the second action's
+    assert env.action_repeat == 4 and len(seen) == 1  # the repeat stops at the episode's end
 
 
 def test_dmcenv_defaults_are_makes():
@@ -243,9 +238,9 @@ def test_a_chosen_action_repeat_sets_the_episode_length():
     env = envs.make("walker_walk", obs="state", render=False, action_repeat=4)
     assert env.action_repeat == 4 and env.max_steps == 250
     env.reset()
-    sim = _recording(env)
+    seen = _steps_seen(env)
     env.step(np.zeros(env.action_dim))
-    assert len(sim) == 4
+    assert len(seen) == 4
     assert envs.make("walker_walk", obs="state", render=False, action_repeat=1).max_steps == 1000
     with pytest.raises(ValueError, match="action_repeat must be >= 1, got -1"):
         envs.make("walker_walk", obs="state", render=False, action_repeat=-1)
