@@ -179,6 +179,73 @@ def test_find_righting_scores_its_sequence_with_the_simulator():
     assert score == pytest.approx(np.mean(ups)) and -1 <= score <= 1
 
 
+class _FakeSideEnv:
+    """side_states' env for find_righting: the score of a sequence is minus its squared
+    distance to `target`, so the search has one known best."""
+    action_dim = 2
+
+    def __init__(self, target):
+        self.target, self.lengths = np.asarray(target), []
+
+    def simulate(self, start, actions):
+        self.lengths.append(len(actions))
+        seq = actions[::3]  # each action held hold = 3 agent steps
+        up = -float(((seq - self.target) ** 2).sum()) + start
+        return type("Physics", (), {"torso_upright": lambda self: up})()
+
+
+def test_find_righting_climbs_to_the_best_sequence(monkeypatch):
+    target = np.array([[0.6, -0.8], [-0.4, 0.2]])
+    env = _FakeSideEnv(target)
+    monkeypatch.setattr(experts, "side_states", lambda *a: (env, [0.0, 0.5]))
+    kw = dict(states=2, horizon=6, hold=3, population=64, elites=8, iterations=12,
+              progress=False)
+    seq, score = experts.find_righting("quadruped_walk", None, seed=3, **kw)
+    assert seq.shape == (2, 2) and seq.dtype == np.float32
+    assert set(env.lengths) == {6}  # every candidate played for `horizon` agent steps
+    np.testing.assert_allclose(seq, target, atol=0.05)  # the elites are the best-scored
+    assert score == pytest.approx(0.25 - float(((seq - target) ** 2).sum()))  # mean over starts
+    again, _ = experts.find_righting("quadruped_walk", None, seed=3, **kw)
+    np.testing.assert_array_equal(again, seq)  # seeded
+    corner = np.array([[-1.0, -1.0], [1.0, -1.0]])  # on the action bounds: clipped, not past
+    env.target = corner
+    seq, _ = experts.find_righting("quadruped_walk", None, seed=3, **kw)
+    np.testing.assert_allclose(seq, corner, atol=0.05)
+    assert np.abs(seq).max() <= 1
+
+
+def test_side_states_finds_n_or_says_how_many():
+    torch.manual_seed(0)
+    actor = sac.Actor(78, 12, hidden=4)
+    env, found = experts.side_states("quadruped_walk", actor, 3, settle=1, band=2.0, seed=0)
+    assert len(found) == 3 and found[0].shape == env.physics.get_state().shape
+    assert not np.array_equal(found[0], found[1])  # one per episode, each its own start
+    with pytest.raises(RuntimeError, match="on its side in only 0 of 2 episodes"):
+        experts.side_states("quadruped_walk", actor, 1, settle=1, band=-1.0, tries=2)
+
+
+def test_the_caches_paths_and_what_they_lack(tmp_path, monkeypatch):
+    monkeypatch.setattr(experts, "DATA_DIR", tmp_path)
+    full = tmp_path / "experts" / "cheetah_run_optimal"
+    assert experts.default_data_dir("cheetah_run", "optimal") == full
+    assert experts.default_data_dir("cheetah_run", "optimal", 20) == \
+        tmp_path / "experts" / "cheetah_run_optimal_20steps"  # --tiny's shortened episodes
+    assert experts.missing_demonstrations("cheetah_run", "optimal", 3) == 3  # no folder yet
+    full.mkdir(parents=True)
+    for i in range(2):
+        (full / f"{i:06d}.npz").write_bytes(b"")
+    assert experts.missing_demonstrations("cheetah_run", "optimal", 3) == 1
+    assert experts.missing_demonstrations("cheetah_run", "optimal", 2) == 0
+    assert experts.missing_demonstrations("cheetah_run", "optimal", 1) == 0
+    assert experts.missing_demonstrations("cheetah_run", "optimal", 3, max_steps=20) == 3
+    assert experts.missing_demonstrations("walker_walk", "optimal", 3) == 3
+    assert experts.missing_demonstrations("cheetah_run", "suboptimal", 3) == 3
+    assert experts.righting_path("quadruped_walk", tmp_path) == \
+        tmp_path / "quadruped_walk_righting.pt"
+    assert experts.righting_path("quadruped_walk") == \
+        sac.POLICY_DIR / "quadruped_walk_righting.pt"
+
+
 def test_evaluate_resets_the_policy_every_episode():
     actor = sac.Actor(17, 6, hidden=4)
     resets = []
@@ -381,6 +448,54 @@ def test_record_writes_episodes_that_load_as_expert_data(trained, tmp_path):
     assert np.abs(ep["action"]).max() <= 1
 
 
+def _expert_rows(actor, seed, steps, noise=0.0):
+    """An expert episode by hand as record makes it: env and noise seeded `seed`."""
+    import envs
+    env = envs.make("cheetah_run", obs="pixels", seed=seed, size=64, max_steps=steps)
+    rng, row = np.random.default_rng(seed), env.reset()
+    actor.reset()
+    states, actions = [row["state"]], []
+    while not row["is_last"]:
+        a = actor.act(row["state"])
+        if noise:
+            a = np.clip(a + rng.normal(0, noise, a.shape), -1, 1)
+        actions.append(a)
+        row = env.step(a)
+        states.append(row["state"])
+    return np.array(states), np.array(actions, np.float32)
+
+
+def test_record_stores_the_experts_own_actions_and_resumes_with_the_next_seed(trained,
+                                                                             tmp_path):
+    """Row t + 1 holds a_t, the expert's deterministic action at o_t (replay.py's table);
+    a recording that finds k episodes continues at episode k, from seed + k; --noise adds
+    clipped Gaussian noise drawn from that seed."""
+    root, _, _ = trained
+    actor = experts.load_policy("cheetah_run", "optimal", root / "policies")
+    kw = dict(policy_dir=root / "policies", progress=False, max_steps=5)
+    out = experts.record("cheetah_run", "optimal", 1, tmp_path / "d", seed=7, **kw)
+    first = (out / "000000.npz").read_bytes()
+    experts.record("cheetah_run", "optimal", 2, out, seed=7, **kw)  # finds 1: records 1 more
+    assert sorted(p.name for p in out.glob("*.npz")) == ["000000.npz", "000001.npz"]
+    assert (out / "000000.npz").read_bytes() == first  # kept as it was
+    for i, seed in ((0, 7), (1, 8)):
+        ep = replay.load_episode(out / f"{i:06d}.npz")
+        states, actions = _expert_rows(actor, seed, 5)
+        np.testing.assert_allclose(ep["state"], states, atol=1e-6)
+        np.testing.assert_allclose(ep["action"][1:], actions, atol=1e-6)
+        assert not ep["action"][0].any()  # row 0 holds no action
+        assert replay.meta(ep) == {"task": "cheetah_run", "action_repeat": 4}
+    plain = experts.record("cheetah_run", "optimal", 1, tmp_path / "p", **kw)  # seed 1, no noise
+    np.testing.assert_allclose(replay.load_episode(plain / "000000.npz")["action"][1:],
+                               _expert_rows(actor, 1, 5)[1], atol=1e-6)
+    noisy = replay.load_episode(experts.record("cheetah_run", "optimal", 1, tmp_path / "n",
+                                               noise=0.5, seed=7, **kw) / "000000.npz")
+    states, actions = _expert_rows(actor, 7, 5, noise=0.5)
+    np.testing.assert_allclose(noisy["action"][1:], actions, atol=1e-6)
+    np.testing.assert_allclose(noisy["state"], states, atol=1e-6)
+    assert np.abs(actions - _expert_rows(actor, 7, 5)[1]).max() > 0.1  # the noise is there
+
+
 def test_train_py_records_expert_data_on_first_use_and_caches_it(trained, tmp_path,
                                                                   monkeypatch):
     import train
@@ -399,7 +514,8 @@ def test_train_py_records_expert_data_on_first_use_and_caches_it(trained, tmp_pa
     assert files[0].stat().st_mtime_ns == stamp
 
 
-def test_two_runs_starting_together_record_the_demonstrations_once(tmp_path, monkeypatch):
+def test_two_runs_starting_together_record_the_demonstrations_once(tmp_path, monkeypatch,
+                                                                   capsys):
     import threading
     import time
     calls = []
@@ -420,6 +536,8 @@ def test_two_runs_starting_together_record_the_demonstrations_once(tmp_path, mon
     for r in runs:
         r.join()
     assert calls == ["cheetah_run"] and len(list(out.glob("*.npz"))) == 3
+    assert capsys.readouterr().err == (f"recording 3 optimal expert episodes for cheetah_run "
+                                       f"into {out} (cached for later runs)\n")  # once
 
 
 def test_missing_and_corrupt_policy_errors(tmp_path):
