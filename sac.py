@@ -233,10 +233,10 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
         raise ValueError(f"objective must be 'task' or 'getup', got {cfg.objective!r}")
     env = envs.make(task, obs="state", render=False, seed=cfg.seed,
                     max_steps=cfg.episode_steps or None)
+    torch.manual_seed(cfg.seed)  # before the networks: their initial weights follow the seed
     sac = SAC(env.state_dim, env.action_dim, cfg, device)
     buf = Buffer(env.state_dim, env.action_dim, min(cfg.buffer, cfg.steps))
     rng = np.random.default_rng(cfg.seed)
-    torch.manual_seed(cfg.seed)
     upright = (env.state_index("torso_upright")
                if cfg.upright_shaping or cfg.objective == "getup" else None)
     step, curve = 0, []

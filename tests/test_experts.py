@@ -328,6 +328,21 @@ def trained(tmp_path_factory):
     return root, curve, summary
 
 
+def test_train_is_determined_by_its_seed(tmp_path):
+    """Its initial weights too: the seed is set before the networks are made (a second run in
+    one process once began from weights that the first had left torch's generator at)."""
+    def actor_after(seed, name):
+        cfg = sac.SACConfig(steps=30, start_steps=20, batch=8, hidden=8, eval_every=30,
+                            eval_episodes=1, checkpoint_every=30, episode_steps=10, seed=seed)
+        sac.train("cheetah_run", tmp_path / name, cfg, progress=False,
+                  policy_dir=tmp_path / name / "policies")
+        return torch.load(tmp_path / name / "snapshots" / "step_00000030.pt",
+                          weights_only=False)["actor"]
+    first, again, other = actor_after(0, "a"), actor_after(0, "b"), actor_after(1, "c")
+    assert all(torch.equal(first[k], again[k]) for k in first)
+    assert not torch.equal(first["net.0.weight"], other["net.0.weight"])
+
+
 def test_train_keeps_snapshots_curve_and_resumes(trained):
     root, curve, _ = trained
     assert [c["step"] for c in curve] == [60, 120]
@@ -467,33 +482,34 @@ def _expert_rows(actor, seed, steps, noise=0.0):
 
 def test_record_stores_the_experts_own_actions_and_resumes_with_the_next_seed(trained,
                                                                              tmp_path):
-    """Row t + 1 holds a_t, the expert's deterministic action at o_t (replay.py's table);
-    a recording that finds k episodes continues at episode k, from seed + k; --noise adds
-    clipped Gaussian noise drawn from that seed."""
+    """Row t + 1 holds a_t, the expert's action at o_t (replay.py's table), deterministic
+    unless --noise adds clipped Gaussian noise; a recording that finds k episodes continues at
+    episode k, its env and noise seeded seed + k."""
     root, _, _ = trained
     actor = experts.load_policy("cheetah_run", "optimal", root / "policies")
     kw = dict(policy_dir=root / "policies", progress=False, max_steps=5)
-    out = experts.record("cheetah_run", "optimal", 1, tmp_path / "d", seed=7, **kw)
+    out = experts.record("cheetah_run", "optimal", 1, tmp_path / "new" / "d", noise=2.0, seed=7,
+                         **kw)  # its parent made too
     first = (out / "000000.npz").read_bytes()
-    experts.record("cheetah_run", "optimal", 2, out, seed=7, **kw)  # finds 1: records 1 more
+    experts.record("cheetah_run", "optimal", 2, out, noise=2.0, seed=7, **kw)  # records 1 more
     assert sorted(p.name for p in out.glob("*.npz")) == ["000000.npz", "000001.npz"]
     assert (out / "000000.npz").read_bytes() == first  # kept as it was
+    clipped = []
     for i, seed in ((0, 7), (1, 8)):
         ep = replay.load_episode(out / f"{i:06d}.npz")
-        states, actions = _expert_rows(actor, seed, 5)
+        states, actions = _expert_rows(actor, seed, 5, noise=2.0)
         np.testing.assert_allclose(ep["state"], states, atol=1e-6)
         np.testing.assert_allclose(ep["action"][1:], actions, atol=1e-6)
         assert not ep["action"][0].any()  # row 0 holds no action
         assert replay.meta(ep) == {"task": "cheetah_run", "action_repeat": 4}
+        clipped += [(actions == 1).any(), (actions == -1).any()]
+    assert all(clipped)  # each bound met in each episode: clipped there, not past it
     plain = experts.record("cheetah_run", "optimal", 1, tmp_path / "p", **kw)  # seed 1, no noise
-    np.testing.assert_allclose(replay.load_episode(plain / "000000.npz")["action"][1:],
-                               _expert_rows(actor, 1, 5)[1], atol=1e-6)
-    noisy = replay.load_episode(experts.record("cheetah_run", "optimal", 1, tmp_path / "n",
-                                               noise=0.5, seed=7, **kw) / "000000.npz")
-    states, actions = _expert_rows(actor, 7, 5, noise=0.5)
-    np.testing.assert_allclose(noisy["action"][1:], actions, atol=1e-6)
-    np.testing.assert_allclose(noisy["state"], states, atol=1e-6)
-    assert np.abs(actions - _expert_rows(actor, 7, 5)[1]).max() > 0.1  # the noise is there
+    states, actions = _expert_rows(actor, 1, 5)
+    ep = replay.load_episode(plain / "000000.npz")
+    np.testing.assert_allclose(ep["state"], states, atol=1e-6)
+    np.testing.assert_allclose(ep["action"][1:], actions, atol=1e-6)
+    assert np.abs(actions - _expert_rows(actor, 1, 5, noise=2.0)[1]).max() > 0.1
 
 
 def test_train_py_records_expert_data_on_first_use_and_caches_it(trained, tmp_path,
