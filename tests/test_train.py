@@ -87,6 +87,31 @@ def test_resume_continues_counters_and_keeps_episodes(expert_dir, tmp_path):
     assert trained == [1, 2, 3]
 
 
+def test_a_run_is_its_seed_and_a_resumed_run_the_same_run(expert_dir, tmp_path):
+    """Two runs of one seed end with the same weights and returns, bit for bit, and so does a
+    run stopped after 2 episodes and resumed to 3 (every generator is in the checkpoint)."""
+    args = ["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)]
+    straight = run(args + ["--episodes", "3"], tmp_path / "a")
+    again = run(args + ["--episodes", "3"], tmp_path / "b")
+    resumed = run(args + ["--episodes", "2"], tmp_path / "c")
+    train.main(["--resume", str(resumed), "--episodes", "3"])
+    other = run(args + ["--episodes", "3", "--seed", "1"], tmp_path / "d")
+
+    def agent(r):
+        return torch.load(Path(r) / "checkpoint.pt", weights_only=False)["agent"]["nets"]
+
+    def returns(r):
+        return [(m["episode"], m.get("train/return"), m.get("test/return_mean"))
+                for m in metrics(r) if "train/return" in m or "test/return_mean" in m]
+    want = agent(straight)
+    for r in (again, resumed):
+        assert want.keys() == agent(r).keys()
+        assert all(torch.equal(want[k], agent(r)[k]) for k in want)
+        assert returns(r) == returns(straight)
+    assert len(returns(straight)) == 5  # 3 collected episodes, tests after 2 and 3
+    assert not all(torch.equal(want[k], agent(other)[k]) for k in want)
+
+
 def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monkeypatch):
     calls = {"n": 0}
     real = train.FENet.update
