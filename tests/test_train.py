@@ -87,15 +87,23 @@ def test_resume_continues_counters_and_keeps_episodes(expert_dir, tmp_path):
     assert trained == [1, 2, 3]
 
 
-def test_a_run_is_its_seed_and_a_resumed_run_the_same_run(expert_dir, tmp_path):
+@pytest.mark.parametrize("agent", ["fenet", "planet_demos"])
+def test_a_run_is_its_seed_and_a_resumed_run_the_same_run(agent, expert_dir, tmp_path):
     """Two runs of one seed end with the same weights and returns, bit for bit, and so does a
-    run stopped after 2 episodes and resumed to 3 (every generator is in the checkpoint)."""
-    args = ["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)]
-    straight = run(args + ["--episodes", "3"], tmp_path / "a")
-    again = run(args + ["--episodes", "3"], tmp_path / "b")
-    resumed = run(args + ["--episodes", "2"], tmp_path / "c")
-    train.main(["--resume", str(resumed), "--episodes", "3"])
-    other = run(args + ["--episodes", "3", "--seed", "1"], tmp_path / "d")
+    run stopped after 2 episodes and resumed to 3 (every generator is in the checkpoint; PlaNet's
+    CEM draws its candidates from torch's)."""
+    import baselines
+    main = train.main if agent == "fenet" else baselines.main
+    args = ["--tiny", "--no-video", "--task", "cheetah_run", "--obs", "state", "--expert-dir",
+            str(expert_dir)] + ([] if agent == "fenet" else ["--agent", agent])
+
+    def run(extra, logdir):
+        return main(args + extra + ["--logdir", str(logdir)])
+    straight = run(["--episodes", "3"], tmp_path / "a")
+    again = run(["--episodes", "3"], tmp_path / "b")
+    resumed = run(["--episodes", "2"], tmp_path / "c")
+    main(["--resume", str(resumed), "--episodes", "3"])
+    other = run(["--episodes", "3", "--seed", "1"], tmp_path / "d")
 
     def agent(r):
         return torch.load(Path(r) / "checkpoint.pt", weights_only=False)["agent"]["nets"]
