@@ -189,7 +189,7 @@ def make_righting(task, policy_dir=None, states=6, horizon=30, hold=3, band=0.3,
     """Find a righting sequence for the shipped optimal actor and save it beside it."""
     actor = load_policy(task, "optimal", policy_dir)
     walker = actor.actor if isinstance(actor, Righted) else actor
-    sequence, score = find_righting(task, walker, states, horizon, hold, seed=seed)
+    sequence, score = find_righting(task, walker, states, horizon, hold, seed=seed, band=band)
     index = envs.make(task, obs="state", render=False).state_index("torso_upright")
     out = {"sequence": sequence, "hold": hold, "index": index, "band": band, "score": score,
            "states": states, "horizon": horizon, "seed": seed, "date": time.strftime("%Y-%m-%d"),

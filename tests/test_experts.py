@@ -597,6 +597,33 @@ def test_shipped_quadruped_experts_carry_their_righting_sequence(tmp_path):
     assert ep["action"].shape == (5, 12) and np.abs(ep["action"]).max() <= 1  # 4 steps + first
 
 
+def test_the_righting_command_searches_with_its_flags_and_saves_beside_the_policies(
+        tmp_path, monkeypatch, capsys):
+    import shutil
+    shutil.copy(experts.POLICY_DIR / "quadruped_walk_optimal.pt", tmp_path)
+    monkeypatch.setattr(experts, "POLICY_DIR", tmp_path)
+    asked = []
+
+    def search(task, actor, states, horizon, hold, seed, band):
+        asked.append((task, type(actor), states, horizon, hold, seed, band))
+        return np.full((horizon // hold, 12), 0.5, np.float32), 0.75
+    monkeypatch.setattr(experts, "find_righting", search)
+    experts.main(["righting", "--task", "quadruped_walk", "--states", "2", "--horizon", "4",
+                  "--hold", "2", "--band", "0.5", "--seed", "3"])
+    # the walking actor inside the shipped Righted expert, each flag handed on
+    assert asked == [("quadruped_walk", sac.Actor, 2, 4, 2, 3, 0.5)]
+    saved = torch.load(tmp_path / "quadruped_walk_righting.pt", weights_only=False)
+    np.testing.assert_array_equal(saved.pop("sequence"), np.full((2, 12), 0.5))
+    assert saved.pop("date")
+    assert saved == {"hold": 2, "index": 47, "band": 0.5, "score": 0.75, "states": 2,
+                     "horizon": 4, "seed": 3, "command": "python experts.py righting --task "
+                     "quadruped_walk --states 2 --horizon 4 --hold 2 --band 0.5 --seed 3"}
+    assert capsys.readouterr().out == (
+        f"{tmp_path / 'quadruped_walk_righting.pt'}: mean torso_upright 0.750 after the sequence "
+        "over 2 side states; now run `python experts.py export --task quadruped_walk` to ship "
+        "it\n")
+
+
 def test_ctrl_c_or_sigterm_in_any_command_says_what_was_kept(monkeypatch, capsys):
     def stop(*args, **kwargs):
         raise KeyboardInterrupt  # what SIGTERM becomes (runtime.stop_on_sigterm)
