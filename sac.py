@@ -264,7 +264,7 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
     (run_dir / "config.json").write_text(json.dumps(asdict(cfg) | {"task": task}, indent=2))
     bar = tqdm(total=cfg.steps, initial=step, desc=f"SAC {task}", disable=not progress,
                dynamic_ncols=True, mininterval=1 if sys.stderr.isatty() else 60)
-    row, ret, info = env.reset(), 0.0, {}
+    row, info = env.reset(), {}
 
     def save():
         atomic_torch_save({"sac": sac.state_dict(), "buffer": buf.state_dict(), "step": step,
@@ -282,10 +282,9 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
             else:
                 a = sac.actor.act(s, deterministic=False)
             row = env.step(a)
-            ret += float(row["reward"])
             buf.add(s, a, row["reward"], row["state"], float(row["is_terminal"]))
             if row["is_last"]:
-                row, ret = env.reset(), 0.0
+                row = env.reset()
             if buf.n >= cfg.start_steps:  # as many steps as a fresh run explores at random
                 s_, a_, r_, s2_, d_ = buf.sample(cfg.batch, rng, sac.device)
                 if cfg.objective == "getup":

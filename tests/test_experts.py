@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import numpy as np
@@ -139,6 +140,10 @@ def test_getup_objective_rewards_torso_upright(tmp_path, monkeypatch):
     assert calls == [47] * 11
     # test episodes of 5 agent steps, each scoring torso_upright in [-1, 1]: |return| <= 5
     assert abs(curve[0]["return_mean"]) <= 5 and curve[0]["return_mean"] != 0
+    snapshot = torch.load(tmp_path / "run" / "snapshots" / "step_00000030.pt", weights_only=False)
+    up = sac.evaluate_policy(experts._actor_from(snapshot), "quadruped_walk", 2,
+                             objective="getup", max_steps=5)
+    assert curve[0]["return_mean"] == pytest.approx(np.mean(up))  # the curve scores the objective
     with pytest.raises(ValueError, match="objective"):
         sac.train("quadruped_walk", tmp_path / "bad", sac.SACConfig(objective="up"),
                       progress=False, policy_dir=tmp_path / "policies")
@@ -341,6 +346,44 @@ def test_train_is_determined_by_its_seed(tmp_path):
     first, again, other = actor_after(0, "a"), actor_after(0, "b"), actor_after(1, "c")
     assert all(torch.equal(first[k], again[k]) for k in first)
     assert not torch.equal(first["net.0.weight"], other["net.0.weight"])
+
+
+def test_train_explores_at_random_then_with_the_stochastic_actor_and_keeps_its_files(
+        tmp_path, monkeypatch):
+    """start_steps uniform actions, then draws of the actor (not its mean); episodes of
+    episode_steps; a checkpoint every checkpoint_every steps and at the end; the curve with its
+    simulator steps, also as curve.csv; a finished run asked again returns its curve."""
+    import csv
+    import envs
+    asked, saved, resets = [], [], {}
+    act, save, reset = sac.Actor.act, sac.atomic_torch_save, envs.DMCEnv.reset
+    monkeypatch.setattr(sac.Actor, "act", lambda self, s, deterministic=True:
+                        asked.append(deterministic) or act(self, s, deterministic))
+    monkeypatch.setattr(sac, "atomic_torch_save", lambda obj, path:
+                        saved.append((path.name, obj["step"])) or save(obj, path))
+    monkeypatch.setattr(envs.DMCEnv, "reset", lambda self:
+                        resets.__setitem__(id(self), resets.get(id(self), 0) + 1) or reset(self))
+    cfg = sac.SACConfig(steps=30, start_steps=20, batch=8, hidden=8, eval_every=15,
+                        eval_episodes=1, checkpoint_every=20, episode_steps=10)
+    run, policies = tmp_path / "run", tmp_path / "new" / "policies"  # its parent made too
+    curve = sac.train("cheetah_run", run, cfg, progress=False, policy_dir=policies)
+    # a 10-step test episode at step 15 and at 30 takes the actor's mean; steps 20..29 draw
+    assert asked == [True] * 10 + [False] * 10 + [True] * 10
+    assert list(resets.values())[0] == 4  # the training env: at 0, 10, 20, 30
+    assert saved == [("checkpoint.pt", 20), ("cheetah_run_progress.pt", 20),
+                     ("checkpoint.pt", 30), ("cheetah_run_progress.pt", 30)]
+    a = torch.load(run / "checkpoint.pt", weights_only=False)["buffer"]["a"]
+    assert a.shape == (30, 6) and np.abs(a).max() <= 1
+    assert a[:20].min() < -0.8 and a[:20].max() > 0.8  # uniform in [-1, 1]
+    assert [c["step"] for c in curve] == [15, 30] and [c["sim_steps"] for c in curve] == [60, 120]
+    assert {"return_mean", "return_std", "q_loss", "alpha"} <= set(curve[1])
+    with open(run / "curve.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["return_mean"]) for r in rows] == pytest.approx(
+        [c["return_mean"] for c in curve])
+    assert json.loads((run / "config.json").read_text()) == \
+        {**dataclasses.asdict(cfg), "task": "cheetah_run"}
+    assert sac.train("cheetah_run", run, cfg, progress=False, policy_dir=policies) == curve
 
 
 def test_train_keeps_snapshots_curve_and_resumes(trained):
