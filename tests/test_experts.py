@@ -397,7 +397,7 @@ def test_train_keeps_snapshots_curve_and_resumes(trained):
     assert [c["step"] for c in curve] == [60, 120, 180]
 
 
-def test_train_resumes_from_the_small_progress_file(trained, tmp_path):
+def test_train_resumes_from_the_small_progress_file(trained, tmp_path, capsys):
     root, _, _ = trained
     progress = torch.load(sac.progress_path("cheetah_run", root / "policies"),
                           weights_only=False)
@@ -407,6 +407,9 @@ def test_train_resumes_from_the_small_progress_file(trained, tmp_path):
     curve = sac.train("cheetah_run", tmp_path / "fresh_run", cfg, progress=False,
                           policy_dir=root / "policies")  # no checkpoint.pt in the new run dir
     assert curve[-1]["step"] == progress["step"] + 60 and len(curve) == len(progress["curve"]) + 1
+    assert capsys.readouterr().err == (
+        f"resuming cheetah_run at step {progress['step']} from "
+        f"{sac.progress_path('cheetah_run', root / 'policies')} (the replay refills)\n")
 
 
 def test_train_at_the_shipped_step_says_so_instead_of_a_circular_export_error(trained,
