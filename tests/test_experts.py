@@ -670,6 +670,55 @@ def test_the_righting_command_searches_with_its_flags_and_saves_beside_the_polic
         "it\n")
 
 
+def test_each_command_hands_its_flags_on(tmp_path, monkeypatch, capsys):
+    calls = []
+
+    def stub(name, result):
+        return lambda *a, **kw: calls.append((name, a, kw)) or result
+    monkeypatch.setattr(experts, "record", stub("record", tmp_path / "out"))
+    monkeypatch.setattr(experts, "evaluate_policy", stub("evaluate", [1.0, 3.0]))
+    monkeypatch.setattr(experts, "load_policy", stub("load", "POLICY"))
+    monkeypatch.setattr(experts, "export", stub("export", {"optimal": 1}))
+    monkeypatch.setattr(sac, "train", stub("train", []))
+    experts.main(["record", "--task", "walker_walk", "--expert", "suboptimal", "--episodes", "3",
+                  "--seed", "5", "--noise", "0.2", "--out", str(tmp_path / "out")])
+    assert calls.pop() == ("record", ("walker_walk", "suboptimal", 3, str(tmp_path / "out"),
+                                      0.2, 5), {})
+    assert capsys.readouterr().out == f"wrote 3 episodes to {tmp_path / 'out'}\n"
+    experts.main(["record", "--task", "walker_walk"])  # the defaults: 10 optimal, no noise
+    assert calls.pop() == ("record", ("walker_walk", "optimal", 10,
+                                      experts.default_data_dir("walker_walk", "optimal"),
+                                      0.0, 1), {})
+    capsys.readouterr()
+    experts.main(["evaluate", "--task", "cheetah_run", "--expert", "suboptimal", "--episodes",
+                  "2", "--seed", "4"])
+    assert calls[-2:] == [("load", ("cheetah_run", "suboptimal"), {}),
+                          ("evaluate", ("POLICY", "cheetah_run", 2), {"seed": 4})]
+    assert capsys.readouterr().out == \
+        "cheetah_run suboptimal: return 2.0 +- 1.0 over 2 episodes\n"
+    experts.main(["export", "--task", "cheetah_run", "--run-dir", str(tmp_path / "run"),
+                  "--episodes", "4", "--candidates", "2"])
+    assert calls.pop() == ("export", ("cheetah_run", tmp_path / "run", 4), {"candidates": 2})
+    assert json.loads(capsys.readouterr().out) == {"optimal": 1}
+    experts.main(["export", "--task", "cheetah_run"])  # the defaults
+    assert calls.pop() == ("export", ("cheetah_run", sac.ROOT / "runs" / "experts" /
+                                      "cheetah_run", 10), {"candidates": 3})
+    experts.main(["train", "--task", "cheetah_run", "--run-dir", str(tmp_path / "run"),
+                  "--steps", "7", "--lr", "0.5", "--policy-dir", str(tmp_path / "p")])
+    (name, a, kw), (name2, a2, kw2) = calls[-2:]
+    assert (name, a[:2], kw) == ("train", ("cheetah_run", tmp_path / "run"),
+                                 {"policy_dir": str(tmp_path / "p")})
+    assert a[2] == sac.SACConfig(steps=7, lr=0.5)  # each SACConfig field a flag
+    assert (name2, a2, kw2) == ("export", ("cheetah_run", tmp_path / "run"),
+                                {"out_dir": str(tmp_path / "p")})  # then exported there
+    experts.main(["train", "--task", "cheetah_run", "--no-export"])
+    assert calls[-1][0] == "train" and calls[-1][1][1] == sac.ROOT / "runs" / "experts" / \
+        "cheetah_run"  # the default run folder, and no export
+    with pytest.raises(SystemExit, match="error: .*"):
+        experts.main(["evaluate", "--task", "walker"])  # not domain_task: one line, no work
+    assert calls[-1][0] == "train"
+
+
 def test_ctrl_c_or_sigterm_in_any_command_says_what_was_kept(monkeypatch, capsys):
     def stop(*args, **kwargs):
         raise KeyboardInterrupt  # what SIGTERM becomes (runtime.stop_on_sigterm)
