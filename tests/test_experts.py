@@ -668,6 +668,8 @@ def test_the_righting_command_searches_with_its_flags_and_saves_beside_the_polic
         f"{tmp_path / 'quadruped_walk_righting.pt'}: mean torso_upright 0.750 after the sequence "
         "over 2 side states; now run `python experts.py export --task quadruped_walk` to ship "
         "it\n")
+    experts.main(["righting", "--task", "quadruped_walk"])  # the shipped sequence's settings
+    assert asked[-1] == ("quadruped_walk", sac.Actor, 6, 30, 3, 0, 0.3)
 
 
 def test_each_command_hands_its_flags_on(tmp_path, monkeypatch, capsys):
@@ -716,6 +718,11 @@ def test_each_command_hands_its_flags_on(tmp_path, monkeypatch, capsys):
         "cheetah_run"  # the default run folder, and no export
     with pytest.raises(SystemExit, match="error: .*"):
         experts.main(["evaluate", "--task", "walker"])  # not domain_task: one line, no work
+    for argv in (["record"], ["train"], ["export"], ["righting"], ["evaluate"], [],
+                 ["record", "--task", "walker_walk", "--expert", "best"]):
+        with pytest.raises(SystemExit):
+            experts.main(argv)  # argparse: each needs --task; experts are the two
+    assert "argument --expert: invalid choice: 'best'" in capsys.readouterr().err
     assert calls[-1][0] == "train"
 
 
@@ -730,6 +737,11 @@ def test_ctrl_c_or_sigterm_in_any_command_says_what_was_kept(monkeypatch, capsys
     with pytest.raises(SystemExit):
         experts.main(["record", "--task", "cheetah_run", "--episodes", "1"])
     assert "recorded are kept" in capsys.readouterr().err
+    monkeypatch.setattr(sac, "train", stop)
+    with pytest.raises(SystemExit):
+        experts.main(["train", "--task", "cheetah_run", "--run-dir", "unused"])
+    assert ("interrupted: the checkpoint is saved; run the same command again to continue"
+            in capsys.readouterr().err)
 
 
 @pytest.mark.parametrize("argv,flag", [
