@@ -14,6 +14,7 @@ standard deviation of each column; --csv writes the rows.
 """
 import argparse
 import csv
+import math
 
 import numpy as np
 import torch
@@ -27,8 +28,8 @@ SEED = 50_000  # start states: apart from the run's training (seed) and test (se
 
 class Controller:
     """The agent acting with the prior's mean for its first `prior_steps` policy steps and with
-    the posterior's from then on: 0 is the posterior throughout, a K past the episode the prior
-    throughout. Has the reset()/act() of train.run_episode's agent."""
+    the posterior's from then on: 0 is the posterior throughout, math.inf the prior throughout.
+    Has the reset()/act() of train.run_episode's agent."""
 
     def __init__(self, agent, prior_steps):
         self.agent, self.prior_steps, self.t = agent, prior_steps, 0
@@ -43,9 +44,9 @@ class Controller:
         return self.agent.act(obs, explore, rng, policy=policy)
 
 
-def controllers(handover, steps):
-    """{column name: prior steps}: the posterior, the prior, each K of `handover` (K < steps)."""
-    out = {"posterior": 0, "prior": steps}
+def controllers(handover):
+    """{column name: prior steps}: the posterior, the prior, each K of `handover`."""
+    out = {"posterior": 0, "prior": math.inf}
     out.update({f"prior {k}, then posterior": k for k in handover})
     return out
 
@@ -54,8 +55,7 @@ def compare(cfg, agent, episodes, handover=(), seed=SEED):
     """{column: [return of episode i for i < episodes]} for the controllers above; episode i of
     every column starts from the same state and draws u_t from torch seeded seed + i."""
     columns = {}
-    steps = envs.episode_steps(cfg.task, cfg.action_repeat, cfg.max_episode_steps)
-    for name, k in controllers(handover, steps).items():
+    for name, k in controllers(handover).items():
         env, returns = train.make_env(cfg, seed, render=False), []
         for i in range(episodes):
             torch.manual_seed(seed + i)

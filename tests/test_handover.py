@@ -1,6 +1,7 @@
 """handover.py: the posterior, the prior and the prior-then-posterior from the same start states."""
 import csv
 import json
+import math
 
 import pytest
 
@@ -41,8 +42,14 @@ def test_the_controller_hands_over_after_k_policy_steps():
     for t in range(3):
         c.act(t, False, None)
     assert agent.asked[-3:] == ["prior", "prior", "posterior"] and agent.resets == 1
-    assert handover.controllers([5, 9], 20) == {
-        "posterior": 0, "prior": 20, "prior 5, then posterior": 5, "prior 9, then posterior": 9}
+    throughout = Recorder()
+    c = handover.Controller(throughout, handover.controllers([])["prior"])
+    for t in range(1000):  # longer than any episode
+        c.act(t, False, None)
+    assert set(throughout.asked) == {"prior"}
+    assert handover.controllers([5, 9]) == {"posterior": 0, "prior": math.inf,
+                                            "prior 5, then posterior": 5,
+                                            "prior 9, then posterior": 9}
 
 
 def test_columns_are_paired_by_start_state_and_draws(run_dir):
