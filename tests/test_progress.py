@@ -180,3 +180,27 @@ def test_a_flags_value_is_the_word_after_it_none_where_absent_or_last():
     kind_ = ("train.py", ("--threads", "1", "--obs", "state"))
     assert progress.at_threads(kind_, 2) == ("train.py", ("--threads", "2", "--obs", "state"))
     assert progress.at_threads(("train.py", ("--threads",)), 2) == ("train.py", ("--threads",))
+
+
+def test_the_time_left_line_in_core_hours_and_on_the_cores_given(monkeypatch):
+    from types import SimpleNamespace as Run
+    runs = [Run(done=False, agent="planet", task="walker_walk"),
+            Run(done=False, agent="bc_rnn", task="walker_walk"),
+            Run(done=False, agent="fenet", task="cheetah_run"), Run(done=True)]
+    monkeypatch.setattr(progress, "seconds_left", lambda runs, pool: (3_600_000.0, runs[:2], []))
+    assert progress.time_left_line(runs, cores=4) == (
+        "about 1000.0 core-hours left for 1 run, by the logged times of runs of their kind "
+        "(about 250.0 h on 4 cores); 2 runs not counted, no run of their kind timed yet on any "
+        "task: bc_rnn on walker_walk, planet on walker_walk")
+    assert progress.time_left_line(runs, short=True) == (
+        "about 1000.0 core-hours left for 1 run, by the logged times of runs of their kind; 2 "
+        "runs not timed yet")
+    assert progress.time_left_line([Run(done=True)]) == "nothing left"
+
+
+def test_planning_work_is_cems_candidates_iterations_and_horizon():
+    import baselines
+    import config
+    assert progress.planning_work(baselines.BaselineConfig(
+        candidates=300, optimisation_iters=5, planning_horizon=12)) == 300 * 5 * 12
+    assert progress.planning_work(config.Config()) == 1  # FENet does not plan

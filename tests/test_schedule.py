@@ -70,6 +70,9 @@ class FakeAgent:
         return chunks
 
     def update(self, batch_e, batch_a, datasets):
+        # the synthetic batch as both replays' and the first episode's datasets
+        assert batch_e is batch_a and batch_e["state"].shape == (3, 4, 5)
+        assert datasets == {"expert", "agent"}
         self.weight += 1  # an update changes the agent; the estimate must undo it
         torch.rand(1), np.random.rand()  # and draws from the global generators
         if self.fail:
@@ -81,7 +84,7 @@ class FakeAgent:
         self.resets += 1
 
     def act(self, obs, explore):
-        assert obs.shape == self.obs_shape and not obs.any() and not explore
+        assert obs.shape == self.obs_shape and not obs.any() and explore is False
         assert obs.dtype == (np.uint8 if len(obs.shape) == 3 else np.float32)
         self.clock.now += self.first_act_s if (self.acts == 0 and self.first_act_s) \
             else self.act_s
@@ -121,7 +124,8 @@ def test_the_estimate_times_the_second_update_and_prints_the_hours_left(clock, c
     # of 0.5 s: (4000 + 15000) / 3600 = 5.28 h
     err = capsys.readouterr().err
     assert ("estimate: 2.00 s per update and 0.500 s per action on cpu, so 2000 updates and "
-            "30000 actions (collected and test episodes) take about 5.3 h") in err
+            "30000 actions (collected and test episodes) take about 5.3 h (the simulator comes "
+            "on top).\n") in err  # and no advice
     assert "Use a GPU" not in err
 
 
@@ -141,7 +145,8 @@ def test_a_long_pixel_run_on_the_cpu_is_told_of_the_faster_ways(clock, capsys, m
     monkeypatch.setattr(torch.cuda, "synchronize", lambda: synced.append(1))
     agent = FakeAgent(clock, update_s=[50.0], act_s=1.0)  # 2000 x 50 s alone is 27.8 h
     schedule.estimate_cost(fake_run(agent, obs="pixels"))
-    assert "Use a GPU (--device cuda), or --obs state" in capsys.readouterr().err
+    assert ("(the simulator comes on top). Use a GPU (--device cuda), or --obs state for CPU "
+            "experiments, or --tiny for a first look.\n") in capsys.readouterr().err
     # over 24 h, not at it: 1600 updates (16 episodes left) of 54 s are 24 h, of 55.125 s 24.5 h
     for update_s, told in ((54.0, False), (55.125, True)):
         schedule.estimate_cost(fake_run(FakeAgent(clock, [update_s], 0.0), obs="pixels",
@@ -159,7 +164,8 @@ def test_an_update_not_finite_on_random_data_skips_the_estimate_and_keeps_the_ag
                                                                                       capsys):
     agent = FakeAgent(clock, update_s=[1.0], act_s=0.5, fail=True)
     assert schedule.estimate_cost(fake_run(agent)) is None
-    assert "estimate: skipped" in capsys.readouterr().err
+    assert capsys.readouterr().err == \
+        "estimate: skipped (a loss was not finite on a synthetic batch)\n"
     assert float(agent.weight) == 0.0 and agent.acts == 0
 
 
