@@ -204,3 +204,22 @@ def test_planning_work_is_cems_candidates_iterations_and_horizon():
     assert progress.planning_work(baselines.BaselineConfig(
         candidates=300, optimisation_iters=5, planning_horizon=12)) == 300 * 5 * 12
     assert progress.planning_work(config.Config()) == 1  # FENet does not plan
+
+
+def test_logged_and_per_action_times_read_every_row_by_hand():
+    rows = [{"episode": 1, "update": 2, "updates_per_s": 1.0, "time/collect_s": 5.0,
+             "time/act_s": 1.0},
+            {"episode": 2, "update": 4, "updates_per_s": 1.0, "time/collect_s": 6.0,
+             "time/act_s": 2.0}]
+    tests = [{"episode": 2, "time/test_s": 7.0}, {"episode": 2, "time/test_s": 9.0}]
+    assert progress.logged_times(rows + tests, 3) == ([5.0, 6.0], [7.0, 9.0])
+    # untimed evaluations: 3 test episodes acting as each collected episode did
+    assert progress.logged_times(rows, 3) == ([5.0, 6.0], [3.0, 6.0])
+    old = [{"update": 2, "updates_per_s": 0.5}, {"update": 6, "updates_per_s": 2.0}]
+    assert progress.logged_times(old, 3) == ([4.0, 2.0], [])  # their updates over their rate
+    # per action and unit of planning work: 10 steps, work 3, 2 test episodes an evaluation
+    updates, acting, per_test = progress.per_action_times(rows + tests, 10, 2, work=3)
+    assert updates == [4.0, 4.0] and acting == pytest.approx([1 / 30, 2 / 30])
+    assert per_test == pytest.approx([7 / 60, 9 / 60])
+    assert progress.per_action_times(rows, 10, 2)[1:] == ([0.1, 0.2], [0.1, 0.2])  # work 1
+    assert progress.per_action_times([{"time/collect_s": 5.0}], 10, 2) == ([], [], [])
