@@ -85,3 +85,19 @@ def test_runs_that_do_not_plan_are_refused(experts, tmp_path):
         planning_gap.main([str(bc)])
     with pytest.raises(SystemExit):
         planning_gap.main([str(bc), "--every", "0"])
+
+
+def test_gap_is_its_seed(run_dir):
+    cfg, _, agent = train.load_agent(run_dir, baselines.BaselineConfig, baselines.BaselineAgent)
+    rng = np.random.default_rng(0)
+    episode = {"state": rng.normal(size=(20, 17)).astype(np.float32),
+               "action": rng.uniform(-1, 1, (20, 6)).astype(np.float32),
+               "reward": rng.uniform(0, 1, 20).astype(np.float32)}
+    planners = [(cfg.candidates, cfg.top_candidates, cfg.optimisation_iters)]
+    means, n = planning_gap.gap(agent, [episode, episode], "state", 3, 4, planners)
+    assert n == 4 and set(means) == {"reward squared error", "actual", "recorded",
+                                     "planned 16x2"}
+    assert planning_gap.gap(agent, [episode, episode], "state", 3, 4, planners, seed=0) == \
+        (means, n)  # seed 0 by default, and repeatable
+    other, _ = planning_gap.gap(agent, [episode, episode], "state", 3, 4, planners, seed=1)
+    assert other["actual"] == means["actual"] and other["planned 16x2"] != means["planned 16x2"]
