@@ -72,6 +72,22 @@ def test_a_kind_untimed_on_its_task_goes_by_its_times_on_another_scaled_by_episo
     # episode, action repeat 2), scaled: 2 x (5 + 0.1 x 500) + 1 x 0.2 x 500 x 10
     assert seconds == pytest.approx(30 + 500 + 2 * (5 + 0.1 * 500) + 0.2 * 500 * 10)
     assert untimed == [] and scaled == [planet_walker]
+    # walker with 5 test episodes: its evaluation scaled to them
+    five = experiments.Run("w5", "planet", "walker_walk", "baselines.py",
+                           [*planet_walker.args, "--eval-episodes", "5"], 2, tmp_path / "w5")
+    assert progress.seconds_left([five], pool=runs)[0] == pytest.approx(
+        2 * (5 + 0.1 * 500) + 0.2 * 500 * 5)
+    # an action repeat of 4 on both tasks (another kind): walker's episodes then have 250
+    # actions, as cheetah's (its default) do
+    c4, w4 = (experiments.Run(f"{t}4", "planet", t, "baselines.py",
+                              [*r.args, "--action-repeat", "4"], 2, tmp_path / f"{t}4")
+              for t, r in (("cheetah_run", planet_cheetah), ("walker_walk", planet_walker)))
+    (c4.folder / "some_run").mkdir(parents=True)
+    (c4.folder / "some_run" / "config.json").write_text(json.dumps({"action_repeat": 4}))
+    (c4.folder / "some_run" / "metrics.jsonl").write_text(
+        "".join(json.dumps(r) + "\n" for r in rows))
+    assert progress.seconds_left([w4], pool=[c4])[0] == pytest.approx(
+        2 * (5 + 0.1 * 250) + 0.2 * 250 * 10)
     # a CEM of half the candidates (500 x 10 iterations x 12 steps): half the acting time
     half = experiments.Run("half", "planet", "cheetah_run", "baselines.py",
                      [*planet_cheetah.args, "--candidates", "500"], 2, tmp_path / "half")
