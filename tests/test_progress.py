@@ -8,6 +8,14 @@ import experiments
 from helpers import expand_spec, make_sweep_spec
 
 
+def start_run(run, rows, config=None):
+    """The run's folder as train.py leaves it once started: config.json and metrics.jsonl."""
+    started = run.folder / "some_run"
+    started.mkdir(parents=True, exist_ok=True)
+    (started / "config.json").write_text(json.dumps(config or {}))
+    (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
 def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path):
     run = experiments.Run("x", "fenet", "cheetah_run", "train.py",
                     ["--task", "cheetah_run", "--seed", "1", "--sparse", "--expert", "suboptimal",
@@ -17,19 +25,13 @@ def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path)
     # 2 episodes, an evaluation after the 2nd (tiny: 1 test)
     runs = expand_spec("two", tmp_path / "sweeps", spec, seeds=2, tiny=True)
     fenet0, fenet1, planet0, planet1 = runs
-
-    def write(run, rows):
-        started = run.folder / "some_run"
-        started.mkdir(parents=True, exist_ok=True)
-        (started / "config.json").write_text("{}")
-        (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     # fenet_rl_only s0 done, logged before time/: episodes of 2 updates at 0.5 and 1 per s
-    write(fenet0, [{"episode": 1, "update": 2, "updates_per_s": 0.5},
+    start_run(fenet0, [{"episode": 1, "update": 2, "updates_per_s": 0.5},
                    {"episode": 2, "update": 4, "updates_per_s": 1.0},
                    {"episode": 2, "test/return_mean": 1.0, "time/test_s": 3.0}])
     fenet0.mark_done()
     # planet s0 after one episode, not yet evaluated: a test episode acts as long as it did
-    write(planet0, [{"episode": 1, "update": 2, "updates_per_s": 0.2, "time/collect_s": 10.0,
+    start_run(planet0, [{"episode": 1, "update": 2, "updates_per_s": 0.2, "time/collect_s": 10.0,
                      "time/act_s": 6.0}])
     with open(planet0.folder / "some_run" / "metrics.jsonl", "a") as f:
         f.write('{"episode": 2, "upd')  # the line the run is writing as the sweep reads
@@ -59,14 +61,11 @@ def test_a_kind_untimed_on_its_task_goes_by_its_times_on_another_scaled_by_episo
     for done in (fenet_cheetah, fenet_walker):
         done.folder.mkdir(parents=True)
         done.mark_done()
-    started = planet_cheetah.folder / "some_run"
-    started.mkdir(parents=True)
-    (started / "config.json").write_text("{}")
     # cheetah: 250 actions an episode (action repeat 4); 5 s of updates and 0.1 s an action,
     # then an evaluation of 10 test episodes at 0.2 s an action
     rows = [{"episode": 1, "update": 100, "updates_per_s": 20, "time/collect_s": 30.0,
              "time/act_s": 25.0}, {"episode": 1, "test/return_mean": 0.0, "time/test_s": 500.0}]
-    (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    start_run(planet_cheetah, rows)
     seconds, untimed, scaled = progress.seconds_left(runs)
     # cheetah, its own kind: 1 episode x 30 + the last evaluation 500; walker (500 actions an
     # episode, action repeat 2), scaled: 2 x (5 + 0.1 x 500) + 1 x 0.2 x 500 x 10
@@ -82,10 +81,7 @@ def test_a_kind_untimed_on_its_task_goes_by_its_times_on_another_scaled_by_episo
     c4, w4 = (experiments.Run(f"{t}4", "planet", t, "baselines.py",
                               [*r.args, "--action-repeat", "4"], 2, tmp_path / f"{t}4")
               for t, r in (("cheetah_run", planet_cheetah), ("walker_walk", planet_walker)))
-    (c4.folder / "some_run").mkdir(parents=True)
-    (c4.folder / "some_run" / "config.json").write_text(json.dumps({"action_repeat": 4}))
-    (c4.folder / "some_run" / "metrics.jsonl").write_text(
-        "".join(json.dumps(r) + "\n" for r in rows))
+    start_run(c4, rows, {"action_repeat": 4})
     assert progress.seconds_left([w4], pool=[c4])[0] == pytest.approx(
         2 * (5 + 0.1 * 250) + 0.2 * 250 * 10)
     # a CEM of half the candidates (500 x 10 iterations x 12 steps): half the acting time
@@ -103,12 +99,9 @@ def test_a_kind_untimed_on_its_task_goes_by_its_times_on_another_scaled_by_episo
     half_walker = experiments.Run("hw", "planet", "walker_walk", "baselines.py",
                                   [*planet_walker.args, "--candidates", "500"], 2,
                                   tmp_path / "hw")
-    started = half.folder / "some_run"
-    started.mkdir(parents=True)
-    (started / "config.json").write_text(json.dumps({"candidates": 500}))
     rows = [{"episode": 1, "update": 100, "updates_per_s": 20, "time/collect_s": 25.0,
              "time/act_s": 20.0}]  # cheetah, 500 candidates: 0.08 s an action, not 0.05
-    (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    start_run(half, rows, {"candidates": 500})
     walker, untimed, scaled = progress.seconds_left([half_walker], pool=[*runs, half])
     # (its test episodes not yet timed: they act as its collecting does)
     assert walker == pytest.approx(2 * (5 + 0.08 * 500) + 0.08 * 500 * 10)
@@ -120,13 +113,9 @@ def test_planet_with_demonstrations_untimed_goes_by_planets_times_its_updates_tw
     spec.write_text(spec.read_text().replace('"planet"]', '"planet", "planet_demos"]'))
     runs = expand_spec("two", tmp_path / "sweeps", spec)
     fenet, planet, demos = runs  # 2 episodes each, evaluated after the 2nd (10 test episodes)
-    started = planet.folder / "some_run"
-    started.mkdir(parents=True)
-    (started / "config.json").write_text("{}")
     # cheetah: 250 actions an episode; 5 s of updates and 0.1 s an action
-    (started / "metrics.jsonl").write_text(json.dumps(
-        {"episode": 1, "update": 100, "updates_per_s": 20, "time/collect_s": 30.0,
-         "time/act_s": 25.0}) + "\n")
+    start_run(planet, [{"episode": 1, "update": 100, "updates_per_s": 20,
+                        "time/collect_s": 30.0, "time/act_s": 25.0}])
     seconds, untimed, scaled = progress.seconds_left([demos], pool=runs)
     # 2 episodes x (2 x 5 s of updates + 25 s of acting) + 10 test episodes acting as planet's
     assert seconds == pytest.approx(2 * (2 * 5 + 25) + 10 * 25)
@@ -143,14 +132,11 @@ def test_a_run_goes_by_its_kinds_times_on_this_machine_where_there_are_any(tmp_p
     assert here != there and "cores" in here
 
     def write(run, collect_s, machine):
-        started = run.folder / "some_run"
-        started.mkdir(parents=True)
-        (started / "config.json").write_text("{}")
         rows = [{"episode": e, "update": 100 * e, "updates_per_s": 1.0, "time/collect_s":
                  collect_s, "time/act_s": collect_s / 2, "machine": machine} for e in (1, 2)]
         rows.append({"episode": 2, "test/return_mean": 0.0, "time/test_s": collect_s * 5,
                      "machine": machine})
-        (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        start_run(run, rows)
         run.mark_done()
     write(planet[0], 10.0, there)
     write(planet[1], 30.0, there)
@@ -169,12 +155,9 @@ def test_a_run_goes_by_the_rows_logged_at_its_threads_and_counts_as_many_cores(t
     two = expand_spec("two", tmp_path / "sweeps2", spec, tiny=True, threads=2)[1]
     assert progress.kind(one) != progress.kind(two)  # a run's speed depends on its threads
     for run, act, logged in ((one, 6.0, {}), (two, 4.0, {"threads": 2})):  # after 1 of 2
-        started = run.folder / "some_run"  # episodes; rows of before `threads`: their config's
-        started.mkdir(parents=True)
-        (started / "config.json").write_text("{}")
-        rows = [{"episode": 1, "update": 2, "updates_per_s": 0.2, "time/collect_s": act + 4.0,
-                 "time/act_s": act, **logged}]
-        (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        # episodes; rows of before `threads`: their config's
+        start_run(run, [{"episode": 1, "update": 2, "updates_per_s": 0.2,
+                         "time/collect_s": act + 4.0, "time/act_s": act, **logged}])
     left = progress.estimates([one, two])
     # each by its own rows: 1 episode + 1 evaluation of 1 test episode (tiny) acting as it did
     assert left[one.folder][0] == pytest.approx(10 + 6)

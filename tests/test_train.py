@@ -97,27 +97,27 @@ def test_a_run_is_its_seed_and_a_resumed_run_the_same_run(agent, expert_dir, tmp
     args = ["--tiny", "--no-video", "--task", "cheetah_run", "--obs", "state", "--expert-dir",
             str(expert_dir)] + ([] if agent == "fenet" else ["--agent", agent])
 
-    def run(extra, logdir):
+    def start(extra, logdir):
         return main(args + extra + ["--logdir", str(logdir)])
-    straight = run(["--episodes", "3"], tmp_path / "a")
-    again = run(["--episodes", "3"], tmp_path / "b")
-    resumed = run(["--episodes", "2"], tmp_path / "c")
+    straight = start(["--episodes", "3"], tmp_path / "a")
+    again = start(["--episodes", "3"], tmp_path / "b")
+    resumed = start(["--episodes", "2"], tmp_path / "c")
     main(["--resume", str(resumed), "--episodes", "3"])
-    other = run(["--episodes", "3", "--seed", "1"], tmp_path / "d")
+    other = start(["--episodes", "3", "--seed", "1"], tmp_path / "d")
 
-    def agent(r):
+    def nets(r):
         return torch.load(Path(r) / "checkpoint.pt", weights_only=False)["agent"]["nets"]
 
     def returns(r):
         return [(m["episode"], m.get("train/return"), m.get("test/return_mean"))
                 for m in metrics(r) if "train/return" in m or "test/return_mean" in m]
-    want = agent(straight)
+    want = nets(straight)
     for r in (again, resumed):
-        assert want.keys() == agent(r).keys()
-        assert all(torch.equal(want[k], agent(r)[k]) for k in want)
+        got = nets(r)
+        assert want.keys() == got.keys() and all(torch.equal(want[k], got[k]) for k in want)
         assert returns(r) == returns(straight)
     assert len(returns(straight)) == 5  # 3 collected episodes, tests after 2 and 3
-    assert not all(torch.equal(want[k], agent(other)[k]) for k in want)
+    assert not all(torch.equal(want[k], nets(other)[k]) for k in want)
 
 
 def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monkeypatch):
