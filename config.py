@@ -141,8 +141,7 @@ class Config:
         cfg = dataclasses.replace(self)
         if cfg.tiny:
             for k, v in self.tiny_overrides().items():
-                default = getattr(type(cfg), k, None)
-                if k not in given and (getattr(cfg, k) == default or getattr(cfg, k) is None):
+                if k not in given and getattr(cfg, k) == getattr(type(cfg), k):
                     setattr(cfg, k, v)
         if cfg.start_chunk_weight is None:  # NOTES decision 21
             cfg.start_chunk_weight = (float(cfg.chunk_length - cfg.burn_in)
@@ -269,7 +268,7 @@ def value_index(argv, name):
 def add_arguments(parser, cls=Config):
     """One flag per field: --chunk-length, --sparse/--no-sparse, ..."""
     for f in dataclasses.fields(cls):
-        helptext = f"{f.metadata.get('help', '')} (default: {f.default})"
+        helptext = f"{f.metadata['help']} (default: {f.default})"
         if f.type is bool:
             parser.add_argument(flag(f.name), action=argparse.BooleanOptionalAction,
                                 default=f.default, help=helptext)

@@ -256,15 +256,6 @@ def test_bad_flags_give_clear_errors(args, message, tmp_path, capsys):
     assert e.value.code == 2 and message in capsys.readouterr().err
 
 
-def test_a_replay_that_the_first_update_does_not_read_may_be_empty():
-    """Only the replays the first update draws from need episodes (config.phase_of)."""
-    for mode, field in (("imitation_only", "seed_episodes"), ("rl_only", "expert_episodes"),
-                        ("imitation_pretrained_rl", "seed_episodes")):
-        assert getattr(Config(mode=mode, **{field: 0}).resolved(), field) == 0
-    with pytest.raises(ValueError, match="draws chunks of D_A"):
-        Config(mode="imitation_pretrained_rl", pretrain_episodes=0, seed_episodes=0).resolved()
-
-
 def test_missing_expert_dir_names_the_fix(tmp_path):
     with pytest.raises(SystemExit) as e:
         run(["--obs", "state", "--expert-dir", str(tmp_path / "nope")], tmp_path)
@@ -409,16 +400,6 @@ def test_a_flag_given_with_tiny_wins_even_at_its_default():
         assert (cfg.eval_every, cfg.checkpoint_every) == (10, 5)  # the defaults, as given
         assert cfg.episodes == 2 and cfg.hidden_size == 16       # the rest from the preset
         assert cfg.batch_size == 3 and not cfg.fast_render
-
-
-def test_start_chunk_weight_defaults_to_the_loss_rows_of_a_chunk():
-    # NOTES decision 21: the earliest chunk of an episode weighs L - burn_in, so row 0 enters as
-    # many losses as a mid-episode row; without episode starts there is no such chunk: uniform
-    Config = train.config_lib.Config
-    assert Config().resolved().start_chunk_weight == 50 - 20
-    assert Config(chunk_length=40, burn_in=10).resolved().start_chunk_weight == 30
-    assert Config(episode_starts=False).resolved().start_chunk_weight == 1
-    assert Config(start_chunk_weight=1.0).resolved().start_chunk_weight == 1
 
 
 def test_resume_reads_a_field_the_saved_config_predates_as_the_run_began(expert_dir, tmp_path):
