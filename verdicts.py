@@ -26,7 +26,7 @@ def verdicts(name, final):
     mean = {t: {a: float(np.mean(v)) for a, v in agents.items()} for t, agents in final.items()}
 
     def best(task, *agents):
-        return max(agents, key=lambda a: mean[task].get(a, -np.inf), default=None)
+        return max(agents, key=mean[task].__getitem__, default=None)  # agents with runs
 
     def runner_up(task, first):
         return best(task, *(a for a in mean[task] if a != first))
@@ -62,8 +62,8 @@ def verdicts(name, final):
             for preset in sorted(a for a in m if a.startswith("planet_") and a != "planet_paper"):
                 checks.append((task, f"PlaNet with the {preset[len('planet_'):]} planner "
                                "within 20% of the paper's planner",
-                               abs(m[preset] - m.get("planet_paper", np.inf))
-                               <= 0.2 * abs(m.get("planet_paper", 0)), []))
+                               "planet_paper" in m and abs(m[preset] - m["planet_paper"])
+                               <= 0.2 * abs(m["planet_paper"]), []))
         elif name == "ablation":
             order = sorted(m, key=m.get, reverse=True)
             if task == "walker_walk":

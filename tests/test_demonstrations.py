@@ -42,7 +42,9 @@ def test_a_sparse_run_on_episodes_without_sparse_rewards_warns_and_keeps_them_de
                             expert_dir=str(expert_folder(tmp_path, sparse=False)))
     data = demonstrations.expert_dataset(cfg, "state", (17,), 4)
     np.testing.assert_array_equal(data.episode(0)["reward"], np.full(7, 0.5))
-    assert "has no sparse_reward key; its rewards stay dense" in capsys.readouterr().err
+    assert capsys.readouterr().err == (f"warning: {tmp_path} has no sparse_reward key; its "
+                                       "rewards stay dense (F_IL does not use them; planet_demos "
+                                       "does)\n")
 
 
 def test_fewer_episodes_than_n_are_all_used_with_a_warning(tmp_path, capsys):
@@ -157,3 +159,45 @@ def test_an_origin_without_its_action_repeat_is_checked_by_task_alone(tmp_path):
     with pytest.raises(replay.EpisodeError, match=r"of cheetah_run \(action repeat \?\), but "
                                                   r"this run is walker_walk \(action repeat 2\)"):
         demonstrations.check_origin(tmp_path, ep, "walker_walk", 2, "state", (17,))
+
+
+def test_the_cache_is_asked_for_the_runs_task_expert_length_and_count(tmp_path, monkeypatch):
+    import random
+
+    import experts
+    cache = expert_folder(tmp_path / "cache", episodes=3)
+    asked = []
+    monkeypatch.setattr(experts, "missing_demonstrations", lambda *a, **k: 0)
+    monkeypatch.setattr(experts, "default_data_dir",
+                        lambda *a: asked.append(("cache of", a)) or cache)
+
+    def ensure(*a, **k):
+        random.random()  # recording draws: the run's own streams must not see it
+        asked.append(("ensure", a, k))
+        return cache
+    monkeypatch.setattr(experts, "ensure_demonstrations", ensure)
+    cfg = config_lib.Config(task="cheetah_run", expert="suboptimal", expert_episodes=2,
+                            max_episode_steps=6)
+    random.seed(5)
+    data = demonstrations.expert_dataset(cfg, "state", (17,), 4)
+    assert random.random() == (random.seed(5) or random.random())
+    assert len(data) == 2 and asked == [
+        ("cache of", ("cheetah_run", "suboptimal", 6)),  # check_source, before anything else
+        ("ensure", ("cheetah_run", "suboptimal", 2), {"max_steps": 6})]
+
+
+def test_missing_demonstrations_are_fine_where_the_policy_to_record_them_is_shipped(
+        monkeypatch):
+    import experts
+    asked = []
+    monkeypatch.setattr(experts, "missing_demonstrations", lambda *a, **k: 3)
+    monkeypatch.setattr(experts, "load_policy", lambda *a: asked.append(a))
+    cfg = config_lib.Config(task="walker_walk", expert="suboptimal")
+    demonstrations.check_source(cfg, "state", (24,), 2)  # nothing recorded yet: nothing to check
+    assert asked == [("walker_walk", "suboptimal")]
+
+    def missing(*a):
+        raise experts.MissingPolicyError("python experts.py train --task walker_walk")
+    monkeypatch.setattr(experts, "load_policy", missing)
+    with pytest.raises(experts.MissingPolicyError, match="experts.py train"):
+        demonstrations.check_source(cfg, "state", (24,), 2)

@@ -1,4 +1,6 @@
 """verdicts.py: each claim of Sec. 4.1-4.4 checked on final test returns."""
+import json
+
 import verdicts
 
 
@@ -162,3 +164,71 @@ def test_ablation_on_walker_and_a_dense_tie_name_their_sides():
         "planet_demos": [300, 340], "planet": [310], "fenet": [0]}})
     assert lines == ["- supported: walker_walk: PlaNet with demonstrations above PlaNet "
                      "(planet_demos - planet = 10, within the seeds' spread, std 28)"]
+
+
+class Record:
+    """A finished run as verdicts reads it: a sweep's record (config and metrics in one JSON)."""
+
+    def __init__(self, folder, agent, task, seed, returns, mode="imitation_rl"):
+        self.agent, self.task = agent, task
+        cfg = {"task": task, "seed": seed, "mode": mode}
+        if agent != "fenet":
+            cfg["agent"] = agent
+        self.rows = [{"episode": 0, "train/return": 3.0}]  # an episode without a test
+        self.rows += [{"episode": 10 * (i + 1), "env_steps": 10 ** 4 * (i + 1),
+                       "test/return_mean": r, "test/return_std": 1.0}
+                      for i, r in enumerate(returns)]
+        self.path = folder / f"{agent}_{task}_s{seed}.json"
+        self.path.write_text(json.dumps({"config": cfg, "metrics": self.rows}))
+
+    def metrics(self):
+        return self.rows
+
+    def results(self):
+        return self.path
+
+
+def test_final_returns_are_each_runs_last_test_by_task_and_agent(tmp_path):
+    runs = [Record(tmp_path, "fenet", "walker_walk", 0, [10, 700]),
+            Record(tmp_path, "fenet", "walker_walk", 1, [20, 650, 720]),
+            Record(tmp_path, "planet", "walker_walk", 0, [5]),
+            Record(tmp_path, "planet", "cheetah_run", 0, []),  # no test yet: not counted
+            Record(tmp_path, "planet_demos", "cheetah_run", 0, [30])]
+    assert verdicts.final_returns(runs) == {"walker_walk": {"fenet": [700, 720], "planet": [5]},
+                                            "cheetah_run": {"planet_demos": [30]}}
+    assert verdicts.final_returns([]) == {}
+
+
+def test_summarise_writes_the_curves_and_the_claims_of_an_experiment(tmp_path, monkeypatch):
+    monkeypatch.setattr(verdicts.time, "strftime", lambda f: "2026-12-22" if f == "%Y-%m-%d" else f)
+    runs = [Record(tmp_path, "fenet", "cheetah_run", s, [100, r]) for s, r in ((0, 400), (1, 420))]
+    runs += [Record(tmp_path, "planet", "cheetah_run", 0, [0, 0.5]),
+             Record(tmp_path, "planet_demos", "cheetah_run", 0, [50, 100])]
+    spec = {"section": "4.2", "claim": "FENet learns from sparse rewards",
+            "agents": ["fenet", "planet", "planet_demos"], "tasks": ["cheetah_run", "walker_walk"],
+            "expert_line": "optimal"}
+    drawn, real = [], verdicts.plot.plot
+    monkeypatch.setattr(verdicts.plot, "plot", lambda *a, **k: drawn.append(k) or real(*a, **k))
+    results = tmp_path / "sweeps" / "results"  # made with its parents
+    md = verdicts.summarise("sparse", spec, runs, results, "_tiny")
+    assert md == results / "sparse_tiny.md"
+    assert drawn == [{"x": "episode", "expert": "optimal"}]  # the shipped expert's dotted line
+    assert md.read_text().splitlines() == [
+        "# sparse: Sec. 4.2", "", "Claim: FENet learns from sparse rewards.", "",
+        "Runs: 4 (fenet, planet, planet_demos on cheetah_run, walker_walk); final test return, mean over "
+        "seeds (each seed): cheetah_run: fenet 410 (400, 420), planet 0 (0), planet_demos 100 "
+        "(100).", "",
+        "- supported: cheetah_run: FENet above PlaNet and PlaNet with demonstrations",
+        "- supported: cheetah_run: PlaNet gets no reward (< 1)",
+        "- not supported: cheetah_run: PlaNet with demonstrations gets no reward (< 1)", "",
+        "Written by `python sweep.py sparse --tiny` on 2026-12-22."]
+    png = (results / "sparse_tiny.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = (results / "sparse_tiny.csv").read_text().splitlines()
+    assert rows[0] == "task,label,runs,episode,test_return_mean,test_return_std"
+    assert "cheetah_run,FENet imitation rl,2,20,410.00,10.00" in rows  # x is the episode
+    assert len(rows) == 1 + 3 * 2
+    md = verdicts.summarise("sparse", spec, runs, results, "_pixels")
+    assert md.read_text().splitlines()[-1] == ("Written by `python sweep.py sparse --obs pixels` "
+                                               "on 2026-12-22.")
+    assert verdicts.summarise("sparse", spec, runs, results).name == "sparse.md"
