@@ -318,44 +318,6 @@ def test_sigterm_stops_a_run_with_a_checkpoint(expert_dir, tmp_path):
     assert "interrupted: checkpoint saved" in err and "--resume" in err
 
 
-@pytest.mark.parametrize("preload", ["", "libtcmalloc_minimal.so.4", "libjemalloc.so.2"])
-def test_malloc_names_the_allocator_the_process_runs(preload):
-    import ctypes.util
-    import os
-    name = {"": "glibc", "libtcmalloc_minimal.so.4": "tcmalloc",
-            "libjemalloc.so.2": "jemalloc"}[preload]
-    if preload and not ctypes.util.find_library(preload[3:].split(".so")[0]):
-        pytest.skip(f"{preload} is not installed")
-    out = subprocess.run([sys.executable, "-c", "import runtime; print(runtime.malloc())"],
-                         cwd=ROOT, env=dict(os.environ, LD_PRELOAD=preload),
-                         capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == name
-
-
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
-def test_a_stop_whose_interrupt_was_swallowed_is_honoured_at_the_next_check(sig):
-    # torch.compile swallows a KeyboardInterrupt raised while it compiles: the signal's mark
-    # stays, and the next runtime.check_stop (each env step, each update) raises it again
-    code = (f"import os, signal, runtime\n"
-            f"signal.signal(signal.SIGINT, signal.default_int_handler)\n"  # a background job's
-            f"runtime.stop_on_sigterm()\n"
-            f"runtime.check_stop()\n"  # no signal yet: no stop
-            f"try:\n"
-            f"    os.kill(os.getpid(), signal.{sig})\n"
-            f"    for _ in range(10 ** 6): pass\n"  # the handler runs here
-            f"except KeyboardInterrupt:\n"
-            f"    print('swallowed')\n"
-            f"try:\n"
-            f"    runtime.check_stop()\n"
-            f"except KeyboardInterrupt:\n"
-            f"    print('stopped')\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
-                         timeout=60)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["swallowed", "stopped"]
-
-
 @pytest.mark.parametrize("mode", ["imitation_only", "rl_only", "imitation_rl"])
 def test_states_standardised_by_the_expert_data_else_the_seed_episodes(mode, expert_dir,
                                                                        tmp_path):

@@ -215,8 +215,8 @@ def test_summarise_writes_the_curves_and_the_claims_of_an_experiment(tmp_path, m
     assert drawn == [{"x": "episode", "expert": "optimal"}]  # the shipped expert's dotted line
     assert md.read_text().splitlines() == [
         "# sparse: Sec. 4.2", "", "Claim: FENet learns from sparse rewards.", "",
-        "Runs: 4 (fenet, planet, planet_demos on cheetah_run, walker_walk); final test return, mean over "
-        "seeds (each seed): cheetah_run: fenet 410 (400, 420), planet 0 (0), planet_demos 100 "
+        "Runs: 4 (fenet, planet, planet_demos on cheetah_run, walker_walk); final test return, "
+        "mean over seeds (each seed): cheetah_run: fenet 410 (400, 420), planet 0 (0), planet_demos 100 "
         "(100).", "",
         "- supported: cheetah_run: FENet above PlaNet and PlaNet with demonstrations",
         "- supported: cheetah_run: PlaNet gets no reward (< 1)",
