@@ -1,0 +1,177 @@
+"""experiments.py without Ray: a Run's command line, its DONE marker and record, what it reads
+of itself from its run directory or its record, the spec's errors word for word, the runs an
+experiment expands to, and twins. (tests/test_sweep.py runs sweeps of them.)"""
+import json
+
+import pytest
+
+import experiments
+from helpers import SWEEP_SPEC, expand_spec, make_sweep_spec
+
+
+def a_run(tmp_path, records=True, **kw):
+    """The planet run of the test spec's experiment `two`, with its records under tmp_path."""
+    [run] = [r for r in expand_spec("two", tmp_path / "sweeps", make_sweep_spec(tmp_path),
+                                    tiny=True, records=tmp_path / "records" if records else None,
+                                    **kw) if r.agent == "planet"]
+    return run
+
+
+def start(run, cfg=None, rows=(), partial=""):
+    """train.py's run directory in the run's folder, as a run leaves it."""
+    started = run.folder / "planet_cheetah_run_s0_20261222-000000"
+    started.mkdir(parents=True)
+    (started / "config.json").write_text(json.dumps(cfg or {"task": "cheetah_run"}))
+    (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows) + partial)
+    return started
+
+
+def test_a_run_starts_with_its_flags_and_goes_on_with_resume(tmp_path):
+    run = a_run(tmp_path, threads=2)
+    assert run.argv() == ["baselines.py", *run.args, "--logdir", str(run.folder)]
+    assert run.args[:2] == ["--agent", "planet"] and run.threads == 2
+    started = start(run)
+    assert run.argv() == ["baselines.py", "--resume", str(started), "--episodes", "2",
+                          "--threads", "2"]
+    assert run.run_dir() == started == experiments.started_in(run.folder)
+
+
+def test_a_record_holds_what_the_run_was_and_what_it_logged(tmp_path, monkeypatch):
+    monkeypatch.setattr(experiments.time, "strftime", lambda f: f"T({f})")
+    run = a_run(tmp_path)
+    assert run.record == tmp_path / "records" / "two_tiny" / "planet_cheetah_run_s0.json"
+    assert not run.done and run.saved_record() is None and run.results() is None
+    assert run.metrics() == [] and run.saved_config() is None
+    rows = [{"episode": 1, "env_steps": 40}, {"episode": 2, "test/return_mean": 3.0}]
+    started = start(run, {"task": "cheetah_run", "seed": 0}, rows, partial='{"episode": 3, "en')
+    assert run.metrics() == rows  # the line being written is left out
+    assert run.results() == started and run.saved_config() == {"task": "cheetah_run", "seed": 0}
+    run.mark_done()
+    assert json.loads((run.folder / "DONE").read_text()) == {
+        "episodes": 2, "date": "T(%Y-%m-%d %H:%M:%S)"}
+    text = run.record.read_text()
+    assert json.loads(text) == {
+        "run": "two_tiny/planet_cheetah_run_s0", "script": "baselines.py", "args": run.args,
+        "episodes": 2, "date": "T(%Y-%m-%d %H:%M:%S)",
+        "config": {"task": "cheetah_run", "seed": 0}, "metrics": rows}
+    assert text.endswith("]}\n") and ", " not in text and '": ' not in text  # compact
+    assert not list(run.record.parent.glob("*.tmp"))
+    run.write_record()  # again, into the folder that exists now
+    assert json.loads(run.record.read_text())["metrics"] == rows
+    # elsewhere (a fresh checkout): no sweeps/ folder, only the committed record
+    (run.folder / "DONE").unlink()
+    for f in sorted(started.iterdir()):
+        f.unlink()
+    started.rmdir()
+    assert run.done and run.results() == run.record and run.metrics() == rows
+    assert run.saved_config() == {"task": "cheetah_run", "seed": 0}
+    assert not a_run(tmp_path, episodes=3).done  # a longer budget: not done
+    run.record.write_text('{"config": ')  # half written: as none
+    assert run.saved_record() is None and not run.done and run.results() is None
+
+
+def test_without_records_a_finished_run_is_its_done_marker(tmp_path):
+    run = a_run(tmp_path, records=False)
+    assert run.record is None and run.saved_record() is None
+    start(run)
+    run.mark_done()
+    assert run.done and not (tmp_path / "records").exists()
+    (run.folder / "DONE").write_text("finished\n")  # a marker of before it held episodes
+    assert run.done
+
+
+def test_a_refusal_is_the_scripts_one_line_error():
+    def refused(*flags):
+        return experiments.refusal(experiments.Run("r", "planet", "cheetah_run", "baselines.py",
+                                                   list(flags), 1, None))
+    assert refused("--candidates", "4", "--top-candidates", "5") == (
+        "--top-candidates 5 must be at most --candidates 4: CEM refits to the best K of J")
+    assert refused("--free-nats", "x") == "argument --free-nats: invalid float value: 'x'"
+    assert refused("--agent", "error: x") == "--agent 'error: x' is not one of planet, " \
+        "planet_demos, bc_rnn, bc_rnn_decoder"
+    assert refused("--bogus", "error: y") == "unrecognized arguments: --bogus error: y"
+    assert refused() is None
+
+
+def test_a_saved_config_contradicts_its_flags_except_where_resume_may_change_it(tmp_path):
+    import dataclasses
+    run = a_run(tmp_path)
+    saved = dataclasses.asdict(run.config())
+    start(run, {**saved, "video": True, "logdir": "elsewhere", "threads": 7, "episodes": 9,
+                "device": "cuda"})
+    assert experiments.contradictions(run) == {}
+    (run.run_dir() / "config.json").write_text(json.dumps({**saved, "gamma": 0.5}))
+    assert experiments.contradictions(run) == {"gamma": (0.5, 0.99)}
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda s: s.replace("episodes = 2", "episodes = 0").replace("seeds = 1", 'seeds = "3"'),
+     "[two]: episodes and seeds must be whole numbers >= 1; it has episodes = 0, seeds = '3'"),
+    (lambda s: s.replace('agents = ["fenet_rl_only", "planet"]', "agents = []").replace(
+        'tasks = ["cheetah_run"]', 'tasks = "cheetah_run"'),
+     '[two]: give agents and tasks as lists of names, e.g. tasks = ["walker_walk"]'),
+    (lambda s: s.replace('agents = ["fenet_rl_only", "planet"]', "agents = []"),
+     '[two]: give agents as a list of names, e.g. tasks = ["walker_walk"]'),
+    (lambda s: s.replace('"planet"]', '"planet", "dreamer", "sac"]'),
+     "[two]: unknown agents ['dreamer', 'sac']; known: fenet, fenet_imitation_only, "
+     "fenet_rl_only, fenet_imitation_pretrained_rl, planet, planet_demos, bc_rnn, "
+     "bc_rnn_decoder"),
+    (lambda s: s + 'agent_flags = {bc_rnn = ["--lr", "1"]}\n',
+     "[two]: agent_flags for ['bc_rnn'], which the experiment does not run; its agents: "
+     "fenet_rl_only, planet"),
+    (lambda s: s + 'planner = ["paper", "fast"]\n' + "[planners]\ncpu = []\n",
+     "[two]: planner ['fast'] is not in [planners]; it has paper, cpu"),
+    (lambda s: s + 'planner = ["paper", "cpu"]\nplanner_flags = {fast = ["--candidates", "9"]}'
+     "\n[planners]\ncpu = []\nfast = []\n",
+     "[two]: planner_flags for ['fast'], which the experiment does not plan with; its planner: "
+     "paper, cpu"),
+])
+def test_a_bad_spec_is_one_line_naming_what_to_fix(edit, message, tmp_path):
+    path = tmp_path / "spec.toml"
+    path.write_text(edit(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]')))
+    with pytest.raises(SystemExit) as e:
+        experiments.load_spec("two", path)
+    assert str(e.value) == f"sweep.py: {path} {message}"
+
+
+def test_an_experiment_expands_to_agents_tasks_seeds_and_planner_presets(tmp_path):
+    path = tmp_path / "spec.toml"
+    path.write_text("[planners]\ncpu = [\"--candidates\", \"9\"]\n" + SWEEP_SPEC.replace(
+        "TASKS", '["cheetah_run"]').replace("flags = []", 'flags = ["--gamma", "0.9"]').replace(
+        "seeds = 1", 'seeds = 2\nplanner = ["paper", "cpu"]'))
+    assert experiments.experiment_names(path) == ["two"]
+    spec = experiments.load_spec("two", path)
+    assert spec["planner"] == {"paper": [], "cpu": ["--candidates", "9"]}
+    runs = experiments.expand("two", spec, tmp_path / "sweeps", obs="pixels", device="cpu")
+    assert [r.name for r in runs] == [
+        "fenet_rl_only_cheetah_run_pixels_s0", "fenet_rl_only_cheetah_run_pixels_s1",
+        "planet_paper_cheetah_run_pixels_s0", "planet_paper_cheetah_run_pixels_s1",
+        "planet_cpu_cheetah_run_pixels_s0", "planet_cpu_cheetah_run_pixels_s1"]
+    assert runs[4].args == ["--agent", "planet", "--candidates", "9", "--task", "cheetah_run",
+                            "--obs", "pixels", "--seed", "0", "--episodes", "2", "--threads", "1",
+                            "--no-video", "--device", "cpu", "--gamma", "0.9"]
+    assert runs[4].folder == tmp_path / "sweeps" / "two" / runs[4].name
+    assert (runs[4].experiment, runs[4].agent, runs[4].script) == ("two", "planet_cpu",
+                                                                   "baselines.py")
+    tiny = experiments.expand("two", spec, tmp_path / "sweeps", tiny=True)
+    assert tiny[4].args[:2] == ["--agent", "planet"] and tiny[4].args[-1] == "--tiny"
+    assert "--candidates" not in tiny[4].args  # --tiny keeps its own tiny planner
+    assert experiments.variants("planet", {}) == [("planet", ["--agent", "planet"])]
+    assert experiments.variants("planet", spec) == [
+        ("planet_paper", ["--agent", "planet"]),
+        ("planet_cpu", ["--agent", "planet", "--candidates", "9"])]
+    bare = {k: v for k, v in spec.items() if k not in ("flags", "planner")}
+    assert experiments.expand("two", bare, tmp_path)[0].args[-2:] == ["--device", "auto"]
+
+
+def test_a_started_twin_is_taken_over_one_not_started(tmp_path):
+    path = tmp_path / "spec.toml"
+    path.write_text(SWEEP_SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
+                    + SWEEP_SPEC.replace("TASKS", '["cheetah_run"]'))
+    everything = [r for n in experiments.experiment_names(path)
+                  for r in expand_spec(n, tmp_path, path, tiny=True)]
+    one, two = everything[:2], everything[2:]
+    (two[0].folder / "run").mkdir(parents=True)
+    (two[0].folder / "run" / "config.json").write_text("{}")
+    assert [r.folder for r in experiments.share_twins(one, everything)] == [
+        two[0].folder, one[1].folder]
