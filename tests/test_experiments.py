@@ -1,6 +1,7 @@
 """experiments.py without Ray: a Run's command line, its DONE marker and record, what it reads
 of itself from its run directory or its record, the spec's errors word for word, the runs an
 experiment expands to, and twins. (tests/test_sweep.py runs sweeps of them.)"""
+import dataclasses
 import json
 
 import pytest
@@ -164,14 +165,21 @@ def test_an_experiment_expands_to_agents_tasks_seeds_and_planner_presets(tmp_pat
     assert experiments.expand("two", bare, tmp_path)[0].args[-2:] == ["--device", "auto"]
 
 
-def test_a_started_twin_is_taken_over_one_not_started(tmp_path):
-    path = tmp_path / "spec.toml"
-    path.write_text(SWEEP_SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
+def test_a_twin_that_is_done_or_started_is_taken_over_the_specs_first(tmp_path):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SWEEP_SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
                     + SWEEP_SPEC.replace("TASKS", '["cheetah_run"]'))
-    everything = [r for n in experiments.experiment_names(path)
-                  for r in expand_spec(n, tmp_path, path, tiny=True)]
+    everything = [r for n in experiments.experiment_names(spec)
+                  for r in expand_spec(n, tmp_path, spec, tiny=True)]
     one, two = everything[:2], everything[2:]
-    (two[0].folder / "run").mkdir(parents=True)
-    (two[0].folder / "run" / "config.json").write_text("{}")
-    assert [r.folder for r in experiments.share_twins(one, everything)] == [
-        two[0].folder, one[1].folder]
+    assert [r.folder for r in experiments.share_twins(two, everything)] == [r.folder for r in one]
+    two[1].folder.mkdir(parents=True)
+    two[1].mark_done()  # two's planet finished before the twins were shared (an older sweep)
+    assert [r.folder for r in experiments.share_twins(one, everything)] == [one[0].folder,
+                                                                            two[1].folder]
+    differ = expand_spec("two", tmp_path, spec, episodes=3, tiny=True)
+    assert experiments.share_twins(differ, everything) == differ  # another budget: another run
+    (tmp_path / "three" / "run").mkdir(parents=True)  # not done, but started: taken first
+    (tmp_path / "three" / "run" / "config.json").write_text("{}")
+    started = dataclasses.replace(one[1], folder=tmp_path / "three")
+    assert experiments.share_twins([one[1]], [one[1], started])[0].folder == tmp_path / "three"

@@ -408,22 +408,6 @@ def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_d
             "one_tiny/fenet_rl_only_cheetah_run_s0)") in capsys.readouterr().out
 
 
-def test_a_twin_that_is_done_or_started_is_taken_over_the_specs_first(tmp_path):
-    spec = tmp_path / "spec.toml"
-    spec.write_text(SWEEP_SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
-                    + SWEEP_SPEC.replace("TASKS", '["cheetah_run"]'))
-    everything = [r for n in experiments.experiment_names(spec)
-                  for r in expand_spec(n, tmp_path, spec, tiny=True)]
-    one, two = everything[:2], everything[2:]
-    assert [r.folder for r in experiments.share_twins(two, everything)] == [r.folder for r in one]
-    two[1].folder.mkdir(parents=True)
-    two[1].mark_done()  # two's planet finished before the twins were shared (an older sweep)
-    assert [r.folder for r in experiments.share_twins(one, everything)] == [one[0].folder,
-                                                                            two[1].folder]
-    differ = expand_spec("two", tmp_path, spec, episodes=3, tiny=True)
-    assert experiments.share_twins(differ, everything) == differ  # another budget: another run
-
-
 def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
     import json
     spec = make_sweep_spec(tmp_path)
