@@ -1,4 +1,6 @@
 """Small shared builders for the tests."""
+import json
+
 import torch
 
 import replay
@@ -53,3 +55,39 @@ def expand_spec(name, root, spec=None, **kw):
     import experiments
     path = experiments.SPEC if spec is None else spec
     return experiments.expand(name, experiments.load_spec(name, path), root, **kw)
+
+
+def write_run_dir(folder, config=None, rows=(), partial=""):
+    """A run directory as train.py leaves it: config.json and metrics.jsonl, whose last line
+    `partial` the run may be writing as a reader looks."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "config.json").write_text(json.dumps(config or {}))
+    (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows) + partial)
+    return folder
+
+
+def write_record(path, config, rows):
+    """A sweep's record of a finished run: its config and metrics in one JSON (plot.read_run)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"config": config, "metrics": rows}))
+    return path
+
+
+def evaluations(returns, std=1.0, prior=None):
+    """metrics rows: an episode row, then one evaluation per return, at episode 10, 20, ..."""
+    rows = [{"episode": 0, "env_steps": 500, "train/return": 3.0}]
+    for i, r in enumerate(returns):
+        row = {"episode": 10 * (i + 1), "env_steps": 1000 * (i + 1),
+               "test/return_mean": r, "test/return_std": std}
+        if prior is not None:
+            row |= {"test/prior_return_mean": prior[i], "test/prior_return_std": 2.0}
+        rows.append(row)
+    return rows
+
+
+def kept_figures(monkeypatch):
+    """The figures plt.close is given, kept open to be read: a list that fills as they come."""
+    import matplotlib.pyplot as plt
+    kept = []
+    monkeypatch.setattr(plt, "close", kept.append)
+    return kept

@@ -6,6 +6,7 @@ import torch
 
 import beliefs
 from config import Config
+from helpers import kept_figures
 from rssm import Networks, get_feat
 
 
@@ -100,13 +101,6 @@ def test_a_strip_takes_every_kth_frame_up_to_its_columns():
     np.testing.assert_array_equal(image[:64, 128:], belief["real"][8])
     assert beliefs.strip_image(belief, every=1, columns=5)[1] == [0, 1, 2, 3, 4]
     assert beliefs.strip_image(pixel_belief(L=60))[1] == list(range(0, 50, 5))  # by default
-
-
-def kept_figures(monkeypatch):
-    import matplotlib.pyplot as plt
-    kept = []
-    monkeypatch.setattr(plt, "close", kept.append)
-    return kept
 
 
 def test_the_state_plot_shows_the_dimensions_that_vary_most_and_every_action(tmp_path,

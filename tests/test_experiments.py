@@ -7,7 +7,7 @@ import json
 import pytest
 
 import experiments
-from helpers import SWEEP_SPEC, expand_spec, make_sweep_spec
+from helpers import SWEEP_SPEC, expand_spec, make_sweep_spec, write_run_dir
 
 
 def a_run(tmp_path, records=True, **kw):
@@ -20,11 +20,7 @@ def a_run(tmp_path, records=True, **kw):
 
 def start(run, cfg=None, rows=(), partial=""):
     """train.py's run directory in the run's folder, as a run leaves it."""
-    started = run.folder / "planet_cheetah_run_s0_20261222-000000"
-    started.mkdir(parents=True)
-    (started / "config.json").write_text(json.dumps(cfg or {"task": "cheetah_run"}))
-    (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows) + partial)
-    return started
+    return write_run_dir(run.folder / "planet_cheetah_run_s0_20261222-000000", cfg, rows, partial)
 
 
 def test_a_run_starts_with_its_flags_and_goes_on_with_resume(tmp_path):

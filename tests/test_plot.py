@@ -10,38 +10,14 @@ import pytest
 
 import plot
 from config import Config
+from helpers import evaluations, kept_figures, write_record, write_run_dir
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
-def evaluations(returns, std=1.0, prior=None, every=10):
-    """metrics rows: an episode row, then one evaluation per return, at episode 10, 20, ..."""
-    rows = [{"episode": 0, "env_steps": 500, "train/return": 3.0}]
-    for i, r in enumerate(returns):
-        row = {"episode": every * (i + 1), "env_steps": 1000 * (i + 1),
-               "test/return_mean": r, "test/return_std": std}
-        if prior is not None:
-            row |= {"test/prior_return_mean": prior[i], "test/prior_return_std": 2.0}
-        rows.append(row)
-    return rows
-
-
 def fenet_cfg(**kw):
     return {**dataclasses.asdict(Config(task="cheetah_run", obs="state")), **kw}
-
-
-def record(path, cfg, rows):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"config": cfg, "metrics": rows}))
-    return path
-
-
-def run_dir(path, cfg, rows):
-    path.mkdir(parents=True)
-    (path / "config.json").write_text(json.dumps(cfg))
-    (path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    return path
 
 
 def png_size(path):
@@ -68,11 +44,11 @@ def test_the_experts_return_is_read_from_its_shipped_file_and_a_missing_one_name
 
 
 def test_a_run_is_a_folder_with_config_and_metrics_or_a_record_of_them(tmp_path):
-    assert plot.is_run(run_dir(tmp_path / "run", fenet_cfg(), evaluations([1])))
+    assert plot.is_run(write_run_dir(tmp_path / "run", fenet_cfg(), evaluations([1])))
     (tmp_path / "half").mkdir()
     (tmp_path / "half" / "config.json").write_text("{}")
     assert not plot.is_run(tmp_path / "half") and not plot.is_run(tmp_path / "none")
-    assert plot.is_run(record(tmp_path / "r.json", fenet_cfg(), []))
+    assert plot.is_run(write_record(tmp_path / "r.json", fenet_cfg(), []))
     for name, text in (("no_metrics.json", '{"config": {}}'), ("list.json", "[1]"),
                        ("broken.json", "{"), ("r.txt", '{"config": {}, "metrics": []}')):
         (tmp_path / name).write_text(text)
@@ -82,13 +58,14 @@ def test_a_run_is_a_folder_with_config_and_metrics_or_a_record_of_them(tmp_path)
 
 def test_folders_expand_to_their_runs_in_name_order_each_run_once(tmp_path, capsys):
     cfg, rows = fenet_cfg(), evaluations([1, 2])
-    held = run_dir(tmp_path / "sweeps" / "two" / "fenet_s0" / "run", cfg, rows)  # depth 3
-    record(held / "inside.json", cfg, evaluations([9]))  # inside a run: never searched
-    record(tmp_path / "sweeps" / "two" / "b.json", cfg, evaluations([5]))
-    record(tmp_path / "sweeps" / "two" / "a.json", cfg, evaluations([4]))
-    record(tmp_path / "sweeps" / "1" / "2" / "3" / "deep.json", cfg, evaluations([3]))  # depth 4
-    again = record(tmp_path / "records" / "fenet_s0.json", cfg, rows)  # the held run's record
-    later = record(tmp_path / "records" / "later.json", cfg, evaluations([6]))  # after it
+    held = write_run_dir(tmp_path / "sweeps" / "two" / "fenet_s0" / "run", cfg, rows)  # depth 3
+    write_record(held / "inside.json", cfg, evaluations([9]))  # inside a run: never searched
+    write_record(tmp_path / "sweeps" / "two" / "b.json", cfg, evaluations([5]))
+    write_record(tmp_path / "sweeps" / "two" / "a.json", cfg, evaluations([4]))
+    deep = tmp_path / "sweeps" / "1" / "2" / "3" / "deep.json"  # depth 4
+    write_record(deep, cfg, evaluations([3]))
+    again = write_record(tmp_path / "records" / "fenet_s0.json", cfg, rows)  # the held run's record
+    later = write_record(tmp_path / "records" / "later.json", cfg, evaluations([6]))  # after it
     empty = tmp_path / "empty"
     empty.mkdir()
     assert plot.expand([tmp_path / "sweeps", tmp_path / "records", held, empty,
@@ -97,19 +74,18 @@ def test_folders_expand_to_their_runs_in_name_order_each_run_once(tmp_path, caps
         later, empty, tmp_path / "nope"]
     assert capsys.readouterr().err == (f"skipping {again}: the same run as {held}\n"
                                        f"skipping {held}: the same run as {held}\n")
-    reordered = record(tmp_path / "other" / "r.json", dict(reversed(list(cfg.items()))), rows)
+    reordered = write_record(tmp_path / "other" / "r.json", dict(reversed(list(cfg.items()))), rows)
     assert plot.identity(reordered) == plot.identity(held)  # the same run, keys in any order
-    assert plot.expand([tmp_path / "sweeps" / "1"]) == [tmp_path / "sweeps" / "1" / "2" / "3" /
-                                                        "deep.json"]  # within three levels
+    assert plot.expand([tmp_path / "sweeps" / "1"]) == [deep]  # within three levels
     assert plot.identity(tmp_path / "nope") == str((tmp_path / "nope").resolve())
     assert plot.identity(again) == plot.identity(held) != plot.identity(empty)
 
 
 def test_a_run_reads_its_test_returns_against_steps_or_episodes(tmp_path):
     rows = evaluations([10, 20], std=3.0, prior=[1, 2])
-    folder = run_dir(tmp_path / "run", fenet_cfg(), rows)
+    folder = write_run_dir(tmp_path / "run", fenet_cfg(), rows)
     assert plot.read_run(folder) == (fenet_cfg(), rows)
-    assert plot.read_run(record(tmp_path / "r.json", {"a": 1}, rows)) == ({"a": 1}, rows)
+    assert plot.read_run(write_record(tmp_path / "r.json", {"a": 1}, rows)) == ({"a": 1}, rows)
     cfg, x, mean, std = plot.load_run(folder)
     assert cfg == fenet_cfg() and x.tolist() == [1000, 2000]
     assert mean.tolist() == [10, 20] and std.tolist() == [3, 3]
@@ -131,12 +107,14 @@ def test_a_label_names_the_agent_and_its_settings_off_their_defaults():
 
 
 def test_runs_share_a_line_only_where_their_settings_agree(tmp_path, capsys):
-    a = record(tmp_path / "a.json", fenet_cfg(seed=0, device="cuda"), evaluations([1, 2]))
-    b = record(tmp_path / "b.json", fenet_cfg(seed=1, threads=1), evaluations([3, 4]))
-    c = record(tmp_path / "c.json", fenet_cfg(free_nats=2.0), evaluations([5], prior=[6]))
-    d = record(tmp_path / "d.json", fenet_cfg(expert_dir="/data/walker_set"), evaluations([7]))
-    e = record(tmp_path / "e.json", fenet_cfg(seed=3), [{"episode": 0, "env_steps": 5}])
-    p = record(tmp_path / "p.json", {"agent": "planet", "task": "walker_walk"}, evaluations([8]))
+    a = write_record(tmp_path / "a.json", fenet_cfg(seed=0, device="cuda"), evaluations([1, 2]))
+    b = write_record(tmp_path / "b.json", fenet_cfg(seed=1, threads=1), evaluations([3, 4]))
+    c = write_record(tmp_path / "c.json", fenet_cfg(free_nats=2.0), evaluations([5], prior=[6]))
+    d = write_record(tmp_path / "d.json", fenet_cfg(expert_dir="/data/walker_set"),
+                     evaluations([7]))
+    e = write_record(tmp_path / "e.json", fenet_cfg(seed=3), [{"episode": 0, "env_steps": 5}])
+    p = write_record(tmp_path / "p.json", {"agent": "planet", "task": "walker_walk"},
+                     evaluations([8]))
     groups = plot.group_runs([a, b, c, d, e, p, None, tmp_path / "nope"])
     assert capsys.readouterr().err == (f"skipping None: not a run directory or record\n"
                                        f"skipping {tmp_path / 'nope'}: not a run directory or "
@@ -174,9 +152,9 @@ def test_the_mean_and_band_of_runs_of_unequal_length(capsys):
 
 
 def test_the_csv_holds_each_lines_points(tmp_path, capsys):
-    runs = [record(tmp_path / f"{s}.json", fenet_cfg(seed=s), evaluations(r, prior=[0, 1]))
+    runs = [write_record(tmp_path / f"{s}.json", fenet_cfg(seed=s), evaluations(r, prior=[0, 1]))
             for s, r in ((0, [10, 20]), (1, [30, 40]))]
-    runs.append(record(tmp_path / "p.json", {"agent": "planet", "task": "walker_walk"},
+    runs.append(write_record(tmp_path / "p.json", {"agent": "planet", "task": "walker_walk"},
                        evaluations([5], std=4.0)))
     out = plot.write_csv(runs, tmp_path / "c.csv", x="episode")
     assert out == tmp_path / "c.csv" and out.read_text().splitlines() == [
@@ -188,7 +166,7 @@ def test_the_csv_holds_each_lines_points(tmp_path, capsys):
         "walker_walk,planet,1,10,5.00,4.00"]
     assert plot.write_csv(runs[2:], tmp_path / "s.csv").read_text().splitlines()[1] == \
         "walker_walk,planet,1,1000,5.00,4.00"
-    runs.append(record(tmp_path / "q.json", {"agent": "planet", "task": "walker_walk"},
+    runs.append(write_record(tmp_path / "q.json", {"agent": "planet", "task": "walker_walk"},
                        evaluations([5, 6])))
     capsys.readouterr()
     plot.write_csv(runs[2:], tmp_path / "u.csv")
@@ -197,8 +175,8 @@ def test_the_csv_holds_each_lines_points(tmp_path, capsys):
 
 def test_the_figure_has_a_panel_per_task_a_line_per_label_and_the_experts_line(tmp_path, capsys,
                                                                                monkeypatch):
-    runs = [record(tmp_path / "f.json", fenet_cfg(), evaluations([10, 20], prior=[1, 2])),
-            record(tmp_path / "p.json", {"agent": "planet", "task": "walker_walk"},
+    runs = [write_record(tmp_path / "f.json", fenet_cfg(), evaluations([10, 20], prior=[1, 2])),
+            write_record(tmp_path / "p.json", {"agent": "planet", "task": "walker_walk"},
                    evaluations([5]))]
     fig = plot.curves(runs, x="episode", expert="optimal")
     cheetah, walker = fig.axes
@@ -241,7 +219,7 @@ def test_the_figure_has_a_panel_per_task_a_line_per_label_and_the_experts_line(t
     assert drawn == [("episode", "suboptimal")]
     assert png_size(tmp_path / "g.png") == (5 * 120, int(3.8 * 120))
     monkeypatch.undo()
-    shorter = record(tmp_path / "s.json", fenet_cfg(seed=1), evaluations([30]))
+    shorter = write_record(tmp_path / "s.json", fenet_cfg(seed=1), evaluations([30]))
     capsys.readouterr()
     plt.close(plot.curves(runs[:1] + [shorter]))
     assert capsys.readouterr().err == ("note: cheetah_run: FENet imitation rl (obs state): 2 "
@@ -252,7 +230,7 @@ def test_the_figure_has_a_panel_per_task_a_line_per_label_and_the_experts_line(t
     assert fig.axes[0].get_xlabel() == "environment steps"
     plt.close(fig)
     with pytest.raises(SystemExit) as e:
-        plot.curves([record(tmp_path / "none.json", fenet_cfg(), evaluations([]))])
+        plot.curves([write_record(tmp_path / "none.json", fenet_cfg(), evaluations([]))])
     assert str(e.value) == "error: no evaluations found in the given run directories"
 
 
@@ -261,12 +239,11 @@ def test_terms_are_drawn_by_family_expert_solid_agent_dashed(tmp_path, monkeypat
              "L": 0.5, "note": "text", "flag": True},
             {"episode": 2, "env_steps": 200, "expert/F/obs": 1.5, "L": 0.25}]
     assert {k: (x.tolist(), y.tolist()) for k, (x, y) in plot.load_terms(
-        record(tmp_path / "a.json", {}, rows)).items()} == {
+        write_record(tmp_path / "a.json", {}, rows)).items()} == {
         "episode": ([100, 200], [1, 2]), "expert/F/obs": ([100, 200], [1, 1.5]),
         "agent/F/obs": ([100], [2]), "L": ([100, 200], [0.5, 0.25]), "flag": ([100], [True])}
-    kept = []
-    monkeypatch.setattr(plt, "close", kept.append)
-    folder = run_dir(tmp_path / "run_b.2", {}, [{"env_steps": 100, "G_RL/reward": -1.0}])
+    kept = kept_figures(monkeypatch)
+    folder = write_run_dir(tmp_path / "run_b.2", {}, [{"env_steps": 100, "G_RL/reward": -1.0}])
     out, titles = plot.plot_terms([tmp_path / "a.json", folder, tmp_path / "nope"],
                                   tmp_path / "t.png")
     assert out == tmp_path / "t.png" and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -284,7 +261,7 @@ def test_terms_are_drawn_by_family_expert_solid_agent_dashed(tmp_path, monkeypat
     assert [ln.get_label() for ln in kept[1].axes[0].get_lines()] == ["G_RL/reward"]  # one run
     assert [ax.get_visible() for ax in kept[1].axes] == [True, False, False]
     assert png_size(tmp_path / "one.png") == (1500, 360)  # 15 x 3.6 in a row of three panels
-    longer = record(tmp_path / "long.json", {}, [
+    longer = write_record(tmp_path / "long.json", {}, [
         {"env_steps": 100 * i, "F/obs": 1.0, "L": 1.0, "G_IL/entropy": 1.0, "updates_per_s": 9}
         for i in range(3)])
     _, titles = plot.plot_terms([longer], tmp_path / "long.png")
@@ -299,8 +276,8 @@ def test_terms_are_drawn_by_family_expert_solid_agent_dashed(tmp_path, monkeypat
 
 def test_the_command_line_draws_curves_a_csv_or_the_terms(tmp_path, capsys, monkeypatch):
     runs = tmp_path / "records"
-    record(runs / "f.json", fenet_cfg(), evaluations([10, 20]))
-    record(runs / "g.json", fenet_cfg(seed=1), evaluations([30]))
+    write_record(runs / "f.json", fenet_cfg(), evaluations([10, 20]))
+    write_record(runs / "g.json", fenet_cfg(seed=1), evaluations([30]))
     drawn = []
     real = plot.plot
     monkeypatch.setattr(plot, "plot", lambda *a: drawn.append(a[2:]) or real(*a))

@@ -1,19 +1,15 @@
 """progress.py: the time a sweep has left, by the logged times of runs of each kind."""
-import json
 
 import pytest
 
 import progress
 import experiments
-from helpers import expand_spec, make_sweep_spec
+from helpers import expand_spec, make_sweep_spec, write_run_dir
 
 
 def start_run(run, rows, config=None):
-    """The run's folder as train.py leaves it once started: config.json and metrics.jsonl."""
-    started = run.folder / "some_run"
-    started.mkdir(parents=True, exist_ok=True)
-    (started / "config.json").write_text(json.dumps(config or {}))
-    (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    """The run's folder as train.py leaves it once started."""
+    write_run_dir(run.folder / "some_run", config, rows)
 
 
 def test_the_time_left_counts_each_run_by_the_logged_times_of_its_kind(tmp_path):

@@ -5,7 +5,7 @@ import pytest
 import progress
 import experiments
 import sweep
-from helpers import SWEEP_SPEC, expand_spec, make_sweep_spec
+from helpers import SWEEP_SPEC, expand_spec, make_sweep_spec, write_run_dir
 
 # one pytest-xdist worker runs this file (--dist loadgroup, pytest.ini): one Ray, started once
 pytestmark = pytest.mark.xdist_group("ray")
@@ -409,17 +409,13 @@ def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_d
 
 
 def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
-    import json
     spec = make_sweep_spec(tmp_path)
     runs = expand_spec("two", tmp_path / "sweeps", spec, tiny=True,
                        records=tmp_path / "results" / "runs")
     fenet, planet = runs  # fenet_rl_only: done; planet: interrupted after its first episode
     for run, rows in ((fenet, [{"episode": 2, "test/return_mean": 12.3,
                                 "test/prior_return_mean": 4.0}]), (planet, [{"episode": 1}])):
-        started = run.folder / "some_run"
-        started.mkdir(parents=True)
-        (started / "config.json").write_text("{}")
-        (started / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        write_run_dir(run.folder / "some_run", rows=rows)
     fenet.mark_done()
     sweep.main(args(tmp_path, spec) + ["--status"])
     out = capsys.readouterr().out.splitlines()

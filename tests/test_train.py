@@ -15,7 +15,7 @@ import rundir
 import schedule
 import train
 import demonstrations
-from config import MODES, Config
+from config import MODES
 from data import record_random
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,7 +1,6 @@
 """verdicts.py: each claim of Sec. 4.1-4.4 checked on final test returns."""
-import json
-
 import verdicts
+from helpers import evaluations, write_record
 
 
 def test_verdicts_follow_the_papers_claims():
@@ -174,12 +173,8 @@ class Record:
         cfg = {"task": task, "seed": seed, "mode": mode}
         if agent != "fenet":
             cfg["agent"] = agent
-        self.rows = [{"episode": 0, "train/return": 3.0}]  # an episode without a test
-        self.rows += [{"episode": 10 * (i + 1), "env_steps": 10 ** 4 * (i + 1),
-                       "test/return_mean": r, "test/return_std": 1.0}
-                      for i, r in enumerate(returns)]
-        self.path = folder / f"{agent}_{task}_s{seed}.json"
-        self.path.write_text(json.dumps({"config": cfg, "metrics": self.rows}))
+        self.rows = evaluations(returns)  # an episode without a test, then the tests
+        self.path = write_record(folder / f"{agent}_{task}_s{seed}.json", cfg, self.rows)
 
     def metrics(self):
         return self.rows
@@ -216,8 +211,8 @@ def test_summarise_writes_the_curves_and_the_claims_of_an_experiment(tmp_path, m
     assert md.read_text().splitlines() == [
         "# sparse: Sec. 4.2", "", "Claim: FENet learns from sparse rewards.", "",
         "Runs: 4 (fenet, planet, planet_demos on cheetah_run, walker_walk); final test return, "
-        "mean over seeds (each seed): cheetah_run: fenet 410 (400, 420), planet 0 (0), planet_demos 100 "
-        "(100).", "",
+        "mean over seeds (each seed): cheetah_run: fenet 410 (400, 420), planet 0 (0), "
+        "planet_demos 100 (100).", "",
         "- supported: cheetah_run: FENet above PlaNet and PlaNet with demonstrations",
         "- supported: cheetah_run: PlaNet gets no reward (< 1)",
         "- not supported: cheetah_run: PlaNet with demonstrations gets no reward (< 1)", "",
