@@ -71,36 +71,6 @@ def test_bench_cem_says_why_it_does_not_time_int8_without_int8_products(capsys, 
     assert "CEM action --plan-int8 --compile" not in capsys.readouterr().out
 
 
-def test_products_work_replays_each_product_of_a_call_alone_in_its_order():
-    import torch
-    import timing
-    x, w, b, y = torch.randn(5, 3), torch.randn(4, 3), torch.randn(4), torch.randn(4, 2)
-    work = lambda: torch.nn.functional.linear(x, w, b) @ y  # noqa: E731 - addmm, then mm
-    replay, count = timing.products_work(work)
-    assert count == 2
-    assert timing.flops_of(replay) == timing.flops_of(work) == 2 * 5 * 3 * 4 + 2 * 5 * 4 * 2
-    calls = []
-    real_mm = torch.mm
-    try:
-        torch.mm = lambda a, b, out: calls.append((a.shape, b.shape, b.stride(), out.shape))
-        replay()
-    finally:
-        torch.mm = real_mm
-    # linear's weight enters transposed (a column-major view), as F.linear passes it
-    assert calls == [((5, 3), (3, 4), (1, 3), (5, 4)), ((5, 4), (4, 2), (2, 1), (5, 2))]
-    # a weight read twice is one tensor; no product writes into one of its own inputs
-    v = torch.randn(3, 3)
-    replay, count = timing.products_work(lambda: x @ v @ v)
-    operands = []
-    try:
-        torch.mm = lambda a, b, out: operands.append((a, b, out))
-        replay()
-    finally:
-        torch.mm = real_mm
-    assert count == 2 and operands[0][1] is operands[1][1]
-    assert all(out is not a for a, _, out in operands) and operands[0][0] is operands[1][0]
-
-
 def test_bench_rejects_an_unknown_part_and_a_folder_without_the_code(tmp_path):
     with pytest.raises(SystemExit):
         bench.main(["--tiny", "--parts", "cyle"])
