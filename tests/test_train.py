@@ -1,10 +1,13 @@
-"""Command-line smoke runs of train.py and plot.py with --tiny settings."""
+"""Command-line smoke runs of train.py and plot.py with --tiny settings; train.py's own functions
+on a scripted environment and agent (the end of the file)."""
 import json
 import re
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import torch
 
@@ -592,3 +595,232 @@ def test_resume_may_change_the_threads_and_the_saved_config_keeps_the_rest(tmp_p
     assert (cfg.threads, cfg.batch_size) == (2, 9)
     err = capsys.readouterr().err
     assert "ignoring --batch-size (only --episodes, --device and --threads change on resume)" in err
+
+
+# train.py's own functions on a scripted environment and agent: no run
+
+class ScriptedEnv:
+    """T steps of rows as envs.DMCEnv gives them; the reward of step t is t, its dense reward
+    10 t (so the two returns differ), and each episode's state starts at its number."""
+    task, action_repeat, action_dim = "cheetah_run", 2, 2
+
+    def __init__(self, steps=3, obs_kind="state", render_images=False):
+        self.steps, self.obs_kind, self.render_images = steps, obs_kind, render_images
+        self.resets, self.actions = 0, []
+
+    def _row(self, t):
+        return {"state": np.full(3, 100 * self.resets + t, np.float32),
+                "image": np.full((4, 4, 3), 10 * self.resets + t, np.uint8),
+                "reward": np.float32(t), "dense_reward": np.float32(10 * t),
+                "is_last": t == self.steps}
+
+    def reset(self):
+        self.resets, self.t = self.resets + 1, 0
+        return self._row(0)
+
+    def step(self, a):
+        self.actions.append(a)
+        self.t += 1
+        return self._row(self.t)
+
+
+class ScriptedAgent:
+    """Acts a_t = (policy's number, t) and remembers what it was given."""
+    test_policies = ("posterior", "prior")
+
+    def __init__(self):
+        self.resets, self.seen = 0, []
+
+    def reset(self):
+        self.resets += 1
+
+    def act(self, obs, explore, rng, **kwargs):
+        self.seen.append((obs.copy(), explore, rng, kwargs))
+        policy = kwargs.get("policy", "posterior")
+        return np.array([self.test_policies.index(policy), len(self.seen)], np.float32)
+
+
+def test_resolve_device_picks_cuda_only_where_torch_sees_one(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert train.resolve_device("auto") == "cpu" and train.resolve_device("cpu") == "cpu"
+    with pytest.raises(ValueError, match=r"^--device cuda: no CUDA device is visible to torch "
+                       r"\(torch .*\); use --device cpu or install a CUDA build$"):
+        train.resolve_device("cuda")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert train.resolve_device("auto") == "cuda" and train.resolve_device("cuda") == "cuda"
+    assert train.resolve_device("cpu") == "cpu"
+
+
+def test_observation_shape_and_key_follow_the_observation_kind():
+    env = SimpleNamespace(size=64, state_dim=17)
+    assert train.observation_shape(env, "image") == (64, 64, 3)
+    assert train.observation_shape(env, "state") == (17,)
+    assert train.obs_key(SimpleNamespace(obs="pixels")) == "image"
+    assert train.obs_key(SimpleNamespace(obs="state")) == "state"
+
+
+def test_a_random_episode_draws_uniform_actions_and_films_each_acting_step():
+    env, frames = ScriptedEnv(steps=3, render_images=True), []
+    episode, ret = train.run_episode(env, None, True, np.random.default_rng(5), frames)
+    expected = np.random.default_rng(5).uniform(-1, 1, (3, 2)).astype(np.float32)
+    np.testing.assert_array_equal(np.stack(env.actions), expected)
+    np.testing.assert_array_equal(episode["action"], np.concatenate([np.zeros((1, 2)), expected]))
+    assert ret == 0 + 1 + 2 + 3 and train.dense_return(episode) == 10 * (1 + 2 + 3)
+    assert episode["task"] == "cheetah_run" and episode["action_repeat"] == 2
+    assert [f[0, 0, 0] for f in frames] == [10, 11, 12]  # o_0..o_2: not the last row
+
+
+def test_an_agent_episode_resets_the_agent_and_passes_obs_exploration_and_policy():
+    agent, rng = ScriptedAgent(), np.random.default_rng(0)
+    episode, _ = train.run_episode(ScriptedEnv(steps=2), agent, True, rng)
+    assert agent.resets == 1 and [s[1:] for s in agent.seen] == [(True, rng, {})] * 2
+    assert [s[0][0] for s in agent.seen] == [100, 101]
+    np.testing.assert_array_equal(episode["action"][1:], [[0, 1], [0, 2]])
+    agent = ScriptedAgent()
+    train.run_episode(ScriptedEnv(steps=1, obs_kind="pixels"), agent, False, None,
+                      policy="prior")
+    assert agent.seen[0][0].shape == (4, 4, 3)
+    assert agent.seen[0][1:] == (False, None, {"policy": "prior"})
+
+
+def test_evaluate_plays_each_policy_e_times_and_only_the_episodes_it_lacks(tmp_path):
+    cfg, env, agent, calls = SimpleNamespace(eval_episodes=2), ScriptedEnv(steps=2), \
+        ScriptedAgent(), []
+    rng = np.random.default_rng(0)
+    out = train.evaluate(cfg, agent, env, rng, after_episode=lambda d: calls.append(
+        {k: len(v) for k, v in d.items()}))
+    # no exploration noise; the run's generator; each policy by name but the posterior
+    assert [s[1:] for s in agent.seen] == [(False, rng, {})] * 4 + [
+        (False, rng, {"policy": "prior"})] * 4
+    assert env.resets == 4 and calls == [{"posterior": 1}, {"posterior": 2},
+                                         {"posterior": 2, "prior": 1},
+                                         {"posterior": 2, "prior": 2}]
+    assert out == {"test/return_mean": 3.0, "test/return_std": 0.0,
+                   "test/dense_return_mean": 30.0, "test/prior_return_mean": 3.0,
+                   "test/prior_return_std": 0.0, "test/prior_dense_return_mean": 30.0}
+    done = {"posterior": [[1.0, 7.0], [5.0, 9.0], [99.0, 99.0]]}  # more than E: the first E
+    env = ScriptedEnv(steps=2)
+    out = train.evaluate(cfg, agent, env, None, done=done)
+    assert env.resets == 2 and done["prior"] == [[3.0, 30.0], [3.0, 30.0]]
+    assert (out["test/return_mean"], out["test/return_std"]) == (3.0, 2.0)
+    assert out["test/dense_return_mean"] == 8.0
+
+
+def test_evaluate_films_the_posterior_first_test_episode_where_the_env_renders(tmp_path):
+    import imageio.v3 as iio
+    cfg, video = SimpleNamespace(eval_episodes=2), tmp_path / "run" / "videos" / "e.gif"
+    for _ in range(2):  # its folders made as needed; a second evaluation overwrites it
+        train.evaluate(cfg, ScriptedAgent(), ScriptedEnv(steps=3, render_images=True), None,
+                       video)
+    frames = iio.imread(video)
+    assert len(frames) == 3 and [f[0, 0, 0] for f in frames] == [10, 11, 12]
+    assert iio.immeta(video)["duration"] == 40 and iio.immeta(video)["loop"] == 0  # 25 fps
+    train.evaluate(cfg, ScriptedAgent(), ScriptedEnv(steps=3), None, tmp_path / "none.gif")
+    assert not (tmp_path / "none.gif").exists()  # an environment that does not render
+
+
+def test_the_summary_line_names_the_losses_logged():
+    counters = {"episode": 3, "env_steps": 1200}
+    line = {"expert/F_IL": 1.23456, "agent/F_RL": 2.0, "agent/L": 0.5, "other": 9.0}
+    assert train.summary_line(counters, 12.34, line) == (
+        "episode 3 steps 1200 return 12.3 F_IL=1.235 F_RL=2 L=0.5")
+    assert train.summary_line(counters, 1.0, {"loss": 0.25}) == (
+        "episode 3 steps 1200 return 1.0 loss=0.25")
+
+
+def test_has_evaluation_finds_the_test_row_of_that_episode(tmp_path):
+    run = SimpleNamespace(run_dir=tmp_path)
+    assert not train.Run.has_evaluation(run, 2)
+    (tmp_path / "metrics.jsonl").write_text(
+        '{"episode": 2, "train/return": 1}\n\n{"episode": 3, "test/return_mean": 4}\n')
+    assert not train.Run.has_evaluation(run, 2) and train.Run.has_evaluation(run, 3)
+
+
+def test_load_agent_refuses_a_folder_without_checkpoint_and_runs_of_the_other_script(tmp_path):
+    import baselines
+    with pytest.raises(SystemExit) as e:
+        train.load_agent(tmp_path)
+    assert str(e.value) == (f"error: no {tmp_path / 'checkpoint.pt'}; give the folder train.py "
+                            "made for the run (a sweep's run holds it one level down: "
+                            "sweeps/NAME/RUN/*/)")
+    (tmp_path / "checkpoint.pt").write_bytes(b"")
+    (tmp_path / "config.json").write_text(json.dumps({"agent": "bc_rnn"}))
+    with pytest.raises(SystemExit, match="is a run of baselines.py's bc_rnn; this reads FENet"):
+        train.load_agent(tmp_path)
+    (tmp_path / "config.json").write_text(json.dumps({"task": "cheetah_run"}))
+    with pytest.raises(SystemExit, match="is a FENet run of train.py; this reads runs of base"):
+        train.load_agent(tmp_path, baselines.BaselineConfig)
+
+
+def test_resume_of_a_folder_without_config_or_of_a_baseline_run_names_the_fix(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        train.parse(["--resume", str(tmp_path)])
+    assert (f"--resume {tmp_path}: no config.json there; give a run directory that train.py "
+            "created") in capsys.readouterr().err
+    (tmp_path / "config.json").write_text(json.dumps({"agent": "bc_rnn"}))
+    with pytest.raises(SystemExit):
+        train.parse(["--resume", str(tmp_path)])
+    assert "resume it with `python baselines.py --resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("agent,obs", [("fenet", "state"), ("bc_rnn", "pixels")])
+def test_load_agent_gives_the_saved_config_its_environment_and_the_checkpoint_networks(
+        agent, obs, tmp_path):
+    import dataclasses
+    import baselines
+    from fenet import FENet
+    cls, agent_cls, extra = ((train.config_lib.Config, FENet, {}) if agent == "fenet" else
+                             (baselines.BaselineConfig, baselines.BaselineAgent,
+                              {"agent": agent}))
+    cfg = cls(tiny=True, task="cheetah_run", obs=obs, seed=3, **extra).resolved()
+    env = train.make_env(cfg, cfg.seed)
+    saved = agent_cls(cfg, train.observation_shape(env, train.obs_key(cfg)), env.action_dim)
+    with torch.no_grad():
+        for x in saved.nets.parameters():
+            x.add_(1.0)  # not what a fresh agent draws
+    (tmp_path / "config.json").write_text(json.dumps(dataclasses.asdict(cfg)))
+    # the checkpoint as a run writes it, RNG states too
+    rundir.save_checkpoint(tmp_path / "checkpoint.pt", saved, {"episode": 1},
+                           {"numpy": np.random.default_rng(0), "env": env, "test_env": env}, cfg)
+    first = env.reset()["state"]  # the first start state of an environment seeded cfg.seed
+    env.close()
+    loaded_cfg, env, loaded = train.load_agent(tmp_path, cls, agent_cls)
+    assert loaded_cfg == cfg and env.task == "cheetah_run" and env.render_images == (
+        obs == "pixels")
+    np.testing.assert_array_equal(env.reset()["state"], first)
+    assert type(loaded) is type(saved)
+    for key, value in saved.nets.state_dict().items():
+        torch.testing.assert_close(loaded.nets.state_dict()[key], value, rtol=0, atol=0)
+    env.close()
+
+
+def test_parse_shows_the_usage_and_the_resume_flag(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "200")
+    with pytest.raises(SystemExit):
+        train.parse(["--help"])
+    out = capsys.readouterr().out
+    assert "\n    python train.py --resume runs/RUN_DIR" in out  # the docstring as written
+    assert re.search(r"--resume RUN_DIR +continue the run in RUN_DIR with its saved config "
+                     r"\(--episodes, --device and --threads may be changed\)", out)
+
+
+def test_parse_gives_each_script_its_config_and_a_resume_the_saved_one(tmp_path, capsys):
+    import dataclasses
+    import baselines
+    cfg, run_dir, _, given = train.parse(["--agent", "bc_rnn"], baselines.BaselineConfig)
+    assert type(cfg) is baselines.BaselineConfig and cfg.agent == "bc_rnn"
+    assert run_dir is None and given == {"agent"}
+    saved = baselines.BaselineConfig(agent="bc_rnn", task="cheetah_run", episodes=7, lr=0.5)
+    (tmp_path / "config.json").write_text(json.dumps(dataclasses.asdict(saved)))
+    cfg, run_dir, _, given = train.parse(["--resume", str(tmp_path), "--lr", "1", "--gamma",
+                                          "0.5"], baselines.BaselineConfig)
+    assert cfg == saved and run_dir == tmp_path  # --episodes not given: the saved 7 stays
+    assert given == {f.name for f in dataclasses.fields(baselines.BaselineConfig)}
+    assert "ignoring --gamma, --lr (only --episodes" in capsys.readouterr().err
+    fenet_run = tmp_path / "fenet"
+    fenet_run.mkdir()
+    (fenet_run / "config.json").write_text(json.dumps(dataclasses.asdict(
+        train.config_lib.Config(task="cheetah_run", episodes=7))))
+    cfg, *_ = train.parse(["--resume", str(fenet_run), "--episodes", "9"],
+                          baselines.BaselineConfig)  # baselines.py resuming a FENet run
+    assert type(cfg) is train.config_lib.Config and cfg.episodes == 9
