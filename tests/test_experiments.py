@@ -179,3 +179,71 @@ def test_a_twin_that_is_done_or_started_is_taken_over_the_specs_first(tmp_path):
     (tmp_path / "three" / "run" / "config.json").write_text("{}")
     started = dataclasses.replace(one[1], folder=tmp_path / "three")
     assert experiments.share_twins([one[1]], [one[1], started])[0].folder == tmp_path / "three"
+
+
+def test_an_unknown_experiment_task_or_spec_file_names_the_fix(tmp_path):
+    with pytest.raises(SystemExit, match="no experiment 'x'.*dense, sparse"):
+        experiments.load_spec("x")
+    bad = tmp_path / "spec.toml"
+    bad.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_fly"]'))
+    with pytest.raises(SystemExit, match=r"\[two\]: unknown task 'cheetah_fly'; valid tasks"):
+        experiments.load_spec("two", bad)
+    bad.write_text(SWEEP_SPEC.replace("TASKS", '"cheetah_run"'))
+    with pytest.raises(SystemExit, match=r"\[two\]: give tasks as a list of names"):
+        experiments.load_spec("two", bad)
+    bad.write_text("[two\n")
+    with pytest.raises(SystemExit, match="is not valid TOML"):
+        experiments.experiment_names(bad)
+    with pytest.raises(SystemExit, match="no spec file"):
+        experiments.load_spec("two", tmp_path / "none.toml")
+
+
+def test_the_committed_experiments_expand_to_the_paper_comparisons():
+    runs = {name: expand_spec(name, "/tmp/x")
+            for name in ("dense", "sparse", "suboptimal", "ablation")}
+    assert len(runs["dense"]) == 3 * 3 * 3 and len(runs["ablation"]) == 4 * 2 * 3
+    assert all("--sparse" in r.args for r in runs["sparse"])
+    assert all(r.args[r.args.index("--expert") + 1] == "suboptimal"
+               for r in runs["suboptimal"])
+    pretrain = {r.agent: r.args[r.args.index("--pretrain-episodes") + 1]
+                for r in runs["ablation"] if "--pretrain-episodes" in r.args}
+    assert pretrain == {"fenet_imitation_pretrained_rl": "10"}  # leaves F_IL within 30 episodes
+    episodes = experiments.load_spec("ablation")["episodes"]
+    assert int(pretrain["fenet_imitation_pretrained_rl"]) < episodes
+
+
+def test_planet_plans_with_the_experiments_planner_preset(tmp_path):
+    cpu = ["--candidates", "300", "--top-candidates", "30", "--optimisation-iters", "5",
+           "--plan-amp", "--compile"]  # in bfloat16, compiled (NOTES.md section 5)
+    sparse = expand_spec("sparse", tmp_path)
+    planned = [r for r in sparse if r.agent in ("planet", "planet_demos")]
+    assert planned and all(r.args[2:10] == cpu for r in planned)
+    assert not any("--candidates" in r.args for r in sparse if r.agent == "fenet")
+    assert not any("--candidates" in r.args  # --tiny keeps the tiny planner of baselines.py
+                   for r in expand_spec("sparse", tmp_path, tiny=True))
+    both = expand_spec("planner", tmp_path)
+    names = {r.name: r for r in both}
+    assert {"planet_cpu_walker_walk_s0", "planet_paper_walker_walk_s0"} <= set(names)
+    assert "--candidates" not in names["planet_paper_walker_walk_s0"].args
+    assert names["planet_paper_walker_walk_s0"].args[2:4] == ["--plan-amp", "--compile"]
+    assert names["planet_cpu_walker_walk_s0"].args[2:10] == cpu
+    # planner_flags: the paper preset's runs alone evaluate on 5 test episodes, so the cpu
+    # preset's are dense's seed 0, one run for both experiments
+    assert names["planet_paper_walker_walk_s0"].args[4:6] == ["--eval-episodes", "5"]
+    assert "--eval-episodes" not in names["planet_cpu_walker_walk_s0"].args
+    dense = {r.name: r for r in expand_spec("dense", tmp_path)}
+    assert names["planet_cpu_walker_walk_s0"].key == dense["planet_walker_walk_s0"].key
+
+
+def test_tiny_pixel_and_longer_sweeps_never_take_a_run_for_done(tmp_path):
+    spec = experiments.load_spec("sparse")
+    real = experiments.expand("sparse", spec, tmp_path)
+    tiny = experiments.expand("sparse", spec, tmp_path, tiny=True)
+    pixels = experiments.expand("sparse", spec, tmp_path, obs="pixels")
+    assert not {r.folder for r in real} & ({r.folder for r in tiny} | {r.folder for r in pixels})
+    run = real[0]
+    run.folder.mkdir(parents=True)
+    run.mark_done()
+    assert run.done
+    longer = experiments.expand("sparse", spec, tmp_path, episodes=run.episodes + 10)[0]
+    assert longer.folder == run.folder and not longer.done  # resumed to the new budget

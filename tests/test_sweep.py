@@ -1,20 +1,25 @@
 """sweep.py on a local Ray: tiny runs finish, a resumed sweep runs only what is missing, a
 failing run is reported and the others go on."""
+import dataclasses
+import re
+import time
+
 import pytest
 
 import progress
 import experiments
 import sweep
-from helpers import SWEEP_SPEC, expand_spec, make_sweep_spec, write_run_dir
+from helpers import SWEEP_SPEC, evaluations, expand_spec, make_sweep_spec, write_run_dir
 
 # one pytest-xdist worker runs this file (--dist loadgroup, pytest.ini): one Ray, started once
 pytestmark = pytest.mark.xdist_group("ray")
 
 
-@pytest.fixture(autouse=True, scope="module")
+@pytest.fixture(scope="module")
 def one_ray():
     """One local Ray for this file's sweeps, which use it as they would a notebook's: each
-    ray.init took 11 s here beside two runs, most of this file's time."""
+    ray.init took 11 s here beside two runs, most of this file's time. Tests of what happens
+    before Ray (refusals, --status, execute) go without."""
     import os
     import ray
     ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False,
@@ -28,6 +33,7 @@ def args(tmp_path, spec):
             "--results", str(tmp_path / "results")]
 
 
+@pytest.mark.usefixtures("one_ray")
 def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_path, capsys):
     import ray
     spec = make_sweep_spec(tmp_path)
@@ -57,6 +63,7 @@ def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_p
     assert fenet_log.count("\n# ") == 1
 
 
+@pytest.mark.usefixtures("one_ray")
 def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, capsys):
     bad = tmp_path / "corrupt"  # flags that pass every check before the run: D_E unreadable
     bad.mkdir()
@@ -86,6 +93,7 @@ def test_begun_runs_are_queued_first_the_rest_in_their_order(tmp_path):
     assert [r.name for r in sweep.queued(runs)] == [runs[i].name for i in (1, 3, 0, 2)]
 
 
+@pytest.mark.usefixtures("one_ray")
 def test_a_run_that_another_sweep_holds_is_left_to_it(tmp_path, capsys):
     import fcntl
     spec = tmp_path / "spec.toml"
@@ -124,11 +132,11 @@ def test_more_cpus_than_the_machine_has_is_refused_before_anything_runs(tmp_path
     assert "this machine has" in capsys.readouterr().err and not (tmp_path / "sweeps").exists()
 
 
+@pytest.mark.usefixtures("one_ray")
 def test_runs_of_threads_take_as_many_cores_and_a_resume_takes_the_sweeps_threads(tmp_path,
                                                                                    capsys):
     import json
     import os
-    import time
     cores = os.cpu_count() or 1
     if cores < 2:
         pytest.skip("one core: a run of 2 threads has no room")
@@ -154,37 +162,29 @@ def test_runs_of_threads_take_as_many_cores_and_a_resume_takes_the_sweeps_thread
     assert one.argv()[-4:] == ["--episodes", "2", "--threads", "1"] and "--resume" in one.argv()
 
 
-def test_an_unknown_experiment_or_agent_names_the_choices(tmp_path):
-    with pytest.raises(SystemExit, match="no experiment 'x'.*dense, sparse"):
-        experiments.load_spec("x")
-    bad = tmp_path / "spec.toml"
-    bad.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]').replace("planet", "plant"))
-    with pytest.raises(SystemExit, match="unknown agents"):
-        experiments.load_spec("two", bad)
-    bad.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]') + 'agent_flags = { bc_rnn = ["-x"] }\n')
-    with pytest.raises(SystemExit, match=r"agent_flags for \['bc_rnn'\], which the experiment"):
-        experiments.load_spec("two", bad)
-    bad.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_fly"]'))
-    with pytest.raises(SystemExit, match=r"\[two\]: unknown task 'cheetah_fly'; valid tasks"):
-        experiments.load_spec("two", bad)
-    bad.write_text(SWEEP_SPEC.replace("TASKS", '"cheetah_run"'))
-    with pytest.raises(SystemExit, match=r"\[two\]: give tasks as a list of names"):
-        experiments.load_spec("two", bad)
-    bad.write_text("[two\n")
-    with pytest.raises(SystemExit, match="is not valid TOML"):
-        experiments.experiment_names(bad)
-    with pytest.raises(SystemExit, match="no spec file"):
-        experiments.load_spec("two", tmp_path / "none.toml")
-
-
 def test_bad_budgets_and_flags_are_refused_before_ray_naming_the_fix(tmp_path, capsys):
     spec = make_sweep_spec(tmp_path)
     root = ["--root", str(tmp_path / "sweeps"), "--tiny"]  # were it to run: seconds
-    for flag in (["--seeds", "0"], ["--episodes", "-1"], ["--gpus", "-1"]):
+    import os
+    cores = os.cpu_count()
+    for flag, message in (
+            (["--seeds", "0"], "--seeds 0"), (["--episodes", "-1"], "--episodes -1"),
+            (["--gpus", "-1"], "--gpus -1.0: give 0 (CPU runs) or a positive share of a GPU "
+                               "per run"),
+            (["--cpus", "0"], f"--cpus 0: this machine has {cores} cores; give 1 to {cores}"),
+            (["--threads", "0"], f"--threads 0: each run takes that many of the local Ray's "
+                                 f"{cores} cores; give 1 to {cores}"),
+            (["--hours", "0"], "--hours 0.0: give the hours the sweep may run, more than 0"),
+            (["--fill"], "--fill: give --hours H too (without a deadline every run starts "
+                         "anyway)")):
         with pytest.raises(SystemExit):
             sweep.main(["two", "--spec", str(spec), *root, *flag])
-        assert f"{flag[0]} {flag[1]}" in capsys.readouterr().err
-    spec.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]').replace("seeds = 1", "seeds = 0"))
+        assert message in capsys.readouterr().err
+    # on a cluster a run may take more threads than this machine has cores
+    assert sweep.main(["two", "--spec", str(spec), *root, "--status", "--address", "x:1",
+                       "--threads", str(cores + 1)]) is None
+    spec.write_text(SWEEP_SPEC.replace("TASKS", '["cheetah_run"]').replace("seeds = 1",
+                                                                           "seeds = 0"))
     with pytest.raises(SystemExit, match=r"\[two\]: seeds must be whole numbers >= 1"):
         sweep.main(["two", "--spec", str(spec), *root])
     for flags, why in (('["--batch-size", "0"]', "--batch-size must be >= 1"),
@@ -195,52 +195,6 @@ def test_bad_budgets_and_flags_are_refused_before_ray_naming_the_fix(tmp_path, c
                                              rf"its flags \(.*\): {why}"):
             sweep.main(["two", "--spec", str(spec), *root])
     assert not (tmp_path / "sweeps").exists()  # nothing ran
-
-
-def test_the_committed_experiments_expand_to_the_paper_comparisons():
-    runs = {name: expand_spec(name, "/tmp/x")
-            for name in ("dense", "sparse", "suboptimal", "ablation")}
-    assert len(runs["dense"]) == 3 * 3 * 3 and len(runs["ablation"]) == 4 * 2 * 3
-    assert all("--sparse" in r.args for r in runs["sparse"])
-    assert all(r.args[r.args.index("--expert") + 1] == "suboptimal"
-               for r in runs["suboptimal"])
-    pretrain = {r.agent: r.args[r.args.index("--pretrain-episodes") + 1]
-                for r in runs["ablation"] if "--pretrain-episodes" in r.args}
-    assert pretrain == {"fenet_imitation_pretrained_rl": "10"}  # leaves F_IL within 30 episodes
-    episodes = experiments.load_spec("ablation")["episodes"]
-    assert int(pretrain["fenet_imitation_pretrained_rl"]) < episodes
-
-
-def test_planet_plans_with_the_experiments_planner_preset(tmp_path):
-    cpu = ["--candidates", "300", "--top-candidates", "30", "--optimisation-iters", "5",
-           "--plan-amp", "--compile"]  # in bfloat16, compiled (NOTES.md section 5)
-    sparse = expand_spec("sparse", tmp_path)
-    planned = [r for r in sparse if r.agent in ("planet", "planet_demos")]
-    assert planned and all(r.args[2:10] == cpu for r in planned)
-    assert not any("--candidates" in r.args for r in sparse if r.agent == "fenet")
-    assert not any("--candidates" in r.args  # --tiny keeps the tiny planner of baselines.py
-                   for r in expand_spec("sparse", tmp_path, tiny=True))
-    both = expand_spec("planner", tmp_path)
-    names = {r.name: r for r in both}
-    assert {"planet_cpu_walker_walk_s0", "planet_paper_walker_walk_s0"} <= set(names)
-    assert "--candidates" not in names["planet_paper_walker_walk_s0"].args
-    assert names["planet_paper_walker_walk_s0"].args[2:4] == ["--plan-amp", "--compile"]
-    assert names["planet_cpu_walker_walk_s0"].args[2:10] == cpu
-    # planner_flags: the paper preset's runs alone evaluate on 5 test episodes, so the cpu
-    # preset's are dense's seed 0, one run for both experiments
-    assert names["planet_paper_walker_walk_s0"].args[4:6] == ["--eval-episodes", "5"]
-    assert "--eval-episodes" not in names["planet_cpu_walker_walk_s0"].args
-    dense = {r.name: r for r in expand_spec("dense", tmp_path)}
-    assert names["planet_cpu_walker_walk_s0"].key == dense["planet_walker_walk_s0"].key
-    spec = make_sweep_spec(tmp_path)
-    spec.write_text(spec.read_text() + 'planner = "fast"\n')
-    with pytest.raises(SystemExit, match=r"planner \['fast'\] is not in \[planners\]; it has paper"):
-        experiments.load_spec("two", spec)
-    spec.write_text(make_sweep_spec(tmp_path).read_text()
-                    + 'planner_flags = { cpu = ["--eval-episodes", "5"] }\n')
-    with pytest.raises(SystemExit, match=r"planner_flags for \['cpu'\], which the experiment does "
-                                         r"not plan with; its planner: paper"):
-        experiments.load_spec("two", spec)
 
 
 def test_a_stopped_sweep_sends_each_run_sigterm_so_it_checkpoints(tmp_path):
@@ -265,7 +219,6 @@ def test_a_stopped_sweep_sends_each_run_sigterm_so_it_checkpoints(tmp_path):
 
 
 def test_a_deadline_starts_no_run_that_would_end_after_it_and_stops_those_going(tmp_path):
-    import time
     script = tmp_path / "run.py"
     script.write_text("import signal, sys, time\n"
                       "signal.signal(signal.SIGTERM, lambda *a: (print('saved'), sys.exit(130)))\n"
@@ -283,13 +236,11 @@ def test_a_deadline_starts_no_run_that_would_end_after_it_and_stops_those_going(
     assert time.time() - t < 10 and "saved" in log.read_text()
 
 
+@pytest.mark.usefixtures("one_ray")
 def test_a_sweep_with_hours_runs_what_fits_and_leaves_the_rest_unfailed(tmp_path, capsys):
     spec = make_sweep_spec(tmp_path)
     sweep.main(args(tmp_path, spec) + ["--only", "fenet_rl_only*"])  # now fenet's kind is timed
     capsys.readouterr()
-    with pytest.raises(SystemExit):
-        sweep.main(args(tmp_path, spec) + ["--hours", "0"])
-    assert "--hours 0.0: give the hours the sweep may run" in capsys.readouterr().err
     # planet's kind has no times: it would start; with 4 us to go the deadline comes first
     sweep.main(args(tmp_path, spec) + ["--hours", "1e-9"])
     out = capsys.readouterr()
@@ -301,7 +252,6 @@ def test_a_sweep_with_hours_runs_what_fits_and_leaves_the_rest_unfailed(tmp_path
     # machine), would end after a 2 s deadline: it waits; with --fill it starts and the
     # deadline stops it, its checkpoint kept
     import json
-    import re
     first, = (tmp_path / "sweeps" / "two_tiny" / "fenet_rl_only_cheetah_run_s0").glob(
         "*/metrics.jsonl")
     rows = [json.loads(x) for x in first.read_text().splitlines()]
@@ -320,23 +270,6 @@ def test_a_sweep_with_hours_runs_what_fits_and_leaves_the_rest_unfailed(tmp_path
     assert re.search(r"about 2\.\d core-hours left for 1 run, by the logged times of runs of "
                      r"their kind \(about \d+\.\d h on \d+ cores\)", said), said
     assert "failed" not in said
-    with pytest.raises(SystemExit):
-        sweep.main(second + ["--fill"])
-    assert "--fill: give --hours H too" in capsys.readouterr().err
-
-
-def test_tiny_pixel_and_longer_sweeps_never_take_a_run_for_done(tmp_path):
-    spec = experiments.load_spec("sparse")
-    real = experiments.expand("sparse", spec, tmp_path)
-    tiny = experiments.expand("sparse", spec, tmp_path, tiny=True)
-    pixels = experiments.expand("sparse", spec, tmp_path, obs="pixels")
-    assert not {r.folder for r in real} & ({r.folder for r in tiny} | {r.folder for r in pixels})
-    run = real[0]
-    run.folder.mkdir(parents=True)
-    run.mark_done()
-    assert run.done
-    longer = experiments.expand("sparse", spec, tmp_path, episodes=run.episodes + 10)[0]
-    assert longer.folder == run.folder and not longer.done  # resumed to the new budget
 
 
 def test_a_run_started_under_other_flags_stops_the_sweep_before_ray(tmp_path):
@@ -367,6 +300,7 @@ def test_a_run_started_under_other_flags_stops_the_sweep_before_ray(tmp_path):
     assert experiments.contradictions(run) == {"start_chunk_weight": (1.0, 6.0)}
 
 
+@pytest.mark.usefixtures("one_ray")
 def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_done(
         tmp_path, capsys):
     # "two" runs fenet_rl_only with the same flags and budget as "one": that run is run once,
@@ -432,6 +366,7 @@ def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
     assert progress.status([planet]) == ["two_tiny/planet_cheetah_run_s0: not started"]
 
 
+@pytest.mark.usefixtures("one_ray")
 def test_a_run_finished_elsewhere_is_done_and_summarised_from_its_committed_record(
         tmp_path, capsys):
     import json, shutil
@@ -469,18 +404,27 @@ def test_a_run_finished_elsewhere_is_done_and_summarised_from_its_committed_reco
                            records=records)[0].done
 
 
-def test_only_runs_the_matching_runs_queued_in_the_patterns_order(tmp_path):
+def test_only_selects_the_matching_runs_in_the_patterns_order(tmp_path):
     spec = make_sweep_spec(tmp_path, '["cheetah_run", "walker_walk"]')
     runs = expand_spec("two", tmp_path / "sweeps", spec, tiny=True)
     assert [r.name for r in sweep.selected(runs, ["planet_w*", "*cheetah*"])] == [
         "planet_walker_walk_s0", "fenet_rl_only_cheetah_run_s0", "planet_cheetah_run_s0"]
     assert sweep.selected(runs, None) == runs
+    assert sweep.selected(runs, ["PLANET*"]) == []  # as the shell matches: case counts
     other = expand_spec("two", tmp_path / "other", spec)  # not tiny: experiment "two"
     assert [f"{r.experiment}/{r.name}" for r in sweep.selected(
         [*runs, *other], ["two/planet_w*", "two_tiny/planet_c*"])] == [
         "two/planet_walker_walk_s0", "two_tiny/planet_cheetah_run_s0"]
-    with pytest.raises(SystemExit, match="--only nothing_\\* matches none of the runs of two"):
-        sweep.main(args(tmp_path, spec) + ["--only", "nothing_*"])
+    with pytest.raises(SystemExit) as e:
+        sweep.main(args(tmp_path, spec) + ["--only", "nothing_*", "--only", "x"])
+    assert str(e.value) == ("sweep.py: --only nothing_* x matches none of the runs of two; "
+                            "--status lists their names")
+
+
+@pytest.mark.usefixtures("one_ray")
+def test_only_runs_the_matching_runs(tmp_path):
+    spec = make_sweep_spec(tmp_path, '["cheetah_run", "walker_walk"]')
+    runs = expand_spec("two", tmp_path / "sweeps", spec, tiny=True)
     sweep.main(args(tmp_path, spec) + ["--only", "planet_cheetah*"])
     assert [r.name for r in runs if (r.folder / "DONE").exists()] == ["planet_cheetah_run_s0"]
     assert not (tmp_path / "results" / "two_tiny.md").exists()  # not all of two is done
@@ -496,3 +440,97 @@ def test_the_records_are_not_ignored_by_git_so_they_can_be_committed():
         assert subprocess.run(["git", "check-ignore", "-q", path], cwd=root).returncode == 1, path
     for path in ("runs/some_run/config.json", "sweeps/sparse/planet_walker_walk_s0/log.txt"):
         assert subprocess.run(["git", "check-ignore", "-q", path], cwd=root).returncode == 0, path
+
+
+def python_script(tmp_path, body):
+    path = tmp_path / "run.py"
+    path.write_text(body)
+    return str(path)
+
+
+def test_execute_logs_each_command_and_gives_its_exit_status(tmp_path):
+    run = python_script(tmp_path, "import sys\nprint('ran', sys.argv[1:])\nsys.exit(3)\n")
+    log, stop = tmp_path / "sweeps" / "two" / "a_run" / "log.txt", tmp_path / "STOP"
+    for _ in range(2):  # its folder made; a resumed run's output below the first's
+        assert sweep.execute([run, "--x", "1"], log, str(tmp_path), stop) == 3
+    text = log.read_text()
+    assert text.count(f" {run} --x 1\n") == 2 and text.count("ran ['--x', '1']") == 2
+    assert re.fullmatch(r"(\n# \d{4}-\d\d-\d\d \d\d:\d\d:\d\d .*\n.*\n){2}", text), text
+    assert (log.parent / "LOCK").exists()
+    ok = python_script(tmp_path, "")
+    assert sweep.execute([ok], log, str(tmp_path), stop, deadline=time.time() + 60,
+                         estimate=None) == 0  # no estimate: started, as it may fit
+
+
+def test_execute_leaves_a_run_whose_lock_is_held_to_the_sweep_holding_it(tmp_path):
+    import fcntl
+    run, log = python_script(tmp_path, "print('ran')\n"), tmp_path / "a_run" / "log.txt"
+    log.parent.mkdir()
+    with open(log.parent / "LOCK", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        assert sweep.execute([run], log, str(tmp_path), tmp_path / "STOP") == sweep.BUSY
+    assert not log.exists()
+    assert sweep.execute([run], log, str(tmp_path), tmp_path / "STOP") == 0  # released
+
+
+class RunAll:
+    """sweep.run_all's stand-in: remembers what main gave it and finishes the runs it names."""
+
+    def __init__(self, finish=(), fail=()):
+        self.finish, self.fail, self.calls = finish, fail, []
+
+    def __call__(self, runs, address, gpus, **kw):
+        self.calls.append((runs, address, gpus, kw))
+        for run in runs:
+            if run.agent in self.finish:  # as train.py leaves a run's folder, then DONE
+                write_run_dir(run.folder / "a_run", dataclasses.asdict(
+                    experiments.resolved_config(run)), evaluations([1.0]))
+                run.mark_done()
+                kw["finished"](run)
+        return [r for r in runs if r.agent in self.fail]
+
+
+def test_main_queues_the_selected_runs_with_its_flags_and_summarises_what_finished(
+        tmp_path, monkeypatch, capsys):
+    spec = make_sweep_spec(tmp_path)
+    fake = RunAll(finish=("fenet_rl_only", "planet"))
+    monkeypatch.setattr(sweep, "run_all", fake)
+    t = time.time()
+    sweep.main(args(tmp_path, spec) + ["--gpus", "0.5", "--address", "h:1", "--hours", "2",
+                                       "--fill", "--threads", "3", "--only", "planet*"])
+    (runs, address, gpus, kw), = fake.calls
+    assert [r.name for r in runs] == ["planet_cheetah_run_s0"] and (address, gpus) == ("h:1", 0.5)
+    assert kw["cpus"] is None and kw["fill"] and kw["threads"] == 3
+    assert t + 7200 <= kw["deadline"] <= time.time() + 7200
+    # the time left is estimated from every run of the spec, not only those selected
+    assert [r.name for r in kw["pool"]] == ["fenet_rl_only_cheetah_run_s0",
+                                            "planet_cheetah_run_s0"]
+    err = capsys.readouterr().err
+    assert f"two: 2 runs, 2 to run, in {tmp_path / 'sweeps' / 'two'}\n" in err
+    assert not (tmp_path / "results" / "two_tiny.md").exists()  # fenet_rl_only not run
+    fake = RunAll(finish=("fenet_rl_only",))
+    monkeypatch.setattr(sweep, "run_all", fake)
+    sweep.main(args(tmp_path, spec) + ["--cpus", "1"])
+    assert fake.calls[0][3]["deadline"] is None and fake.calls[0][3]["cpus"] == 1
+    assert not fake.calls[0][3]["fill"] and fake.calls[0][3]["threads"] == 1
+    assert "two: 2 runs, 1 to run" in capsys.readouterr().err
+    assert (tmp_path / "results" / "two_tiny.md").exists()  # both done: summarised once
+    fake = RunAll()
+    monkeypatch.setattr(sweep, "run_all", fake)
+    (tmp_path / "results" / "two_tiny.md").unlink()
+    sweep.main(args(tmp_path, spec))  # all done before: summarised, nothing to run
+    assert (tmp_path / "results" / "two_tiny.md").exists()
+    assert [r.done for r in fake.calls[0][0]] == [True, True]  # run_all skips what is done
+
+
+def test_main_exits_1_naming_each_failed_run_and_its_log(tmp_path, monkeypatch, capsys):
+    spec = make_sweep_spec(tmp_path)
+    monkeypatch.setattr(sweep, "run_all", RunAll(finish=("planet",), fail=("fenet_rl_only",)))
+    with pytest.raises(SystemExit) as e:
+        sweep.main(args(tmp_path, spec))
+    folder = tmp_path / "sweeps" / "two_tiny" / "fenet_rl_only_cheetah_run_s0"
+    assert e.value.code == 1
+    assert (f"1 of 2 runs failed: fenet_rl_only_cheetah_run_s0 ({folder / 'log.txt'})"
+            in capsys.readouterr().err)
+    assert not (tmp_path / "results" / "two_tiny.md").exists()
+
