@@ -91,3 +91,28 @@ def kept_figures(monkeypatch):
     kept = []
     monkeypatch.setattr(plt, "close", kept.append)
     return kept
+
+
+def saved_run(folder, cfg, agent_cls=None):
+    """A run directory as train.py's checkpoint leaves it, with no training: config.json and
+    checkpoint.pt (RNG states too) of an agent of `cfg` (FENet, or agent_cls) whose parameters
+    are moved off a fresh agent's draws. Returns the agent."""
+    import dataclasses
+
+    import numpy as np
+
+    import rundir
+    import train
+    from fenet import FENet
+    env = train.make_env(cfg, cfg.seed)
+    agent = (agent_cls or FENet)(cfg, train.observation_shape(env, train.obs_key(cfg)),
+                                 env.action_dim)
+    with torch.no_grad():
+        for x in agent.nets.parameters():
+            x.add_(torch.randn_like(x) * 0.1)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "config.json").write_text(json.dumps(dataclasses.asdict(cfg)))
+    rundir.save_checkpoint(folder / "checkpoint.pt", agent, {"episode": 1},
+                           {"numpy": np.random.default_rng(0), "env": env, "test_env": env}, cfg)
+    env.close()
+    return agent

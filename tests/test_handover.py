@@ -7,15 +7,16 @@ import pytest
 
 import handover
 import train
-from data import record_random
+from helpers import saved_run, tiny_cfg
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    experts = record_random("cheetah_run", tmp_path_factory.mktemp("experts"), episodes=2)
-    return train.main(["--tiny", "--no-video", "--task", "cheetah_run", "--obs", "state",
-                       "--expert-dir", str(experts),
-                       "--logdir", str(tmp_path_factory.mktemp("runs"))])
+    """A --tiny FENet run's checkpoint on cheetah_run from states; untrained: its two policy
+    heads act differently all the same."""
+    folder = tmp_path_factory.mktemp("runs") / "run"
+    saved_run(folder, tiny_cfg(task="cheetah_run"))
+    return folder
 
 
 class Recorder:
@@ -67,17 +68,37 @@ def test_columns_are_paired_by_start_state_and_draws(run_dir):
         == columns["posterior"]
 
 
-def test_cli_prints_and_writes_the_rows(run_dir, tmp_path, capsys):
+def test_cli_prints_and_writes_the_rows(run_dir, tmp_path, capsys, monkeypatch):
+    import numpy as np
+    import torch
+    threads = []
+    monkeypatch.setattr(torch, "set_num_threads", threads.append)
     out = tmp_path / "h.csv"
-    handover.main([str(run_dir), "--episodes", "2", "--handover", "1", "3", "--csv", str(out)])
-    printed = capsys.readouterr().out
-    assert ("episode | posterior | prior | prior 1, then posterior | prior 3, then posterior"
-            in printed)  # K = 1, the least, is a column
-    assert "mean ± std" in printed
+    handover.main([str(run_dir), "--episodes", "2", "--handover", "1", "3", "--csv", str(out),
+                   "--seed", "7", "--threads", "2"])
+    assert threads == [2]
+    cfg, _, agent = train.load_agent(run_dir)
+    columns = handover.compare(cfg, agent, 2, handover=[1, 3], seed=7)
+    names = ["posterior", "prior", "prior 1, then posterior", "prior 3, then posterior"]
+    assert list(columns) == names  # K = 1, the least, is a column
+    printed = capsys.readouterr().out.splitlines()
+    assert printed == [
+        "cheetah_run, return of 2 test episodes from the same start states (env seed 7):",
+        "episode | " + " | ".join(names),
+        *(f"{i} | " + " | ".join(f"{columns[n][i]:.0f}" for n in names) for i in range(2)),
+        "mean ± std | " + " | ".join(f"{np.mean(columns[n]):.0f} ± {np.std(columns[n]):.0f}"
+                                     for n in names),
+        str(out)]
     rows = list(csv.reader(out.open()))
-    assert rows[0] == ["episode", "posterior", "prior", "prior 1, then posterior",
-                       "prior 3, then posterior"]
-    assert len(rows) == 3
+    assert rows[0] == ["episode", *names]
+    assert [[float(x) for x in row] for row in rows[1:]] == [
+        [i, *(columns[n][i] for n in names)] for i in range(2)]
+    sparse = tmp_path / "sparse"
+    saved_run(sparse, tiny_cfg(task="cheetah_run", sparse=True))
+    handover.main([str(sparse), "--episodes", "1"])
+    assert capsys.readouterr().out.startswith(
+        f"cheetah_run, sparse return of 1 test episodes from the same start states (env seed "
+        f"{handover.SEED}):\nepisode | posterior | prior\n")
 
 
 def test_bad_input_is_refused_before_any_episode(run_dir, tmp_path, capsys):

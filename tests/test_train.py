@@ -766,22 +766,15 @@ def test_resume_of_a_folder_without_config_or_of_a_baseline_run_names_the_fix(tm
 @pytest.mark.parametrize("agent,obs", [("fenet", "state"), ("bc_rnn", "pixels")])
 def test_load_agent_gives_the_saved_config_its_environment_and_the_checkpoint_networks(
         agent, obs, tmp_path):
-    import dataclasses
     import baselines
     from fenet import FENet
+    from helpers import saved_run
     cls, agent_cls, extra = ((train.config_lib.Config, FENet, {}) if agent == "fenet" else
                              (baselines.BaselineConfig, baselines.BaselineAgent,
                               {"agent": agent}))
     cfg = cls(tiny=True, task="cheetah_run", obs=obs, seed=3, **extra).resolved()
+    saved = saved_run(tmp_path, cfg, agent_cls)
     env = train.make_env(cfg, cfg.seed)
-    saved = agent_cls(cfg, train.observation_shape(env, train.obs_key(cfg)), env.action_dim)
-    with torch.no_grad():
-        for x in saved.nets.parameters():
-            x.add_(1.0)  # not what a fresh agent draws
-    (tmp_path / "config.json").write_text(json.dumps(dataclasses.asdict(cfg)))
-    # the checkpoint as a run writes it, RNG states too
-    rundir.save_checkpoint(tmp_path / "checkpoint.pt", saved, {"episode": 1},
-                           {"numpy": np.random.default_rng(0), "env": env, "test_env": env}, cfg)
     first = env.reset()["state"]  # the first start state of an environment seeded cfg.seed
     env.close()
     loaded_cfg, env, loaded = train.load_agent(tmp_path, cls, agent_cls)
