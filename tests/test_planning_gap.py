@@ -9,6 +9,7 @@ import baselines
 import planning_gap
 import train
 from data import record_random
+from helpers import saved_run
 
 
 @pytest.fixture(scope="module")
@@ -18,9 +19,15 @@ def experts(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def run_dir(experts, tmp_path_factory):
-    return baselines.main(["--agent", "planet_demos", "--tiny", "--no-video", "--task",
-                           "cheetah_run", "--obs", "state", "--expert-dir", str(experts),
-                           "--logdir", str(tmp_path_factory.mktemp("runs"))])
+    """A --tiny planet_demos run on cheetah_run from states, untrained: its checkpoint and two
+    agent episodes of random actions."""
+    folder = tmp_path_factory.mktemp("runs") / "run"
+    cfg = baselines.BaselineConfig(tiny=True, agent="planet_demos", task="cheetah_run",
+                                   obs="state", expert_dir=str(experts)).resolved()
+    saved_run(folder, cfg, baselines.BaselineAgent)
+    (folder / "episodes").mkdir()
+    record_random("cheetah_run", folder / "episodes", episodes=2, seed=1)
+    return folder
 
 
 def test_windows_end_at_the_last_reward_the_episode_holds():
@@ -101,3 +108,31 @@ def test_gap_is_its_seed(run_dir):
         (means, n)  # seed 0 by default, and repeatable
     other, _ = planning_gap.gap(agent, [episode, episode], "state", 3, 4, planners, seed=1)
     assert other["actual"] == means["actual"] and other["planned 16x2"] != means["planned 16x2"]
+
+
+def test_the_cli_rows_are_gap_of_the_last_agent_and_first_expert_episodes(run_dir, capsys,
+                                                                         monkeypatch):
+    import dataclasses
+    import demonstrations
+    import replay
+    threads = []
+    monkeypatch.setattr(torch, "set_num_threads", threads.append)
+    planning_gap.main([f"{run_dir}/", "--episodes", "1", "--every", "4", "--seed", "2",
+                       "--threads", "3"])
+    assert threads == [3]
+    out = capsys.readouterr().out.splitlines()
+    cfg, env, agent = train.load_agent(run_dir, baselines.BaselineConfig, baselines.BaselineAgent)
+    planners = [(cfg.candidates, cfg.top_candidates, cfg.optimisation_iters)]  # no paper's
+    mine = replay.EpisodeDataset(run_dir / "episodes", keys=("state", "action", "reward"))
+    expert = demonstrations.expert_dataset(dataclasses.replace(cfg, expert_episodes=1),
+                                           "state", (17,), env.action_repeat)
+    want = [" | ".join(["run", "data", "windows", "reward squared error", "actual",
+                        "recorded", "planned 16x2"])]
+    for name, episode in (("agent", mine.episode(len(mine) - 1)), ("expert", expert.episode(0))):
+        means, n = planning_gap.gap(agent, [episode], "state", cfg.planning_horizon, 4, planners,
+                                    seed=2)
+        want.append(" | ".join([str(run_dir), name, str(n), f"{means['reward squared error']:.4f}",
+                                *(f"{means[k]:.2f}" for k in ("actual", "recorded",
+                                                               "planned 16x2"))]))
+    assert out == want
+    env.close()
