@@ -6,9 +6,10 @@ import time
 
 import pytest
 
-import progress
 import experiments
+import progress
 import sweep
+import verdicts
 from helpers import SWEEP_SPEC, evaluations, expand_spec, make_sweep_spec, write_run_dir
 
 # one pytest-xdist worker runs this file (--dist loadgroup, pytest.ini): one Ray, started once
@@ -168,7 +169,9 @@ def test_bad_budgets_and_flags_are_refused_before_ray_naming_the_fix(tmp_path, c
     import os
     cores = os.cpu_count()
     for flag, message in (
-            (["--seeds", "0"], "--seeds 0"), (["--episodes", "-1"], "--episodes -1"),
+            (["--seeds", "0"], "--seeds 0: give 1 or more, or leave it out for the spec's"),
+            (["--episodes", "-1"], "--episodes -1: give 1 or more, or leave it out for the "
+                                   "spec's"),
             (["--gpus", "-1"], "--gpus -1.0: give 0 (CPU runs) or a positive share of a GPU "
                                "per run"),
             (["--cpus", "0"], f"--cpus 0: this machine has {cores} cores; give 1 to {cores}"),
@@ -176,7 +179,8 @@ def test_bad_budgets_and_flags_are_refused_before_ray_naming_the_fix(tmp_path, c
                                  f"{cores} cores; give 1 to {cores}"),
             (["--hours", "0"], "--hours 0.0: give the hours the sweep may run, more than 0"),
             (["--fill"], "--fill: give --hours H too (without a deadline every run starts "
-                         "anyway)")):
+                         "anyway)"),
+            (["--obs", "image"], "argument --obs: invalid choice: 'image'")):
         with pytest.raises(SystemExit):
             sweep.main(["two", "--spec", str(spec), *root, *flag])
         assert message in capsys.readouterr().err
@@ -534,3 +538,170 @@ def test_main_exits_1_naming_each_failed_run_and_its_log(tmp_path, monkeypatch, 
             in capsys.readouterr().err)
     assert not (tmp_path / "results" / "two_tiny.md").exists()
 
+
+
+def two_experiments(tmp_path):
+    """A spec of `one` (fenet_rl_only) and `two` (fenet_rl_only and planet): their fenet runs
+    are twins, run once in one's folder."""
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SWEEP_SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
+                    .replace(', "planet"', "") + SWEEP_SPEC.replace("TASKS", '["cheetah_run"]'))
+    return spec
+
+
+def test_main_passes_the_budget_and_device_on_and_times_every_run_of_the_spec(
+        tmp_path, monkeypatch, capsys):
+    spec = two_experiments(tmp_path)
+    fake = RunAll()
+    monkeypatch.setattr(sweep, "run_all", fake)
+    t = time.time()
+    sweep.main(args(tmp_path, spec) + ["--episodes", "3", "--seeds", "2", "--device", "cpu",
+                                       "--hours", "0.5"])
+    (runs, _, gpus, kw), = fake.calls
+    assert gpus == 0.0 and t + 1800 <= kw["deadline"] <= time.time() + 1800
+    assert [r.name for r in runs] == ["fenet_rl_only_cheetah_run_s0",
+                                      "fenet_rl_only_cheetah_run_s1", "planet_cheetah_run_s0",
+                                      "planet_cheetah_run_s1"]
+    assert {r.episodes for r in runs} == {3} and all(
+        r.args[r.args.index("--device") + 1] == "cpu" for r in runs)
+    assert runs[0].folder.parent.name == "one_tiny"  # the twin, run in one's folder
+    assert runs[0].record == tmp_path / "results" / "runs" / "one_tiny" / (runs[0].name +
+                                                                          ".json")
+    # the pool that times the runs: every distinct run of the spec, one's too
+    assert sorted(r.folder.relative_to(tmp_path / "sweeps").as_posix() for r in kw["pool"]) == [
+        f"one_tiny/fenet_rl_only_cheetah_run_s{s}" for s in (0, 1)] + [
+        f"two_tiny/planet_cheetah_run_s{s}" for s in (0, 1)]
+    assert ("two: 4 runs, 4 to run, in " + str(tmp_path / "sweeps" / "two") + " (2 of them "
+            "another experiment's, the same run)\n") in capsys.readouterr().err
+
+
+def test_main_summarises_each_experiment_once_and_beside_the_states_one(tmp_path, monkeypatch,
+                                                                         capsys):
+    spec = make_sweep_spec(tmp_path)
+    said = []
+    real = verdicts.summarise
+    monkeypatch.setattr(verdicts, "summarise", lambda *a: said.append(a[-1]) or real(*a))
+    monkeypatch.setattr(sweep, "run_all", RunAll(finish=("fenet_rl_only", "planet")))
+    sweep.main(args(tmp_path, spec) + ["--obs", "pixels"])
+    assert said == ["_pixels_tiny"]  # once, when both runs are done
+    assert (tmp_path / "results" / "two_pixels_tiny.md").exists()
+    said.clear()
+    monkeypatch.setattr(sweep, "run_all", RunAll(finish=("fenet_rl_only", "planet")))
+    root = ["--spec", str(spec), "--root", str(tmp_path / "sweeps"), "--results",
+            str(tmp_path / "results")]
+    sweep.main(["two", *root])  # not tiny: the states' summary
+    assert said == [""] and (tmp_path / "results" / "two.md").exists()
+    said.clear()  # each experiment once, as its last run ends: one's when fenet's twin ends
+    monkeypatch.setattr(verdicts, "summarise", lambda *a: said.append(a[0]) or real(*a))
+    monkeypatch.setattr(sweep, "run_all", RunAll(finish=("fenet_rl_only", "planet")))
+    (tmp_path / "twins").mkdir()
+    sweep.main(["one", "two", "--spec", str(two_experiments(tmp_path / "twins")), "--tiny",
+                "--root", str(tmp_path / "twins"), "--results", str(tmp_path / "twins")])
+    assert said == ["one", "two"]
+
+
+def test_main_writes_the_missing_records_of_finished_runs_and_says_so(tmp_path, monkeypatch,
+                                                                      capsys):
+    spec = make_sweep_spec(tmp_path)
+    fenet, planet = expand_spec("two", tmp_path / "sweeps", spec, tiny=True,
+                                records=tmp_path / "results" / "runs")
+    for run in (fenet, planet):  # finished by a sweep from before records
+        write_run_dir(run.folder / "a_run", dataclasses.asdict(
+            experiments.resolved_config(run)), evaluations([1.0]))
+        (run.folder / "DONE").write_text("{}\n")
+    planet.write_record()
+    monkeypatch.setattr(sweep, "run_all", RunAll())
+    sweep.main(args(tmp_path, spec) + ["--status"])
+    out = capsys.readouterr()
+    assert fenet.saved_record() is not None and (
+        f"wrote the records of 1 finished runs to {tmp_path / 'results' / 'runs'}: commit them "
+        "to keep the runs\n") in out.err
+    sweep.main(args(tmp_path, spec) + ["--status"])
+    assert "wrote the records" not in capsys.readouterr().err  # none missing now
+
+
+def test_status_counts_done_begun_and_waiting_runs_and_their_time_left(tmp_path, monkeypatch,
+                                                                         capsys):
+    spec = make_sweep_spec(tmp_path, '["cheetah_run", "walker_walk"]')
+    runs = expand_spec("two", tmp_path / "sweeps", spec, tiny=True,
+                       records=tmp_path / "results" / "runs")
+    write_run_dir(runs[0].folder / "a_run", dataclasses.asdict(
+        experiments.resolved_config(runs[0])), evaluations([1.0]))
+    runs[0].mark_done()
+    for run in runs[1:3]:
+        write_run_dir(run.folder / "a_run", dataclasses.asdict(
+            experiments.resolved_config(run)), [{"episode": 1}])
+    lines = []
+    monkeypatch.setattr(progress, "time_left_line", lambda *a: lines.append(a) or "TIME LEFT")
+    sweep.main(args(tmp_path, spec) + ["--status", "--cpus", "1"])
+    out = capsys.readouterr().out.splitlines()
+    assert out[-2:] == ["1 of 4 runs done, 2 begun, 1 not started", "TIME LEFT"]
+    (unique, pool, cores), = lines
+    assert [r.name for r in unique] == [r.name for r in runs] and cores == 1
+    assert [r.name for r in pool] == [r.name for r in runs]
+
+
+def test_an_estimate_ending_at_the_deadline_starts_and_a_ctrl_c_exits_130(tmp_path,
+                                                                           monkeypatch):
+    run, stop = python_script(tmp_path, ""), tmp_path / "STOP"
+    monkeypatch.setattr(sweep.time, "time", lambda: 1000.0)
+    assert sweep.execute([run], tmp_path / "a.txt", str(tmp_path), stop, 1010.0, 10.0) == 0
+    assert sweep.execute([run], tmp_path / "b.txt", str(tmp_path), stop, 1000.0, None) == 0
+    assert sweep.execute([run], tmp_path / "c.txt", str(tmp_path), stop, 1010.0,
+                         10.5) == sweep.NO_TIME
+    monkeypatch.undo()
+
+    def interrupted(*a, **kw):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(sweep, "run_all", interrupted)
+    with pytest.raises(SystemExit) as e:
+        sweep.main(args(tmp_path, make_sweep_spec(tmp_path)))
+    assert e.value.code == 130
+
+
+def test_main_reads_the_committed_spec_into_sweeps_and_results_by_default(monkeypatch):
+    fake = RunAll()
+    monkeypatch.setattr(sweep, "run_all", fake)  # runs nothing, writes nothing
+    sweep.main(["ablation", "--tiny", "--seeds", "1", "--only", "fenet_imitation_only_cheetah*"])
+    (run,), *_ = fake.calls[0]
+    assert run.folder == experiments.ROOT / "sweeps" / "ablation_tiny" / run.name
+    assert run.record == experiments.ROOT / "results" / "runs" / "ablation_tiny" / (
+        run.name + ".json")
+    assert run.name == "fenet_imitation_only_cheetah_run_s0"  # experiments.toml's agent
+
+
+def test_a_run_starts_in_the_projects_folder_in_a_session_of_its_own_bound_to_its_parent(
+        tmp_path):
+    import os
+    import signal
+    run = python_script(tmp_path, "\n".join([
+        "import ctypes, os, sys",
+        "sig = ctypes.c_int()",
+        "ctypes.CDLL('libc.so.6').prctl(2, ctypes.byref(sig))  # PR_GET_PDEATHSIG",
+        "print('cwd', os.getcwd())",
+        "print('leader', os.getsid(0) == os.getpid(), 'pdeathsig', sig.value)",
+        "print('to stderr', file=sys.stderr)", ""]))
+    log, cwd = tmp_path / "log.txt", tmp_path / "project"
+    cwd.mkdir()
+    assert os.getcwd() != str(cwd)
+    assert sweep.execute([run], log, str(cwd), tmp_path / "STOP") == 0
+    text = log.read_text()
+    assert f"cwd {cwd}\n" in text and "to stderr" in text
+    assert f"leader True pdeathsig {int(signal.SIGTERM)}" in text
+
+
+def test_an_interrupted_sweep_stops_the_run_it_was_waiting_on(tmp_path, monkeypatch):
+    run = python_script(tmp_path, "import signal, sys, time\n"
+                        "signal.signal(signal.SIGTERM, lambda *a: (print('saved', flush=True), "
+                        "sys.exit(130)))\nprint('started', flush=True)\ntime.sleep(60)\n")
+    log, real_sleep = tmp_path / "log.txt", time.sleep
+
+    def sleep(seconds):  # Ctrl-C once the run has started
+        real_sleep(seconds)
+        if "started" in log.read_text():
+            raise KeyboardInterrupt
+    monkeypatch.setattr(sweep.time, "sleep", sleep)
+    t = time.time()
+    with pytest.raises(KeyboardInterrupt):
+        sweep.execute([run], log, str(tmp_path), tmp_path / "STOP")
+    assert "saved" in log.read_text() and time.time() - t < 30

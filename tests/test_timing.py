@@ -61,10 +61,23 @@ def test_report_against_prints_both_codes_and_the_ratio_per_round(capsys):
         "min 1.000 s, median 2.000 s; this / that per round: median x1.50 (range 0.50-2.00)\n")
 
 
-def test_the_matmul_rate_counts_fifty_products_of_the_cem_shape(monkeypatch):
+def test_the_matmul_rate_times_fifty_products_of_the_cem_shape_into_one_output(monkeypatch):
     assert timing.flops_of(timing.matmul_work("cpu")) == timing.MATMUL_FLOP == 50 * 2.4e8
-    monkeypatch.setattr(timing, "timed", lambda work, repeats: 2.0)
+    calls, real_mm = [], torch.mm
+
+    def mm(a, b, out):
+        calls.append((a.shape, b.shape, out))
+        return real_mm(a, b, out=out)
+    monkeypatch.setattr(torch, "mm", mm)
+    timing.matmul_work("cpu")()
+    monkeypatch.undo()
+    assert len(calls) == 50 and {c[:2] for c in calls} == {((1000, 200), (200, 600))}
+    assert all(c[2] is calls[0][2] for c in calls) and calls[0][2].shape == (1000, 600)
+    timed = []
+    monkeypatch.setattr(timing, "timed", lambda work, repeats: timed.append(
+        (timing.flops_of(work), repeats)) or 2.0)
     assert timing.matmul_gflops("cpu") == timing.MATMUL_FLOP / 2.0 / 1e9
+    assert timed == [(timing.MATMUL_FLOP, 1)]  # one call, after timed's warm-up
 
 
 def test_imports_from_builds_from_the_checkout_and_restores_sys_modules_after(tmp_path):
@@ -89,23 +102,49 @@ def test_products_work_replays_each_product_of_a_call_alone_in_its_order():
     replay, count = timing.products_work(work)
     assert count == 2
     assert timing.flops_of(replay) == timing.flops_of(work) == 2 * 5 * 3 * 4 + 2 * 5 * 4 * 2
-    calls = []
-    real_mm = torch.mm
-    try:
-        torch.mm = lambda a, b, out: calls.append((a.shape, b.shape, b.stride(), out.shape))
-        replay()
-    finally:
-        torch.mm = real_mm
     # linear's weight enters transposed (a column-major view), as F.linear passes it
-    assert calls == [((5, 3), (3, 4), (1, 3), (5, 4)), ((5, 4), (4, 2), (2, 1), (5, 2))]
+    assert [(a.shape, b.shape, b.stride(), out.shape) for a, b, out in replayed(work)] == [
+        ((5, 3), (3, 4), (1, 3), (5, 4)), ((5, 4), (4, 2), (2, 1), (5, 2))]
     # a weight read twice is one tensor; no product writes into one of its own inputs
     v = torch.randn(3, 3)
-    replay, count = timing.products_work(lambda: x @ v @ v)
-    operands = []
+    operands = replayed(lambda: x @ v @ v)
+    assert len(operands) == 2 and operands[0][1] is operands[1][1]
+    assert all(out is not a for a, _, out in operands) and operands[0][0] is operands[1][0]
+
+
+def replayed(work):
+    """The operands (a, b, out) of each torch.mm that products_work's replay of work makes."""
+    replay, count = timing.products_work(work)
+    calls, real_mm = [], torch.mm
     try:
-        torch.mm = lambda a, b, out: operands.append((a, b, out))
+        torch.mm = lambda a, b, out: calls.append((a, b, out))
         replay()
     finally:
         torch.mm = real_mm
-    assert count == 2 and operands[0][1] is operands[1][1]
-    assert all(out is not a for a, _, out in operands) and operands[0][0] is operands[1][0]
+    assert count == len(calls)
+    return calls
+
+
+def test_products_work_keys_weights_by_address_and_the_rest_by_shape_layout_and_extent():
+    x, w1, w2 = torch.randn(5, 3), torch.randn(3, 3), torch.randn(3, 3)
+    calls = replayed(lambda: x @ w1 @ w2 @ w1 @ w2)  # two weights of one shape, each read twice
+    weights = [b for _, b, _ in calls]
+    assert weights[0] is weights[2] and weights[1] is weights[3] and weights[0] is not weights[1]
+    big = torch.randn(7, 3)  # views of one storage: a slice's extent starts at its offset
+    calls = replayed(lambda: (big[:5] @ w1, big @ w2, big[2:] @ w1.T))
+    assert [a.shape for a, _, _ in calls] == [(5, 3), (7, 3), (5, 3)]
+    assert [a.untyped_storage().nbytes() for a, _, _ in calls] == [21 * 4, 21 * 4, 15 * 4]
+    assert calls[2][1].stride() == (1, 3)  # the transposed weight's layout as it came
+    one, = replayed(lambda: torch.ones(1, 1) @ torch.ones(1, 1))
+    assert one[0].untyped_storage().nbytes() == 4
+    half, = replayed(lambda: x.bfloat16() @ w1.bfloat16())
+    assert half[0].dtype == half[1].dtype == half[2].dtype == torch.bfloat16
+
+
+def test_recording_the_products_leaves_the_works_results_alone():
+    x, w, b = torch.randn(5, 3), torch.randn(4, 3), torch.randn(4)
+    seen = []
+    work = lambda: seen.append(torch.addmm(b, x, w.T, beta=0.5, alpha=2.0))  # noqa: E731
+    work()
+    timing.products_work(work)
+    torch.testing.assert_close(seen[1], seen[0], rtol=0, atol=0)
