@@ -614,3 +614,22 @@ def test_the_least_planner_settings_are_allowed():
 def test_behavioural_cloning_needs_no_seed_episodes():
     for agent in ("bc_rnn", "bc_rnn_decoder"):
         assert BaselineConfig(agent=agent, seed_episodes=0).resolved().seed_episodes == 0
+
+
+@pytest.mark.parametrize("agent", ["planet", "bc_rnn"])
+def test_exploring_adds_the_runs_own_gaussian_noise_to_the_action_and_clips(agent):
+    """act(explore=True, rng): the action acted without noise, plus Normal(0, expl_noise)
+    drawn from the run's generator `rng`, clipped to [-1, 1]; the same draws give the same
+    action."""
+    cfg = BaselineConfig(agent=agent, obs="state", tiny=True, expl_noise=0.5).resolved()
+    a = baselines.BaselineAgent(cfg, (5,), 3)
+    obs = np.random.default_rng(0).normal(size=5).astype(np.float32)
+
+    def act(explore, rng):
+        a.reset()
+        torch.manual_seed(0)  # CEM's draws
+        return a.act(obs, explore, rng)
+    plain = act(False, np.random.default_rng(1))
+    want = np.clip(plain + np.random.default_rng(1).normal(0.0, 0.5, 3), -1, 1)
+    np.testing.assert_allclose(act(True, np.random.default_rng(1)), want, atol=1e-6)
+    np.testing.assert_array_equal(act(False, np.random.default_rng(2)), plain)  # no noise

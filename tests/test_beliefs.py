@@ -2,6 +2,7 @@
 standardised states: which state each prediction decodes, in the observation's own units.
 (tests/test_train.py draws beliefs of real runs.)"""
 import numpy as np
+import pytest
 import torch
 
 import beliefs
@@ -155,3 +156,13 @@ def test_the_pixel_strip_marks_the_first_imagined_column_and_the_actions_plot_sk
     assert [ax.get_title() for ax in axes] == ["action[0]", "action[1]"]
     assert [ln.get_label() for ln in axes[1].get_lines()] == ["recorded a_t", "policy prior mean"]
     np.testing.assert_array_equal(axes[1].get_lines()[1].get_ydata(), belief["prior_action"][:, 1])
+
+
+def test_believe_takes_one_episode_and_a_context_inside_it():
+    nets = Networks(Config(tiny=True, obs="state").resolved(), (5,), 2)
+    obs, act = torch.randn(2, 6, 5), torch.rand(2, 6, 2) * 2 - 1
+    assert beliefs.believe(nets, {"obs": obs[:1], "action": act[:1]}, context=1)["context"] == 1
+    assert beliefs.believe(nets, {"obs": obs[:1], "action": act[:1]}, context=5)["context"] == 5
+    for batch, context in ((slice(0, 2), 3), (slice(0, 1), 0), (slice(0, 1), 6)):
+        with pytest.raises(AssertionError):  # two episodes; nothing filtered; nothing imagined
+            beliefs.believe(nets, {"obs": obs[batch], "action": act[batch]}, context=context)

@@ -62,6 +62,17 @@ def test_actual_sums_the_rewards_after_o_t_and_recorded_is_cems_objective(run_di
         state = baselines.State(*(x[:, t] for x in posts))
         want = baselines.imagined_return(agent.nets, state, batch["action"][:, t + 1:t + 1 + H])
     assert rows[0, 1] == pytest.approx(float(want[0]), rel=1e-5)
+    # the reward head at each filtered state against r_{t-1}, squared
+    with torch.no_grad():
+        reward = agent.nets.reward_mean(baselines.get_feat(posts))[0, 1:]
+    np.testing.assert_allclose(errors, ((reward - batch["reward"][0, 1:]) ** 2).numpy(),
+                               rtol=1e-5)
+    # CEM draws its candidates from the generator given: another seed there, another plan
+    torch.manual_seed(0)
+    _, other = planning_gap.measure(agent, episode, "state", H, 4, planners,
+                                    torch.Generator().manual_seed(1))
+    assert rows[:, :2].tolist() == other[:, :2].tolist() and rows[:, 2].tolist() != \
+        other[:, 2].tolist()
 
 
 def test_the_cli_prints_each_runs_agent_and_expert_rows(run_dir, capsys):

@@ -81,6 +81,7 @@ def test_the_matmul_rate_times_fifty_products_of_the_cem_shape_into_one_output(m
 
 
 def test_imports_from_builds_from_the_checkout_and_restores_sys_modules_after(tmp_path):
+    import bench
     import rssm
     (tmp_path / "rssm.py").write_text("WHERE = 'checkout'\n")
     (tmp_path / "envs.py").write_text("WHERE = 'checkout envs'\n")
@@ -90,6 +91,8 @@ def test_imports_from_builds_from_the_checkout_and_restores_sys_modules_after(tm
         import rssm as inside
         assert inside.WHERE == "checkout" and inside_envs.WHERE == "checkout envs"
         assert sys.path[0] == str(tmp_path)
+        # the timer and its caller stay this checkout's
+        assert sys.modules["timing"] is timing and sys.modules["bench"] is bench
     assert sys.modules["rssm"] is rssm and sys.path == path
     assert {n: m for n, m in sys.modules.items() if n in before} == before
     assert not set(sys.modules) - set(before) & {p.stem for p in Path(timing.__file__).parent
