@@ -104,7 +104,8 @@ def test_cli_prints_and_writes_the_rows(run_dir, tmp_path, capsys, monkeypatch):
 def test_bad_input_is_refused_before_any_episode(run_dir, tmp_path, capsys):
     with pytest.raises(SystemExit):  # --tiny episodes have 20 policy steps
         handover.main([str(run_dir), "--handover", "20"])
-    assert "has 20 policy steps" in capsys.readouterr().err
+    assert ("--handover [20]: an episode of cheetah_run has 20 policy steps; give each K below "
+            "that (the prior throughout is a column already)") in capsys.readouterr().err
     with pytest.raises(SystemExit):
         handover.main([str(run_dir), "--handover", "3", "0"])
     assert "each K is a number of policy steps, at least 1" in capsys.readouterr().err
@@ -119,3 +120,15 @@ def test_bad_input_is_refused_before_any_episode(run_dir, tmp_path, capsys):
     (tmp_path / "config.json").write_text(json.dumps({"agent": "planet"}))
     with pytest.raises(SystemExit, match="baselines.py's planet"):
         handover.main([str(tmp_path)])
+
+
+def test_the_cli_defaults_to_the_papers_ten_test_episodes_on_one_thread(run_dir, monkeypatch,
+                                                                         capsys):
+    import torch
+    asked, threads = [], []
+    monkeypatch.setattr(torch, "set_num_threads", threads.append)
+    monkeypatch.setattr(handover, "compare", lambda cfg, agent, episodes, k, seed: asked.append(
+        (episodes, k, seed)) or {"posterior": [1.0] * episodes})
+    handover.main([str(run_dir)])
+    assert asked == [(10, [], handover.SEED)] and threads == [1]
+    assert capsys.readouterr().out.splitlines()[-1] == "mean ± std | 1 ± 0"

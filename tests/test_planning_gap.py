@@ -147,3 +147,21 @@ def test_the_cli_rows_are_gap_of_the_last_agent_and_first_expert_episodes(run_di
                                                                "planned 16x2"))]))
     assert out == want
     env.close()
+
+
+def test_the_cli_defaults_to_three_episodes_a_window_every_24_steps_seed_0_one_thread(
+        run_dir, monkeypatch, capsys):
+    asked, threads = [], []
+    monkeypatch.setattr(torch, "set_num_threads", threads.append)
+
+    def gap(agent, episodes, key, horizon, every, planners, seed):
+        asked.append((len(episodes), horizon, every, planners, seed))
+        return {"reward squared error": 0.0, "actual": 1.0}, 1
+    monkeypatch.setattr(planning_gap, "gap", gap)
+    planning_gap.main([str(run_dir)])
+    cfg, _, _ = train.load_agent(run_dir, baselines.BaselineConfig, baselines.BaselineAgent)
+    plan = [(cfg.candidates, cfg.top_candidates, cfg.optimisation_iters)]  # not the paper's
+    # the run's 2 agent episodes (fewer than 3), the expert's 2
+    assert asked == [(2, cfg.planning_horizon, 24, plan, 0)] * 2 and threads == [1]
+    assert capsys.readouterr().out.splitlines()[1:] == [
+        f"{run_dir} | agent | 1 | 0.0000 | 1.00", f"{run_dir} | expert | 1 | 0.0000 | 1.00"]

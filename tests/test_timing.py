@@ -65,14 +65,14 @@ def test_the_matmul_rate_times_fifty_products_of_the_cem_shape_into_one_output(m
     assert timing.flops_of(timing.matmul_work("cpu")) == timing.MATMUL_FLOP == 50 * 2.4e8
     calls, real_mm = [], torch.mm
 
-    def mm(a, b, out):
-        calls.append((a.shape, b.shape, out))
+    def mm(a, b, out):  # out's shape as given: mm resizes a wrong one, with a warning
+        calls.append((a.shape, b.shape, out, out.shape))
         return real_mm(a, b, out=out)
     monkeypatch.setattr(torch, "mm", mm)
     timing.matmul_work("cpu")()
     monkeypatch.undo()
     assert len(calls) == 50 and {c[:2] for c in calls} == {((1000, 200), (200, 600))}
-    assert all(c[2] is calls[0][2] for c in calls) and calls[0][2].shape == (1000, 600)
+    assert all(c[2] is calls[0][2] and c[3] == (1000, 600) for c in calls)
     timed = []
     monkeypatch.setattr(timing, "timed", lambda work, repeats: timed.append(
         (timing.flops_of(work), repeats)) or 2.0)
