@@ -30,6 +30,7 @@ class Recorder:
 
     def act(self, obs, explore, rng, policy="posterior"):
         self.asked.append(policy)
+        self.given = (explore, rng)
         return obs
 
 
@@ -39,6 +40,9 @@ def test_the_controller_hands_over_after_k_policy_steps():
     for t in range(4):
         c.act(t, False, None)
     assert agent.asked == ["prior", "prior", "posterior", "posterior"]
+    rng = object()
+    c.act(0, True, rng)
+    assert agent.given == (True, rng)  # exploration and generator handed on as given
     c.reset()  # a new episode begins with the prior again, for K steps again
     for t in range(3):
         c.act(t, False, None)
@@ -132,3 +136,10 @@ def test_the_cli_defaults_to_the_papers_ten_test_episodes_on_one_thread(run_dir,
     handover.main([str(run_dir)])
     assert asked == [(10, [], handover.SEED)] and threads == [1]
     assert capsys.readouterr().out.splitlines()[-1] == "mean ± std | 1 ± 0"
+
+
+def test_the_cli_help_keeps_its_docstrings_layout(capsys):
+    with pytest.raises(SystemExit):
+        handover.main(["--help"])
+    assert ("\n    python handover.py sweeps/dense/fenet_quadruped_walk_s2/*/ --episodes 20 "
+            "--handover 25 100\n") in capsys.readouterr().out

@@ -19,14 +19,14 @@ def experts(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def run_dir(experts, tmp_path_factory):
-    """A --tiny planet_demos run on cheetah_run from states, untrained: its checkpoint and two
+    """A --tiny planet_demos run on cheetah_run from states, untrained: its checkpoint and four
     agent episodes of random actions."""
     folder = tmp_path_factory.mktemp("runs") / "run"
     cfg = baselines.BaselineConfig(tiny=True, agent="planet_demos", task="cheetah_run",
                                    obs="state", expert_dir=str(experts)).resolved()
     saved_run(folder, cfg, baselines.BaselineAgent)
     (folder / "episodes").mkdir()
-    record_random("cheetah_run", folder / "episodes", episodes=2, seed=1)
+    record_random("cheetah_run", folder / "episodes", episodes=4, seed=1)
     return folder
 
 
@@ -161,7 +161,21 @@ def test_the_cli_defaults_to_three_episodes_a_window_every_24_steps_seed_0_one_t
     planning_gap.main([str(run_dir)])
     cfg, _, _ = train.load_agent(run_dir, baselines.BaselineConfig, baselines.BaselineAgent)
     plan = [(cfg.candidates, cfg.top_candidates, cfg.optimisation_iters)]  # not the paper's
-    # the run's 2 agent episodes (fewer than 3), the expert's 2
-    assert asked == [(2, cfg.planning_horizon, 24, plan, 0)] * 2 and threads == [1]
+    # the run's last 3 agent episodes of 4, the expert's 2 (fewer than 3)
+    assert asked == [(3, cfg.planning_horizon, 24, plan, 0), (2, cfg.planning_horizon, 24,
+                                                              plan, 0)] and threads == [1]
     assert capsys.readouterr().out.splitlines()[1:] == [
         f"{run_dir} | agent | 1 | 0.0000 | 1.00", f"{run_dir} | expert | 1 | 0.0000 | 1.00"]
+
+
+def test_the_cli_refuses_counts_below_one_and_keeps_its_docstrings_layout(run_dir, capsys,
+                                                                          monkeypatch):
+    for flag in ("--episodes", "--every", "--threads"):
+        with pytest.raises(SystemExit):
+            planning_gap.main([str(run_dir), flag, "0"])
+        assert f"{flag} 0: give 1 or more" in capsys.readouterr().err
+    monkeypatch.setenv("COLUMNS", "200")
+    with pytest.raises(SystemExit):
+        planning_gap.main(["--help"])
+    assert "\n    actual        r_t + ... + r_{t+H-1}, the rewards recorded after o_t\n" in (
+        capsys.readouterr().out)

@@ -184,6 +184,8 @@ def test_bad_budgets_and_flags_are_refused_before_ray_naming_the_fix(tmp_path, c
         with pytest.raises(SystemExit):
             sweep.main(["two", "--spec", str(spec), *root, *flag])
         assert message in capsys.readouterr().err
+    assert sweep.main(["two", "--spec", str(spec), *root, "--status", "--cpus",
+                       str(cores)]) is None  # every core of this machine
     # on a cluster a run may take more threads than this machine has cores
     assert sweep.main(["two", "--spec", str(spec), *root, "--status", "--address", "x:1",
                        "--threads", str(cores + 1)]) is None
@@ -505,6 +507,7 @@ def test_main_queues_the_selected_runs_with_its_flags_and_summarises_what_finish
     (runs, address, gpus, kw), = fake.calls
     assert [r.name for r in runs] == ["planet_cheetah_run_s0"] and (address, gpus) == ("h:1", 0.5)
     assert kw["cpus"] is None and kw["fill"] and kw["threads"] == 3
+    assert runs[0].args[runs[0].args.index("--threads") + 1] == "3"  # each run's torch threads
     assert t + 7200 <= kw["deadline"] <= time.time() + 7200
     # the time left is estimated from every run of the spec, not only those selected
     assert [r.name for r in kw["pool"]] == ["fenet_rl_only_cheetah_run_s0",
