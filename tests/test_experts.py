@@ -170,6 +170,13 @@ def test_righted_plays_the_sequence_while_on_its_side():
     policy.act(side)  # starts again; reset() (a new episode) drops it
     policy.reset()
     np.testing.assert_allclose(policy.act(upright), walk, rtol=1e-6)
+    at_band = np.array([0.0, 0.3, 0.0])  # |z| at the band itself: upright enough to walk
+    np.testing.assert_allclose(policy.act(at_band), walk, rtol=1e-6)
+    torch.manual_seed(0)  # off its side, a stochastic request reaches the actor as asked
+    sampled = policy.act(upright, deterministic=False)
+    torch.manual_seed(0)
+    np.testing.assert_array_equal(sampled, policy.actor.act(upright, deterministic=False))
+    assert not np.allclose(sampled, walk)
 
 
 def test_find_righting_scores_its_sequence_with_the_simulator():
