@@ -34,6 +34,22 @@ def args(tmp_path, spec):
             "--results", str(tmp_path / "results")]
 
 
+def two_experiments(tmp_path):
+    """A spec of `one` (fenet_rl_only) and `two` (fenet_rl_only and planet): their fenet runs
+    are twins, run once in one's folder."""
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SWEEP_SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
+                    .replace(', "planet"', "") + SWEEP_SPEC.replace("TASKS", '["cheetah_run"]'))
+    return spec
+
+
+def began(run, rows):
+    """The run directory train.py leaves in a run's folder: its config as the run resolves it
+    now, and these metrics rows."""
+    return write_run_dir(run.folder / "a_run", dataclasses.asdict(
+        experiments.resolved_config(run)), rows)
+
+
 @pytest.mark.usefixtures("one_ray")
 def test_a_tiny_sweep_runs_resumes_only_what_is_missing_and_writes_results(tmp_path, capsys):
     import ray
@@ -311,9 +327,7 @@ def test_several_experiments_share_one_queue_and_each_is_summarised_when_it_is_d
         tmp_path, capsys):
     # "two" runs fenet_rl_only with the same flags and budget as "one": that run is run once,
     # in the folder of "one" (first in the spec), and read by both
-    spec = tmp_path / "spec.toml"
-    spec.write_text(SWEEP_SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
-                    .replace(', "planet"', "") + SWEEP_SPEC.replace("TASKS", '["cheetah_run"]'))
+    spec = two_experiments(tmp_path)
     results = tmp_path / "results"
     argv = ["--spec", str(spec), "--tiny", "--root", str(tmp_path / "sweeps"),
             "--results", str(results)]
@@ -489,8 +503,7 @@ class RunAll:
         self.calls.append((runs, address, gpus, kw))
         for run in runs:
             if run.agent in self.finish:  # as train.py leaves a run's folder, then DONE
-                write_run_dir(run.folder / "a_run", dataclasses.asdict(
-                    experiments.resolved_config(run)), evaluations([1.0]))
+                began(run, evaluations([1.0]))
                 run.mark_done()
                 kw["finished"](run)
         return [r for r in runs if r.agent in self.fail]
@@ -540,16 +553,6 @@ def test_main_exits_1_naming_each_failed_run_and_its_log(tmp_path, monkeypatch, 
     assert (f"1 of 2 runs failed: fenet_rl_only_cheetah_run_s0 ({folder / 'log.txt'})"
             in capsys.readouterr().err)
     assert not (tmp_path / "results" / "two_tiny.md").exists()
-
-
-
-def two_experiments(tmp_path):
-    """A spec of `one` (fenet_rl_only) and `two` (fenet_rl_only and planet): their fenet runs
-    are twins, run once in one's folder."""
-    spec = tmp_path / "spec.toml"
-    spec.write_text(SWEEP_SPEC.replace("[two]", "[one]").replace("TASKS", '["cheetah_run"]')
-                    .replace(', "planet"', "") + SWEEP_SPEC.replace("TASKS", '["cheetah_run"]'))
-    return spec
 
 
 def test_main_passes_the_budget_and_device_on_and_times_every_run_of_the_spec(
@@ -609,8 +612,7 @@ def test_main_writes_the_missing_records_of_finished_runs_and_says_so(tmp_path, 
     fenet, planet = expand_spec("two", tmp_path / "sweeps", spec, tiny=True,
                                 records=tmp_path / "results" / "runs")
     for run in (fenet, planet):  # finished by a sweep from before records
-        write_run_dir(run.folder / "a_run", dataclasses.asdict(
-            experiments.resolved_config(run)), evaluations([1.0]))
+        began(run, evaluations([1.0]))
         (run.folder / "DONE").write_text("{}\n")
     planet.write_record()
     monkeypatch.setattr(sweep, "run_all", RunAll())
@@ -628,12 +630,10 @@ def test_status_counts_done_begun_and_waiting_runs_and_their_time_left(tmp_path,
     spec = make_sweep_spec(tmp_path, '["cheetah_run", "walker_walk"]')
     runs = expand_spec("two", tmp_path / "sweeps", spec, tiny=True,
                        records=tmp_path / "results" / "runs")
-    write_run_dir(runs[0].folder / "a_run", dataclasses.asdict(
-        experiments.resolved_config(runs[0])), evaluations([1.0]))
+    began(runs[0], evaluations([1.0]))
     runs[0].mark_done()
     for run in runs[1:3]:
-        write_run_dir(run.folder / "a_run", dataclasses.asdict(
-            experiments.resolved_config(run)), [{"episode": 1}])
+        began(run, [{"episode": 1}])
     lines = []
     monkeypatch.setattr(progress, "time_left_line", lambda *a: lines.append(a) or "TIME LEFT")
     sweep.main(args(tmp_path, spec) + ["--status", "--cpus", "1"])

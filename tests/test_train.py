@@ -683,7 +683,7 @@ def test_an_agent_episode_resets_the_agent_and_passes_obs_exploration_and_policy
     assert agent.seen[0][1:] == (False, None, {"policy": "prior"})
 
 
-def test_evaluate_plays_each_policy_e_times_and_only_the_episodes_it_lacks(tmp_path):
+def test_evaluate_plays_each_policy_e_times_and_only_the_episodes_it_lacks():
     cfg, env, agent, calls = SimpleNamespace(eval_episodes=2), ScriptedEnv(steps=2), \
         ScriptedAgent(), []
     rng = np.random.default_rng(0)
