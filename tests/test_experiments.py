@@ -31,6 +31,8 @@ def test_a_run_starts_with_its_flags_and_goes_on_with_resume(tmp_path):
     assert run.argv() == ["baselines.py", "--resume", str(started), "--episodes", "2",
                           "--threads", "2"]
     assert run.run_dir() == started == experiments.started_in(run.folder)
+    by_hand = dataclasses.replace(run, args=run.args[:2])  # no --threads: one thread
+    assert by_hand.threads == 1 and by_hand.argv()[-2:] == ["--threads", "1"]
 
 
 def test_a_record_holds_what_the_run_was_and_what_it_logged(tmp_path, monkeypatch):
@@ -65,6 +67,8 @@ def test_a_record_holds_what_the_run_was_and_what_it_logged(tmp_path, monkeypatc
     assert not a_run(tmp_path, episodes=3).done  # a longer budget: not done
     run.record.write_text('{"config": ')  # half written: as none
     assert run.saved_record() is None and not run.done and run.results() is None
+    run.record.write_text('{"config": {}}')  # a record that does not say its episodes
+    assert not a_run(tmp_path, episodes=1).done
 
 
 def test_without_records_a_finished_run_is_its_done_marker(tmp_path):
@@ -74,6 +78,8 @@ def test_without_records_a_finished_run_is_its_done_marker(tmp_path):
     run.mark_done()
     assert run.done and not (tmp_path / "records").exists()
     (run.folder / "DONE").write_text("finished\n")  # a marker of before it held episodes
+    assert run.done
+    (run.folder / "DONE").write_text("3\n")  # one that is JSON, not an object of episodes
     assert run.done
 
 
