@@ -442,7 +442,8 @@ def test_expert_episodes_of_another_task_or_shape_fail_before_any_timing(
     assert capsys.readouterr().err.count("do not record their task") == 1
 
 
-def test_resume_after_a_kill_in_the_seed_episodes_continues_them(expert_dir, tmp_path):
+def test_resume_after_a_kill_in_the_seed_episodes_continues_them(expert_dir, tmp_path,
+                                                                 capsys):
     # kill -9 leaves episodes and metrics but no checkpoint: simulate by removing it
     run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
                    "--seed-episodes", "2", "--episodes", "1"], tmp_path)
@@ -456,6 +457,11 @@ def test_resume_after_a_kill_in_the_seed_episodes_continues_them(expert_dir, tmp
     assert names == ["000000.npz", "000001.npz", "000002.npz"]  # 1 kept + 1 seed + 1 collected
     seeds = [r for r in metrics(run_dir) if "seed/return" in r]
     assert len(seeds) == 2 and seeds[0] == rows[0]
+    assert "resumed " + str(run_dir) + ": 1 of 2 seed episodes, 0 collected" in (
+        capsys.readouterr().err)
+    steps = 20 * 4  # --tiny's 20 agent steps an episode, cheetah's action repeat 4
+    assert [r["env_steps"] for r in metrics(run_dir) if "seed/return" in r or
+            "train/return" in r] == [steps, 2 * steps, 3 * steps]  # the kept episode counted
 
 
 def test_resume_never_overwrites_an_episode_and_drops_rows_of_redone_work(expert_dir, tmp_path,
@@ -817,3 +823,187 @@ def test_parse_gives_each_script_its_config_and_a_resume_the_saved_one(tmp_path,
     cfg, *_ = train.parse(["--resume", str(fenet_run), "--episodes", "9"],
                           baselines.BaselineConfig)  # baselines.py resuming a FENet run
     assert type(cfg) is train.config_lib.Config and cfg.episodes == 9
+
+
+def test_a_phase_draws_b_chunks_of_l_rows_with_decision_19s_rows_before_the_start():
+    calls = []
+    data = SimpleNamespace(sample=lambda *a: calls.append(a) or {"chunk": len(calls)})
+    for starts, before in ((True, 2), (False, 0)):
+        cfg = SimpleNamespace(batch_size=3, chunk_length=8, burn_in=2, episode_starts=starts,
+                              start_chunk_weight=0.25)
+        run = SimpleNamespace(cfg=cfg, rng=np.random.default_rng(0), key="state",
+                              agent=SimpleNamespace(batch_to_torch=lambda c, k: (c, k)))
+        assert train.Run.draw(run, data, {"expert", "agent"}, "agent") == (
+            {"chunk": len(calls)}, "state")
+        assert calls[-1] == (3, 8, run.rng, before, 0.25)
+        assert train.Run.draw(run, data, {"expert"}, "agent") is None  # not this phase's data
+    assert len(calls) == 2
+
+
+def test_env_steps_count_each_episode_s_acting_steps_times_the_action_repeat(tmp_path):
+    added = []
+    run = SimpleNamespace(data_a=SimpleNamespace(add=lambda ep, path: added.append(path.name)),
+                          episode_dir=tmp_path, next_file=7, env=SimpleNamespace(action_repeat=4),
+                          counters={"env_steps": 100})
+    for rows in (6, 3):  # T + 1 rows each
+        train.Run.add_episode(run, {"action": np.zeros((rows, 2))})
+    assert run.counters["env_steps"] == 100 + 4 * 5 + 4 * 2
+    assert added == ["000007.npz", "000008.npz"] and run.next_file == 9
+
+
+def test_the_standardizer_is_fitted_once_before_the_first_update(monkeypatch):
+    fitted = []
+    monkeypatch.setattr(train.replay, "moments", lambda datasets, key: (datasets[0].name, key))
+
+    def run_with(update, obs="state", standardize=True, expert=True):
+        return SimpleNamespace(cfg=SimpleNamespace(obs=obs, standardize=standardize),
+                               counters={"update": update}, key="state",
+                               data_e=SimpleNamespace(name="D_E") if expert else None,
+                               data_a=SimpleNamespace(name="D_A"),
+                               agent=SimpleNamespace(fit_standardizer=lambda *m: fitted.append(m)))
+    train.Run.fit_standardizer(run_with(0))
+    train.Run.fit_standardizer(run_with(0, expert=False))
+    for skipped in (run_with(1), run_with(0, obs="pixels"), run_with(0, standardize=False)):
+        train.Run.fit_standardizer(skipped)  # resumed after an update; pixels; --no-standardize
+    assert fitted == [("D_E", "state"), ("D_A", "state")]  # D_E's moments where there is D_E
+
+
+def test_an_evaluation_logs_its_time_saves_each_minute_and_says_its_returns(tmp_path,
+                                                                           monkeypatch):
+    now, calls = [1000.0], []
+    monkeypatch.setattr(train.time, "time", lambda: now[0])
+
+    def scripted(cfg, agent, env, rng, video, done, after_episode):
+        calls.append((rng, video, done))
+        for step in (train.TEST_SAVE_EVERY_S, 30):  # two test episodes
+            now[0] += step
+            after_episode(done)
+            calls.append(dict(run.counters["test_partial"]))
+        return test
+    monkeypatch.setattr(train, "evaluate", scripted)
+    lines, rows, saves, drawn = [], [], [], []
+    bar = SimpleNamespace(write=lines.append)
+    run = SimpleNamespace(run_dir=tmp_path, rng=np.random.default_rng(0), agent=None,
+                          test_env=None, machine="m", save=lambda: saves.append(now[0]),
+                          log=rows.append, draw_beliefs=drawn.append)
+    # a fresh evaluation, no video
+    run.cfg, run.counters = SimpleNamespace(video=False, eval_episodes=2), {"episode": 3}
+    test = {"test/return_mean": 3.04, "test/return_std": 0.5}
+    train.Run.evaluate(run, bar)
+    assert calls[0] == (run.rng, None, {})
+    assert [c["seconds"] for c in calls[1:]] == [60.0, 90.0]
+    assert saves == [1060.0] and drawn == [] and run.counters == {"episode": 3}
+    assert rows == [{**test, "episode": 3, "time/test_s": 90.0, "machine": "m",
+                     "threads": torch.get_num_threads()}]
+    assert lines == ["  test return 3.0 +- 0.5 over 2 episodes"]
+    # one a stop cut short, resumed: its time goes on; filmed; FENet's prior said too
+    calls.clear(), rows.clear(), lines.clear()
+    done = {"posterior": [[1.0, 1.0]]}
+    run.cfg = SimpleNamespace(video=True, eval_episodes=2)
+    run.counters = {"episode": 3, "test_partial": {"episode": 3, "done": done, "seconds": 50.0}}
+    test = {**test, "test/prior_return_mean": 1.0, "test/prior_return_std": 0.25}
+    train.Run.evaluate(run, bar)
+    assert calls[0] == (run.rng, tmp_path / "videos" / "episode_00003.gif", done)
+    assert calls[0][2] is done and [c["seconds"] for c in calls[1:]] == [110.0, 140.0]
+    assert rows[0]["time/test_s"] == 140.0 and drawn == [3]
+    assert lines == ["  test return 3.0 +- 0.5 over 2 episodes; policy prior 1.0 +- 0.2"]
+    # a partial evaluation of another episode is not this one's
+    calls.clear(), rows.clear()
+    run.counters = {"episode": 4, "test_partial": {"episode": 3, "done": done, "seconds": 50.0}}
+    train.Run.evaluate(run, bar)
+    assert calls[0][2] == {} and rows[0]["time/test_s"] == 90.0
+
+
+def test_beliefs_are_drawn_from_episodes_the_evaluation_s_number_picks(tmp_path, monkeypatch):
+    import imageio.v3 as iio
+    from fenet import FENet
+    believed, drawn = [], {}
+
+    def believe(agent, episode, rows, key):
+        believed.append((episode, rows, key))
+        return {"episode": episode, "prior_action": "p", "posterior_action": "q"}
+    monkeypatch.setattr(beliefs, "believe_episode", believe)
+    monkeypatch.setattr(beliefs, "plot_state_beliefs",
+                        lambda b, names, out: drawn.setdefault(out.name, (b, names)))
+    monkeypatch.setattr(beliefs, "belief_frames", lambda bs: drawn.setdefault("frames", bs) and
+                        np.stack([np.full((4, 4, 3), v, np.uint8) for v in (0, 9)]))
+    monkeypatch.setattr(beliefs, "plot_actions", lambda b, out: drawn.setdefault(out, b))
+
+    class Data:
+        def __init__(self, name, n):
+            self.name, self.n = name, n
+
+        def __len__(self):
+            return self.n
+
+        def episode(self, i):
+            return self.name, i
+    fenet_agent = FENet.__new__(FENet)
+    fenet_agent.nets = SimpleNamespace(rssm=None)
+    run = SimpleNamespace(agent=fenet_agent, data_e=Data("E", 1000), data_a=Data("A", 1000),
+                          key="state", cfg=SimpleNamespace(chunk_length=8), run_dir=tmp_path,
+                          env=SimpleNamespace(state_names=lambda: ["x", "v"]))
+    picked = [int(i) for i in np.random.default_rng(5).integers(1000, size=2)]
+    for _ in range(2):  # the same episode's draw twice: the same pick, the folder kept
+        train.Run.draw_beliefs(run, 5)
+    # a state run: D_E's first pick only, FENet's policy actions kept, a PNG
+    assert believed == [(("E", picked[0]), 8, "state")] * 2
+    assert drawn == {"episode_00005.png": ({"episode": ("E", picked[0]), "prior_action": "p",
+                                            "posterior_action": "q"}, ["x", "v"])}
+    believed.clear(), drawn.clear()
+    run.data_e = Data("E", 0)  # no demonstrations held: D_A's
+    train.Run.draw_beliefs(run, 5)
+    assert believed == [(("A", picked[0]), 8, "state")]
+    # a pixel run of an agent whose policy heads are never trained: two chunks of each, a GIF
+    believed.clear(), drawn.clear()
+    run.agent, run.key, run.data_e = SimpleNamespace(nets=SimpleNamespace(rssm=None)), "image", \
+        Data("E", 1000)
+    train.Run.draw_beliefs(run, 7)
+    draws = np.random.default_rng(7)  # two of D_E's, then two of D_A's
+    episodes = [(s, int(i)) for s in "EA" for i in draws.integers(1000, size=2)]
+    assert believed == [(e, 8, "image") for e in episodes]
+    nothing = [{"episode": e, "prior_action": None, "posterior_action": None} for e in episodes]
+    gif = tmp_path / "beliefs" / "episode_00007.gif"
+    assert drawn == {"frames": nothing, f"{gif.with_suffix('')}_actions.png": nothing[0]}
+    assert iio.immeta(gif)["duration"] == 80 and iio.immeta(gif)["loop"] == 0
+    believed.clear()
+    run.agent = SimpleNamespace(nets=SimpleNamespace())  # no RSSM (the BC policies): nothing
+    train.Run.draw_beliefs(run, 9)
+    assert believed == [] and not (tmp_path / "beliefs" / "episode_00009.gif").exists()
+
+
+def test_a_run_films_its_test_episodes_only_for_pixels_or_a_video_and_takes_its_threads(
+        tmp_path):
+    from config import Config
+    from fenet import FENet
+    threads = torch.get_num_threads()
+    try:
+        for i, (obs, video) in enumerate((("state", False), ("state", True), ("pixels", False))):
+            cfg = Config(tiny=True, task="cheetah_run", obs=obs, video=video, mode="rl_only",
+                         threads=1).resolved()
+            torch.set_num_threads(2)
+            run = train.Run(cfg, tmp_path / "runs" / str(i), FENet, lambda episode: {"agent"})
+            assert run.test_env.render_images == (obs == "pixels" or video)
+            assert run.env.render_images == (obs == "pixels") and torch.get_num_threads() == 1
+            text = (tmp_path / "runs" / str(i) / "config.json").read_text()  # folders made
+            assert json.loads(text)["obs"] == obs and text.startswith('{\n  "')  # for reading
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_d_a_holds_the_episodes_the_counters_count_and_d_e_is_checked_against_the_run(
+        tmp_path, monkeypatch):
+    made = []
+    monkeypatch.setattr(train.replay, "EpisodeDataset", lambda *a, **k: made.append((a, k)))
+    monkeypatch.setattr(train.demonstrations, "expert_dataset", lambda *a: ("D_E", a))
+    run = SimpleNamespace(cfg="cfg", key="state", obs_shape=(17,), uses_expert=True,
+                          env=SimpleNamespace(action_repeat=4), episode_dir=tmp_path,
+                          counters={"seed_episodes": 2, "episode": 3})
+    train.Run.init_datasets(run)  # files past these 5 (written after the checkpoint) stay out
+    assert run.data_e == ("D_E", ("cfg", "state", (17,), 4))
+    assert made == [((tmp_path,), {"keys": ("state", "action", "reward"), "limit": 5})]
+    made.clear()
+    run.uses_expert, run.counters = False, {"seed_episodes": 0, "episode": 0}
+    train.Run.init_datasets(run)  # a fresh run: none read, whatever the folder holds
+    assert run.data_e is None
+    assert made == [((None,), {"keys": ("state", "action", "reward"), "limit": 0})]
