@@ -4,6 +4,7 @@ import json
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -75,12 +76,20 @@ def test_tiny_run_on_pixels_with_video(expert_dir, tmp_path):
     assert "expert/F/obs" in metrics(run_dir)[-2]
 
 
-def test_resume_continues_counters_and_keeps_episodes(expert_dir, tmp_path):
+def test_resume_continues_counters_and_keeps_episodes(expert_dir, tmp_path, capsys):
     run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
                   tmp_path)
+    bars = capsys.readouterr().err.replace("\r", "\n")  # the progress bars, with rates and ETA
+    assert re.search(r"^seed episodes: 100%\|.*\| 1/1 \[\d\d:\d\d<\d\d:\d\d, .*episode/s\]$",
+                     bars, re.M)
+    assert re.search(r"^FENet: 100%\|.*\| 4/4 \[.*update.*, episode=2, ret=-?\d+\.\d\]$",
+                     bars, re.M)
     before = sorted(p.name for p in (Path(run_dir) / "episodes").iterdir())
     first = (Path(run_dir) / "episodes" / before[0]).read_bytes()
     train.main(["--resume", str(run_dir), "--episodes", "3"])
+    bars = capsys.readouterr().err.replace("\r", "\n")  # each bar from where the run was
+    assert "| 1/1 [" in bars and "| 0/1 [" not in bars and "| 0/6 [" not in bars
+    assert re.search(r"^FENet:  67%\|.*\| 4/6 \[", bars, re.M) and "| 6/6 [" in bars
     state = torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)
     assert state["counters"]["episode"] == 3 and state["counters"]["update"] == 6
     after = sorted(p.name for p in (Path(run_dir) / "episodes").iterdir())
@@ -123,7 +132,8 @@ def test_a_run_is_its_seed_and_a_resumed_run_the_same_run(agent, expert_dir, tmp
     assert not all(torch.equal(want[k], nets(other)[k]) for k in want)
 
 
-def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monkeypatch):
+def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monkeypatch,
+                                                      capsys):
     calls = {"n": 0}
     real = train.FENet.update
 
@@ -139,6 +149,8 @@ def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monk
             tmp_path)
     assert e.value.code == 130
     run_dir = next(Path(tmp_path).iterdir())
+    assert (f"interrupted: checkpoint saved; continue with `python {Path(sys.argv[0]).name} "
+            f"--resume {run_dir}`") in capsys.readouterr().err
     state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
     assert state["counters"]["update"] == 2 and state["counters"]["episode"] == 1
     monkeypatch.setattr(train.FENet, "update", real)
@@ -428,10 +440,13 @@ def test_expert_episodes_of_another_task_or_shape_fail_before_any_timing(
     def unmark(ep):
         return {k: v for k, v in ep.items() if k not in ("task", "action_repeat")}
     unmarked = _rewrite(expert_dir, tmp_path / "unmarked", unmark)
+    repeat2 = _rewrite(expert_dir, tmp_path / "repeat2", lambda ep: {**ep, "action_repeat": 2})
     walker_unmarked = _rewrite(walker, tmp_path / "walker_unmarked", unmark)
     for obs, folder, message in (("pixels", walker, "expert episodes of walker_walk"),
                                  ("state", walker, "expert episodes of walker_walk"),
                                  ("pixels", big, "of shape (84, 84, 3)"),
+                                 ("state", repeat2, "cheetah_run (action repeat 2), but this "
+                                                    "run is cheetah_run (action repeat 4)"),
                                  ("state", walker_unmarked, "of shape (24,)")):
         with pytest.raises(SystemExit, match=r"error: .*" + re.escape(message)):
             run(["--task", "cheetah_run", "--obs", obs, "--expert-dir", str(folder)],
@@ -447,6 +462,7 @@ def test_resume_after_a_kill_in_the_seed_episodes_continues_them(expert_dir, tmp
     # kill -9 leaves episodes and metrics but no checkpoint: simulate by removing it
     run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
                    "--seed-episodes", "2", "--episodes", "1"], tmp_path)
+    assert len([r for r in metrics(run_dir) if "seed/return" in r]) == 2  # S seed episodes
     for f in sorted((run_dir / "episodes").glob("*.npz"))[1:]:
         f.unlink()  # one seed episode done
     (run_dir / "checkpoint.pt").unlink()
@@ -1007,3 +1023,54 @@ def test_d_a_holds_the_episodes_the_counters_count_and_d_e_is_checked_against_th
     train.Run.init_datasets(run)  # a fresh run: none read, whatever the folder holds
     assert run.data_e is None
     assert made == [((None,), {"keys": ("state", "action", "reward"), "limit": 0})]
+
+
+def test_an_episode_s_row_logs_the_mean_of_its_updates_and_the_agent_collects_it(
+        expert_dir, tmp_path, monkeypatch):
+    from fenet import FENet
+    values, acted = [], []
+
+    def update(self, expert, own, datasets):
+        values.append(float(len(values) ** 2))  # 0, 1, 4, 9, ...: no two means alike
+        return {"expert/F_IL": values[-1]}
+
+    def act(self, obs, explore, rng=None, policy="posterior"):
+        acted.append((explore, rng))
+        return np.full(6, 0.5, np.float32)  # cheetah's 6 joints
+    monkeypatch.setattr(FENet, "update", update)
+    monkeypatch.setattr(FENet, "act", act)
+    began = time.time()
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+                  tmp_path)
+    rows = [r for r in metrics(run_dir) if "train/return" in r]
+    c1, c2 = values[-4:-2], values[-2:]  # C = 2 updates an episode (the estimate's before them)
+    assert [r["expert/F_IL"] for r in rows] == [sum(c1) / 2, sum(c2) / 2]
+    for f in ("000001.npz", "000002.npz"):  # the collected episodes: the agent's actions
+        np.testing.assert_array_equal(train.replay.load_episode(run_dir / "episodes" / f)[
+            "action"][1:], 0.5)
+    for r, f in zip(rows, ("000001.npz", "000002.npz")):  # the times progress.py reads
+        assert 0 <= r["time/act_s"] <= r["time/collect_s"] <= time.time() - began
+        assert r["updates_per_s"] == pytest.approx(2 / r["time/collect_s"])
+        assert r["train/dense_return"] == train.dense_return(
+            train.replay.load_episode(run_dir / "episodes" / f))
+    explored = [rng for explore, rng in acted if explore]  # the 2 episodes of T steps
+    assert len(explored) == 2 * 20 and all(isinstance(g, np.random.Generator) for g in explored)
+
+
+def test_a_crash_keeps_a_checkpoint_and_says_where(expert_dir, tmp_path, monkeypatch, capsys):
+    calls = {"n": 0}
+    real = train.FENet.update
+
+    def update(self, *a):
+        calls["n"] += 1
+        if calls["n"] == 5:  # the start-up estimate's two, then two of the run's
+            raise RuntimeError("boom")
+        return real(self, *a)
+    monkeypatch.setattr(train.FENet, "update", update)
+    with pytest.raises(RuntimeError, match="^boom$"):
+        run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+            tmp_path)
+    run_dir = next(Path(tmp_path).iterdir())
+    assert f"crashed: checkpoint saved in {run_dir}\n" in capsys.readouterr().err
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert state["counters"]["update"] == 2 and state["counters"]["episode"] == 1
