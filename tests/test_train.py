@@ -132,18 +132,23 @@ def test_a_run_is_its_seed_and_a_resumed_run_the_same_run(agent, expert_dir, tmp
     assert not all(torch.equal(want[k], nets(other)[k]) for k in want)
 
 
-def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monkeypatch,
-                                                      capsys):
-    calls = {"n": 0}
-    real = train.FENet.update
+def fail_update(monkeypatch, error):
+    """FENet's update raising `error` at its fifth call (the start-up estimate's two, then two
+    of the run's, so in episode 2); returns the real one."""
+    calls, real = [], train.FENet.update
 
     def update(self, *a):
-        calls["n"] += 1
-        if calls["n"] == 5:  # the start-up estimate's two, then two of the run's
-            raise KeyboardInterrupt
+        calls.append(1)
+        if len(calls) == 5:
+            raise error
         return real(self, *a)
-
     monkeypatch.setattr(train.FENet, "update", update)
+    return real
+
+
+def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monkeypatch,
+                                                      capsys):
+    real = fail_update(monkeypatch, KeyboardInterrupt)
     with pytest.raises(SystemExit) as e:
         run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
             tmp_path)
@@ -1058,15 +1063,7 @@ def test_an_episode_s_row_logs_the_mean_of_its_updates_and_the_agent_collects_it
 
 
 def test_a_crash_keeps_a_checkpoint_and_says_where(expert_dir, tmp_path, monkeypatch, capsys):
-    calls = {"n": 0}
-    real = train.FENet.update
-
-    def update(self, *a):
-        calls["n"] += 1
-        if calls["n"] == 5:  # the start-up estimate's two, then two of the run's
-            raise RuntimeError("boom")
-        return real(self, *a)
-    monkeypatch.setattr(train.FENet, "update", update)
+    fail_update(monkeypatch, RuntimeError("boom"))
     with pytest.raises(RuntimeError, match="^boom$"):
         run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
             tmp_path)
