@@ -946,8 +946,11 @@ def test_beliefs_are_drawn_from_episodes_the_evaluation_s_number_picks(tmp_path,
     monkeypatch.setattr(beliefs, "believe_episode", believe)
     monkeypatch.setattr(beliefs, "plot_state_beliefs",
                         lambda b, names, out: drawn.setdefault(out.name, (b, names)))
-    monkeypatch.setattr(beliefs, "belief_frames", lambda bs: drawn.setdefault("frames", bs) and
-                        np.stack([np.full((4, 4, 3), v, np.uint8) for v in (0, 9)]))
+
+    def frames(chunks):  # two distinct frames: a GIF merges equal ones, adding their durations
+        drawn["frames"] = chunks
+        return np.stack([np.full((4, 4, 3), v, np.uint8) for v in (0, 9)])
+    monkeypatch.setattr(beliefs, "belief_frames", frames)
     monkeypatch.setattr(beliefs, "plot_actions", lambda b, out: drawn.setdefault(out, b))
 
     class Data:
@@ -1050,14 +1053,12 @@ def test_an_episode_s_row_logs_the_mean_of_its_updates_and_the_agent_collects_it
     rows = [r for r in metrics(run_dir) if "train/return" in r]
     c1, c2 = values[-4:-2], values[-2:]  # C = 2 updates an episode (the estimate's before them)
     assert [r["expert/F_IL"] for r in rows] == [sum(c1) / 2, sum(c2) / 2]
-    for f in ("000001.npz", "000002.npz"):  # the collected episodes: the agent's actions
-        np.testing.assert_array_equal(train.replay.load_episode(run_dir / "episodes" / f)[
-            "action"][1:], 0.5)
-    for r, f in zip(rows, ("000001.npz", "000002.npz")):  # the times progress.py reads
-        assert 0 <= r["time/act_s"] <= r["time/collect_s"] <= time.time() - began
+    for r, f in zip(rows, ("000001.npz", "000002.npz")):
+        episode = train.replay.load_episode(run_dir / "episodes" / f)
+        np.testing.assert_array_equal(episode["action"][1:], 0.5)  # collected by the agent
+        assert r["train/dense_return"] == train.dense_return(episode)
+        assert 0 <= r["time/act_s"] <= r["time/collect_s"] <= time.time() - began  # progress.py
         assert r["updates_per_s"] == pytest.approx(2 / r["time/collect_s"])
-        assert r["train/dense_return"] == train.dense_return(
-            train.replay.load_episode(run_dir / "episodes" / f))
     explored = [rng for explore, rng in acted if explore]  # the 2 episodes of T steps
     assert len(explored) == 2 * 20 and all(isinstance(g, np.random.Generator) for g in explored)
 
