@@ -183,11 +183,12 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
             elif status == STOPPED:
                 bar.write(f"stopped at the deadline: {run.name} (its checkpoint saved; the same "
                           "command resumes it)")
-            elif status == NO_TIME:
+            elif status == NO_TIME:  # by the clock of the node that ran the task
+                estimate = margin(run.folder)
                 bar.write(f"not started: {run.name}: " + (
-                    "the deadline had come" if time.time() >= deadline else
-                    f"its estimated {margin(run.folder) / 60:.0f} min would end after the "
-                    "deadline"))
+                    f"its estimated {estimate / 60:.0f} min would end after the deadline"
+                    if estimate is not None and time.time() < deadline else
+                    "the deadline had come"))
             elif status == BUSY:
                 bar.write(f"skipped: {run.name} is being run by another sweep (its "
                           f"{run.folder / 'LOCK'} is held); it is left to that one")

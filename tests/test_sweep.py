@@ -1,7 +1,10 @@
 """sweep.py on a local Ray: tiny runs finish, a resumed sweep runs only what is missing, a
 failing run is reported and the others go on."""
 import dataclasses
+import logging
+import os
 import re
+import sys
 import time
 
 import pytest
@@ -708,3 +711,265 @@ def test_an_interrupted_sweep_stops_the_run_it_was_waiting_on(tmp_path, monkeypa
     with pytest.raises(KeyboardInterrupt):
         sweep.execute([run], log, str(tmp_path), tmp_path / "STOP")
     assert "saved" in log.read_text() and time.time() - t < 30
+
+
+# run_all against a scripted Ray: what it asks of Ray, and what it does and says with each
+# answer; the sweeps above run the same function on a real one, slowly
+
+
+class ScriptedRay:
+    """sys.modules["ray"] for run_all: each run's task answers `answers[run name]` (an exit
+    status, or an exception that ray.get raises, as for a lost worker), the tasks end in the
+    order submitted, the first `idle` waits time out empty, and with `interrupt` the first wait
+    is a Ctrl-C. `calls` lists what was asked, in order."""
+
+    def __init__(self, answers=None, running=False, cpus=2, idle=0, interrupt=False):
+        self.answers, self.running, self.cpus = answers or {}, running, cpus
+        self.idle, self.interrupt, self.calls, self.tasks = idle, interrupt, [], {}
+
+    def is_initialized(self):
+        return self.running
+
+    def init(self, **kw):
+        self.calls.append(("init", kw))
+        self.running = True
+
+    def shutdown(self):
+        self.calls.append(("shutdown",))
+
+    def cluster_resources(self):
+        return {"CPU": float(self.cpus), "memory": 1e9}
+
+    def remote(self, function):
+        assert function is sweep.execute
+        return ScriptedTask(self)
+
+    def wait(self, refs, num_returns, timeout):
+        self.calls.append(("wait", len(refs), num_returns, timeout))
+        if self.interrupt:
+            self.interrupt = False
+            raise KeyboardInterrupt
+        if self.idle:
+            self.idle -= 1
+            return [], refs
+        return refs[:num_returns], refs[num_returns:]
+
+    def get(self, ref):
+        folder = self.tasks[ref][1].parent  # the task's log's
+        answer = self.answers[folder.name]
+        if isinstance(answer, Exception):
+            raise answer
+        folder.mkdir(parents=True, exist_ok=True)  # as execute leaves it
+        return answer
+
+    def cancel(self, ref):
+        self.calls.append(("cancel", self.tasks[ref][1].parent.name))
+
+
+class ScriptedTask:
+    """ray.remote(execute): its options recorded, each call queued in `ray.tasks`."""
+
+    def __init__(self, ray):
+        self.ray = ray
+
+    def options(self, **kw):
+        self.ray.calls.append(("options", kw))
+        return self
+
+    def remote(self, *args):
+        ref = object()
+        self.ray.tasks[ref] = args
+        self.ray.calls.append(("task", args))
+        return ref
+
+
+@pytest.fixture
+def scripted_ray(monkeypatch):
+    """Installs a ScriptedRay(**kw) as `ray` for run_all and returns it; stop_on_sigterm is
+    recorded among its calls instead of replacing this process's handlers."""
+    def install(**kw):
+        ray = ScriptedRay(**kw)
+        monkeypatch.setitem(sys.modules, "ray", ray)
+        monkeypatch.setattr(sweep, "stop_on_sigterm", lambda: ray.calls.append(("sigterm",)))
+        return ray
+    return install
+
+
+def six_runs(tmp_path):
+    """Two agents on three tasks (fenet_rl_only, planet on cheetah_run, walker_walk,
+    quadruped_walk): the first done, the fourth begun, a STOP left in the first two."""
+    spec = make_sweep_spec(tmp_path, '["cheetah_run", "walker_walk", "quadruped_walk"]')
+    runs = expand_spec("two", tmp_path / "sweeps", spec, tiny=True)
+    for r in runs[:2]:
+        r.folder.mkdir(parents=True)
+        (r.folder / "STOP").touch()  # an earlier sweep's, stopped
+    (runs[0].folder / "DONE").write_text('{"episodes": 2}')
+    write_run_dir(runs[3].folder / "run_x")
+    return runs
+
+
+def said(capsys):
+    out = capsys.readouterr()
+    return out.out + out.err
+
+
+def test_run_all_starts_a_local_ray_queues_each_run_once_and_says_what_each_answer_means(
+        tmp_path, scripted_ray, monkeypatch, capsys):
+    runs = six_runs(tmp_path)
+    todo = [runs[i] for i in (3, 1, 2, 4, 5)]  # begun first
+    ray = scripted_ray(answers={
+        todo[0].name: 0, todo[1].name: sweep.STOPPED, todo[2].name: sweep.BUSY,
+        todo[3].name: 3, todo[4].name: RuntimeError("the worker died")})
+    monkeypatch.setattr(progress, "estimates", lambda *a: pytest.fail("no deadline, no estimate"))
+    monkeypatch.setattr(progress, "time_left_line", lambda *a, **kw: "LEFT")
+    twin = dataclasses.replace(runs[2], experiment="another")  # its folder: one run
+    finished = []
+    failed = sweep.run_all(runs + [twin], gpus=0.5, threads=2, finished=finished.append)
+    assert failed == todo[3:] and finished == todo[:1]
+    assert [c[0] for c in ray.calls[:3]] == ["init", "sigterm", "options"]
+    assert ray.calls[0][1] == {"address": "local", "num_cpus": os.cpu_count(),
+                               "include_dashboard": False, "log_to_driver": False,
+                               "logging_level": logging.WARNING}
+    assert ray.calls[2][1] == {"num_cpus": 2, "num_gpus": 0.5}
+    tasks = [c[1] for c in ray.calls if c[0] == "task"]
+    assert tasks == [(r.argv(), r.folder / "log.txt", str(experiments.ROOT), r.folder / "STOP",
+                      None, None) for r in todo]
+    assert "--resume" in tasks[0][0]
+    assert ray.calls[-1] == ("shutdown",)
+    assert [c for c in ray.calls if c[0] == "wait"] == [("wait", n, 1, 60) for n in (5, 4, 3, 2, 1)]
+    assert (runs[0].folder / "STOP").exists() and not (runs[1].folder / "STOP").exists()
+    assert [r.done for r in runs] == [True, False, False, True, False, False]
+    text = said(capsys)
+    assert (f"stopped at the deadline: {todo[1].name} (its checkpoint saved; the same command "
+            "resumes it)") in text
+    assert (f"skipped: {todo[2].name} is being run by another sweep (its "
+            f"{todo[2].folder / 'LOCK'} is held); it is left to that one") in text
+    assert f"failed: {todo[3].name} (exit 3); see {todo[3].folder / 'log.txt'}" in text
+    assert (f"failed: {todo[4].name} (exit RuntimeError: the worker died); see "
+            f"{todo[4].folder / 'log.txt'}") in text
+    assert "1/6 runs" in text and "2/6 runs" in text and "3/6" not in text  # done runs only
+    assert "LEFT" in text
+
+
+def test_run_all_with_nothing_to_do_asks_nothing_of_ray(tmp_path, scripted_ray):
+    runs = six_runs(tmp_path)[:1]
+    ray = scripted_ray()
+    assert sweep.run_all(runs) == [] and ray.calls == []
+
+
+def test_run_all_on_given_cores_or_a_cluster_starts_its_ray_so(tmp_path, scripted_ray):
+    run = six_runs(tmp_path)[1]
+    ray = scripted_ray(answers={run.name: 0})
+    sweep.run_all([run], cpus=3, show_bar=False)
+    assert ray.calls[0] == ("init", {"address": "local", "num_cpus": 3,
+                                     "include_dashboard": False, "log_to_driver": False,
+                                     "logging_level": logging.WARNING})
+    assert ray.calls[2] == ("options", {"num_cpus": 1, "num_gpus": 0.0})
+    (run.folder / "DONE").unlink()
+    ray = scripted_ray(answers={run.name: 0})
+    sweep.run_all([run], address="10.0.0.1:6379", show_bar=False)
+    assert ray.calls[0] == ("init", {"address": "10.0.0.1:6379", "log_to_driver": False,
+                                     "logging_level": logging.WARNING})
+    assert ray.calls[1] == ("sigterm",) and ray.calls[-1] == ("shutdown",)
+
+
+def test_run_all_uses_a_ray_already_running_and_leaves_it_or_refuses_other_cores(
+        tmp_path, scripted_ray):
+    run = six_runs(tmp_path)[1]
+    for cpus, address, asked in ((3, None, "--cpus 3"), (None, "h:1", "--address h:1"),
+                                 (2, "h:1", "--address h:1")):
+        ray = scripted_ray(running=True, cpus=2)
+        with pytest.raises(SystemExit) as e:
+            sweep.run_all([run], address=address, cpus=cpus)
+        assert str(e.value) == ("sweep.py: Ray is already running in this process, with 2 "
+                                f"CPUs; call ray.shutdown() first to sweep on {asked}")
+        assert ray.calls == [] and (run.folder / "STOP").exists()  # before anything
+    for cpus in (None, 2):
+        ray = scripted_ray(running=True, cpus=2, answers={run.name: 0})
+        assert sweep.run_all([run], cpus=cpus, show_bar=False) == []
+        assert [c[0] for c in ray.calls] == ["sigterm", "options", "task", "wait"]  # left running
+        (run.folder / "DONE").unlink()
+
+
+def test_run_all_gives_each_task_the_deadline_and_its_estimate_with_a_margin(
+        tmp_path, scripted_ray, monkeypatch, capsys):
+    runs = six_runs(tmp_path)[1:4]
+    pool, asked = runs[:1], []
+
+    def estimates(todo, given):
+        asked.append((todo, given))
+        return {runs[0].folder: (600.0, False), runs[1].folder: (None, False)}
+    monkeypatch.setattr(progress, "estimates", estimates)
+    monkeypatch.setattr(sweep.time, "time", lambda: 1000.0)
+    # every task answers NO_TIME; one whose estimate is unknown says so only where its node's
+    # clock is past the deadline (a cluster's clocks differ): the deadline had come
+    for deadline, fill in ((4600.0, False), (4600.0, True), (1000.0, False)):
+        ray = scripted_ray(answers={r.name: sweep.NO_TIME for r in runs})
+        assert sweep.run_all(runs, deadline=deadline, fill=fill, pool=pool,
+                             show_bar=False) == []
+        todo = [runs[i] for i in (2, 0, 1)]  # begun first
+        assert asked.pop() == (todo, pool)
+        tasks = [c[1] for c in ray.calls if c[0] == "task"]
+        assert [t[4:] for t in tasks] == [(deadline, None), (deadline, None if fill else 660.0),
+                                          (deadline, None)]
+        lines = [line for line in said(capsys).splitlines() if line.startswith("not started")]
+        late = [f"not started: {r.name}: the deadline had come" for r in todo]
+        if deadline > 1000.0 and not fill:
+            late[1] = (f"not started: {runs[0].name}: its estimated 11 min would end after the "
+                       "deadline")
+        assert lines == late
+        assert not any(r.done for r in runs)
+
+
+def test_run_all_tells_the_time_left_at_its_start_each_idle_minute_and_each_end(
+        tmp_path, scripted_ray, monkeypatch, capsys):
+    runs = six_runs(tmp_path)
+    asked = []
+
+    def time_left_line(distinct, pool, cores, short):
+        asked.append((distinct, pool, cores, short))
+        return f"LEFT{len(asked)}"
+    monkeypatch.setattr(progress, "time_left_line", time_left_line)
+    pool = runs[:2]
+    ray = scripted_ray(answers={r.name: 0 for r in runs}, idle=2, cpus=8)
+    sweep.run_all(runs + runs[1:2], pool=pool)
+    assert len(asked) == 1 + 2 + 5 and asked[0] == (runs, pool, 8, True)  # start, idle, ends
+    assert [c for c in ray.calls if c[0] == "wait"][:3] == [("wait", 5, 1, 60)] * 3
+    assert said(capsys).rstrip().endswith("6/6 runs [00:00], LEFT8")
+    for r in runs[1:]:
+        (r.folder / "DONE").unlink()
+    monkeypatch.setattr(progress, "time_left_line", lambda *a, **kw: 1 / 0)
+    scripted_ray(answers={r.name: 0 for r in runs}, cpus=0)
+    sweep.run_all(runs)  # an estimate that fails never stops the sweep
+    assert said(capsys).rstrip().endswith("6/6 runs [00:00], time left unknown "
+                                          "(ZeroDivisionError)")
+    for r in runs[1:]:
+        (r.folder / "DONE").unlink()
+    monkeypatch.setattr(progress, "time_left_line", time_left_line)
+    scripted_ray(answers={r.name: 0 for r in runs}, cpus=0, idle=1)
+    asked.clear()
+    sweep.run_all(runs)
+    assert len(asked) == 1 + 1 + 5 and asked[0][2] is None  # a Ray of no CPUs: cores unknown
+    capsys.readouterr()
+    for r in runs[1:]:
+        (r.folder / "DONE").unlink()
+    asked.clear()
+    scripted_ray(answers={r.name: 0 for r in runs})
+    sweep.run_all(runs, show_bar=False)
+    assert asked == [] and said(capsys) == ""  # no bar, no estimates
+
+
+def test_an_interrupted_run_all_stops_every_run_it_queued_and_says_how_to_go_on(
+        tmp_path, scripted_ray, capsys):
+    runs = six_runs(tmp_path)[1:4]
+    ray = scripted_ray(interrupt=True)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_all(runs)
+    assert all((r.folder / "STOP").exists() for r in runs)  # folders made where none was
+    todo = [runs[i] for i in (2, 0, 1)]
+    assert [c for c in ray.calls if c[0] in ("cancel", "wait")] == [
+        ("wait", 3, 1, 60), *[("cancel", r.name) for r in todo], ("wait", 3, 3, 300)]
+    assert ray.calls[-1] == ("shutdown",)
+    err = capsys.readouterr().err
+    assert err.endswith("\ninterrupted: stopping the runs (each saves a checkpoint)...\n"
+                        "stopped: run the same command again to continue where it stopped\n")
