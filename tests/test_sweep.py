@@ -721,10 +721,12 @@ class ScriptedRay:
     """sys.modules["ray"] for run_all: each run's task answers `answers[run name]` (an exit
     status, or an exception that ray.get raises, as for a lost worker), the tasks end in the
     order submitted, the first `idle` waits time out empty, and with `interrupt` the first wait
-    is a Ctrl-C. `calls` lists what was asked, in order."""
+    is a Ctrl-C; `refuse`: an exception ray.init raises. `calls` lists what was asked, in
+    order."""
 
-    def __init__(self, answers=None, running=False, cpus=2, idle=0, interrupt=False):
-        self.answers, self.running, self.cpus = answers or {}, running, cpus
+    def __init__(self, answers=None, running=False, cpus=2, idle=0, interrupt=False,
+                 refuse=None):
+        self.answers, self.running, self.cpus, self.refuse = answers or {}, running, cpus, refuse
         self.idle, self.interrupt, self.calls, self.tasks = idle, interrupt, [], {}
 
     def is_initialized(self):
@@ -732,13 +734,15 @@ class ScriptedRay:
 
     def init(self, **kw):
         self.calls.append(("init", kw))
+        if self.refuse:
+            raise self.refuse
         self.running = True
 
     def shutdown(self):
         self.calls.append(("shutdown",))
 
-    def cluster_resources(self):
-        return {"CPU": float(self.cpus), "memory": 1e9}
+    def cluster_resources(self):  # cpus None: a Ray without CPUs, which names none
+        return {"memory": 1e9} | ({} if self.cpus is None else {"CPU": float(self.cpus)})
 
     def remote(self, function):
         assert function is sweep.execute
@@ -873,16 +877,34 @@ def test_run_all_on_given_cores_or_a_cluster_starts_its_ray_so(tmp_path, scripte
     assert ray.calls[1] == ("sigterm",) and ray.calls[-1] == ("shutdown",)
 
 
+def test_a_cluster_that_refuses_is_one_line_with_the_first_line_of_what_ray_said(
+        tmp_path, scripted_ray):
+    run = six_runs(tmp_path)[1]
+    for error, said_first in ((ConnectionError("  at 10.0.0.1:6379: refused\nmore  "),
+                               "at 10.0.0.1:6379: refused"),
+                              (TimeoutError(" "), ""), (OSError("x" * 200), "x" * 160)):
+        ray = scripted_ray(refuse=error)
+        with pytest.raises(SystemExit) as e:
+            sweep.run_all([run], address="10.0.0.1:6379")
+        assert str(e.value) == (
+            f"sweep.py: --address 10.0.0.1:6379: cannot join that Ray ({type(error).__name__}: "
+            f"{said_first}); check `ray status --address 10.0.0.1:6379` on this machine, and "
+            "with Ray 2.59 on, whose `ray start` asks for a token, export RAY_AUTH_MODE=token "
+            "here and on every node, with the cluster's token in ~/.ray/auth_token or "
+            "RAY_AUTH_TOKEN (README, cluster)")
+        assert e.value.__cause__ is error and [c[0] for c in ray.calls] == ["init"]
+
+
 def test_run_all_uses_a_ray_already_running_and_leaves_it_or_refuses_other_cores(
         tmp_path, scripted_ray):
     run = six_runs(tmp_path)[1]
-    for cpus, address, asked in ((3, None, "--cpus 3"), (None, "h:1", "--address h:1"),
-                                 (2, "h:1", "--address h:1")):
-        ray = scripted_ray(running=True, cpus=2)
+    for cpus, address, have, asked in ((3, None, 2, "--cpus 3"), (None, "h:1", 2, "--address h:1"),
+                                       (2, "h:1", 2, "--address h:1"), (3, None, None, "--cpus 3")):
+        ray = scripted_ray(running=True, cpus=have)
         with pytest.raises(SystemExit) as e:
             sweep.run_all([run], address=address, cpus=cpus)
-        assert str(e.value) == ("sweep.py: Ray is already running in this process, with 2 "
-                                f"CPUs; call ray.shutdown() first to sweep on {asked}")
+        assert str(e.value) == ("sweep.py: Ray is already running in this process, with "
+                                f"{have or 0} CPUs; call ray.shutdown() first to sweep on {asked}")
         assert ray.calls == [] and (run.folder / "STOP").exists()  # before anything
     for cpus in (None, 2):
         ray = scripted_ray(running=True, cpus=2, answers={run.name: 0})
@@ -898,24 +920,25 @@ def test_run_all_gives_each_task_the_deadline_and_its_estimate_with_a_margin(
 
     def estimates(todo, given):
         asked.append((todo, given))
-        return {runs[0].folder: (600.0, False), runs[1].folder: (None, False)}
+        return {runs[0].folder: (3000.0, False), runs[1].folder: (None, True)}
     monkeypatch.setattr(progress, "estimates", estimates)
     monkeypatch.setattr(sweep.time, "time", lambda: 1000.0)
     # every task answers NO_TIME; one whose estimate is unknown says so only where its node's
     # clock is past the deadline (a cluster's clocks differ): the deadline had come
-    for deadline, fill in ((4600.0, False), (4600.0, True), (1000.0, False)):
+    for deadline, fill in ((9000.0, False), (9000.0, True), (1000.0, False)):
         ray = scripted_ray(answers={r.name: sweep.NO_TIME for r in runs})
-        assert sweep.run_all(runs, deadline=deadline, fill=fill, pool=pool,
-                             show_bar=False) == []
+        filling = {"fill": True} if fill else {}  # by default: False
+        assert sweep.run_all(runs, deadline=deadline, pool=pool, show_bar=False,
+                             **filling) == []
         todo = [runs[i] for i in (2, 0, 1)]  # begun first
         assert asked.pop() == (todo, pool)
         tasks = [c[1] for c in ray.calls if c[0] == "task"]
-        assert [t[4:] for t in tasks] == [(deadline, None), (deadline, None if fill else 660.0),
+        assert [t[4:] for t in tasks] == [(deadline, None), (deadline, None if fill else pytest.approx(3300.0)),
                                           (deadline, None)]
         lines = [line for line in said(capsys).splitlines() if line.startswith("not started")]
         late = [f"not started: {r.name}: the deadline had come" for r in todo]
         if deadline > 1000.0 and not fill:
-            late[1] = (f"not started: {runs[0].name}: its estimated 11 min would end after the "
+            late[1] = (f"not started: {runs[0].name}: its estimated 55 min would end after the "
                        "deadline")
         assert lines == late
         assert not any(r.done for r in runs)
@@ -935,12 +958,19 @@ def test_run_all_tells_the_time_left_at_its_start_each_idle_minute_and_each_end(
     sweep.run_all(runs + runs[1:2], pool=pool)
     assert len(asked) == 1 + 2 + 5 and asked[0] == (runs, pool, 8, True)  # start, idle, ends
     assert [c for c in ray.calls if c[0] == "wait"][:3] == [("wait", 5, 1, 60)] * 3
-    assert said(capsys).rstrip().endswith("6/6 runs [00:00], LEFT8")
+    last = said(capsys).rstrip().split("\r")[-1]  # the bar's last state, off a terminal
+    assert last == "sweep: 100%|██████████| 6/6 runs [00:00], LEFT8", last
     for r in runs[1:]:
         (r.folder / "DONE").unlink()
-    monkeypatch.setattr(progress, "time_left_line", lambda *a, **kw: 1 / 0)
-    scripted_ray(answers={r.name: 0 for r in runs}, cpus=0)
+    asked.clear()
+
+    def fails(*a, **kw):
+        asked.append(a)
+        return 1 / 0
+    monkeypatch.setattr(progress, "time_left_line", fails)
+    scripted_ray(answers={r.name: 0 for r in runs}, cpus=None)
     sweep.run_all(runs)  # an estimate that fails never stops the sweep
+    assert asked[0][2] is None  # a Ray that names no CPUs: cores unknown
     assert said(capsys).rstrip().endswith("6/6 runs [00:00], time left unknown "
                                           "(ZeroDivisionError)")
     for r in runs[1:]:
@@ -949,7 +979,7 @@ def test_run_all_tells_the_time_left_at_its_start_each_idle_minute_and_each_end(
     scripted_ray(answers={r.name: 0 for r in runs}, cpus=0, idle=1)
     asked.clear()
     sweep.run_all(runs)
-    assert len(asked) == 1 + 1 + 5 and asked[0][2] is None  # a Ray of no CPUs: cores unknown
+    assert len(asked) == 1 + 1 + 5 and asked[0][2] is None  # a Ray of 0 CPUs: the same
     capsys.readouterr()
     for r in runs[1:]:
         (r.folder / "DONE").unlink()
@@ -962,11 +992,13 @@ def test_run_all_tells_the_time_left_at_its_start_each_idle_minute_and_each_end(
 def test_an_interrupted_run_all_stops_every_run_it_queued_and_says_how_to_go_on(
         tmp_path, scripted_ray, capsys):
     runs = six_runs(tmp_path)[1:4]
+    for r in runs:  # not even the experiment's folder: as a sweep's first runs wait queued
+        r.folder = tmp_path / "new" / "two" / r.name
     ray = scripted_ray(interrupt=True)
     with pytest.raises(KeyboardInterrupt):
         sweep.run_all(runs)
     assert all((r.folder / "STOP").exists() for r in runs)  # folders made where none was
-    todo = [runs[i] for i in (2, 0, 1)]
+    todo = runs
     assert [c for c in ray.calls if c[0] in ("cancel", "wait")] == [
         ("wait", 3, 1, 60), *[("cancel", r.name) for r in todo], ("wait", 3, 3, 300)]
     assert ray.calls[-1] == ("shutdown",)
