@@ -1,4 +1,5 @@
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -20,10 +21,12 @@ def expert_dir(tmp_path_factory):
 
 
 @pytest.mark.parametrize("agent", AGENTS)
-def test_each_baseline_runs_tiny_on_states(agent, expert_dir, tmp_path):
+def test_each_baseline_runs_tiny_on_states(agent, expert_dir, tmp_path, capsys):
     run_dir = baselines.main(["--agent", agent, "--task", "cheetah_run", "--obs", "state",
                               "--tiny", "--video", "--expert-dir", str(expert_dir),
                               "--logdir", str(tmp_path)])
+    bars = capsys.readouterr().err.replace("\r", "\n")  # the updates' bar names the agent
+    assert re.search(rf"^{agent}: 100%\|.*\| 4/4 \[", bars, re.M), bars
     # beliefs for agents with a world model (PlaNet's untrained policy heads left out)
     assert (Path(run_dir) / "beliefs").exists() == agent.startswith("planet")
     rows = [json.loads(x) for x in (Path(run_dir) / "metrics.jsonl").read_text().splitlines()]

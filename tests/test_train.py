@@ -80,10 +80,10 @@ def test_resume_continues_counters_and_keeps_episodes(expert_dir, tmp_path, caps
     run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
                   tmp_path)
     bars = capsys.readouterr().err.replace("\r", "\n")  # the progress bars, with rates and ETA
-    assert re.search(r"^seed episodes: 100%\|.*\| 1/1 \[\d\d:\d\d<\d\d:\d\d, .*episode/s\]$",
-                     bars, re.M)
-    assert re.search(r"^FENet: 100%\|.*\| 4/4 \[.*update.*, episode=2, ret=-?\d+\.\d\]$",
-                     bars, re.M)
+    assert re.search(r"^seed episodes: 100%\|.*\| 1/1 \[\d\d:\d\d<\d\d:\d\d, "
+                     r" *[\d.]+(episode/s|s/episode)\]$", bars, re.M), bars
+    assert re.search(r"^FENet: 100%\|.*\| 4/4 \[.*, *[\d.]+(update/s|s/update), episode=2, "
+                     r"ret=-?\d+\.\d\]$", bars, re.M), bars
     before = sorted(p.name for p in (Path(run_dir) / "episodes").iterdir())
     first = (Path(run_dir) / "episodes" / before[0]).read_bytes()
     train.main(["--resume", str(run_dir), "--episodes", "3"])
@@ -1072,3 +1072,12 @@ def test_a_crash_keeps_a_checkpoint_and_says_where(expert_dir, tmp_path, monkeyp
     assert f"crashed: checkpoint saved in {run_dir}\n" in capsys.readouterr().err
     state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
     assert state["counters"]["update"] == 2 and state["counters"]["episode"] == 1
+
+
+def test_a_run_trained_without_progress_shows_no_bar(expert_dir, tmp_path, capsys):
+    cfg, _, _, given = train.parse(["--tiny", "--no-video", "--task", "cheetah_run", "--obs",
+                                    "state", "--expert-dir", str(expert_dir)])
+    train.train(cfg.resolved(given), tmp_path / "run", progress=False)
+    err = capsys.readouterr().err
+    assert "seed episodes" not in err and "FENet" not in err and "%|" not in err, err
+    assert len([r for r in metrics(tmp_path / "run") if "train/return" in r]) == 2  # it ran
