@@ -1,4 +1,7 @@
-"""bench.py prints numbers and asserts none; this only checks that it still runs."""
+"""bench.py prints numbers and asserts none; this checks that it still runs, and that what it
+times is built from the checkout and with the settings it names."""
+import builtins
+import sys
 from pathlib import Path
 
 import pytest
@@ -135,3 +138,190 @@ def test_counts_below_one_are_refused_before_any_timing(flag, capsys):
     with pytest.raises(SystemExit):
         bench.main(["--tiny", flag, "0"])
     assert f"{flag} 0: give 1 or more" in capsys.readouterr().err
+
+
+# What each timed work is: built from a stand-in checkout whose modules record what bench asks
+STUB_CHECKOUT = {
+    "config.py": """
+import builtins, dataclasses
+@dataclasses.dataclass
+class Config:
+    tiny: bool = False
+    obs: str = "pixels"
+    task: str = "cheetah_run"
+    mode: str = "rl_only"
+    max_episode_steps: int = 1000
+    chunk_length: int = 50
+    batch_size: int = 25
+    burn_in: int = 20
+    lr: float = 1e-3
+    grad_clip: float = 100.0
+    def resolved(self, given=()):
+        builtins.bench_log.append(("resolved", self.tiny))
+        return self
+""",
+    "fenet.py": """
+import builtins, torch
+class FENet:
+    def __init__(self, cfg, shape, actions, device):
+        builtins.bench_log.append(("FENet", cfg.obs, cfg.tiny, cfg.batch_size, cfg.chunk_length,
+                                   cfg.burn_in, tuple(shape), actions, device))
+        weight = torch.nn.Parameter(torch.zeros(1))
+        self.nets = type("Nets", (), {"param_groups": lambda self: {"theta": [weight],
+                                                                    "phi": []}})()
+    def update(self, expert, agent, datasets):
+        builtins.bench_log.append(("update", tuple(expert["obs"].shape), sorted(datasets)))
+""",
+    "losses.py": """
+def free_energy(nets, batch, cfg, with_reward=True, with_policy_prior=True):
+    raise AssertionError("not called while building")
+""",
+    "train.py": """
+import builtins, numpy as np
+class Env:
+    action_dim = 2
+    def reset(self):
+        return {"state": np.zeros(5, np.float32)}
+def make_env(cfg, seed):
+    builtins.bench_log.append(("env", cfg.obs, cfg.task, cfg.mode, cfg.max_episode_steps, seed))
+    return Env()
+def run_episode(env, agent, explore, rng):
+    builtins.bench_log.append(("episode", explore))
+    return {"action": [0] * 21}, 0.0
+def parse(argv, cls):
+    builtins.bench_log.append(("parse", argv))
+    return cls(), None, None, {"given"}
+""",
+    "baselines.py": """
+import builtins, dataclasses
+@dataclasses.dataclass
+class BaselineConfig:
+    def resolved(self, given):
+        builtins.bench_log.append(("resolved", sorted(given)))
+        return self
+class PlaNetAgent:
+    def __init__(self, cfg, shape, actions, device):
+        builtins.bench_log.append(("PlaNet", shape, actions, device))
+    def reset(self):
+        builtins.bench_log.append(("reset",))
+    def act(self, obs, explore, rng):
+        return obs.shape, obs.dtype.name, explore
+""",
+}
+
+
+@pytest.fixture
+def stub_checkout(tmp_path, monkeypatch):
+    """A folder of STUB_CHECKOUT's modules; what they are asked lands in `bench_log`."""
+    for name, text in STUB_CHECKOUT.items():
+        (tmp_path / name).write_text(text)
+    log = []
+    monkeypatch.setattr(builtins, "bench_log", log, raising=False)
+    return tmp_path, log
+
+
+def test_the_updates_are_built_from_the_checkout_at_its_defaults_for_the_observations_asked(
+        stub_checkout):
+    import config
+    stub, log = stub_checkout
+    steps = bench.updates_of(stub, "state", (17,), 3, 8, "cpu", True)
+    assert log == [("resolved", True), ("FENet", "state", True, 3, 8, 3, (17,), 6, "cpu")]
+    assert sys.modules["config"] is config  # this checkout's modules are back
+    log.clear()
+    steps["fenet"]()  # one update on B chunks of each dataset, of the shape asked
+    assert log == [("update", (3, 8, 17), ["agent", "expert"])]
+    assert set(steps) == {"fenet", "wm"}
+
+
+def test_the_cycle_is_built_from_the_checkout_as_a_walker_state_run_of_imitation_rl(
+        stub_checkout):
+    stub, log = stub_checkout
+    cycle = bench.cycle_from(stub, "cpu", True, 2)
+    assert log == [("resolved", True), ("env", "state", "walker_walk", "imitation_rl", 20, 0),
+                   ("FENet", "state", True, 25, 50, 20, (5,), 2, "cpu"),
+                   ("update", (25, 50, 5), ["agent", "expert"])]  # the warm-up
+    log.clear()
+    t_updates, t_act, steps = cycle()  # the cycle itself, not the test episode
+    assert log == [("update", (25, 50, 5), ["agent", "expert"])] * 2 + [("episode", True)]
+    assert steps == 20 and t_updates >= 0 and t_act >= 0
+    log.clear()
+    bench.cycle_from(stub, "cpu", False, 1)
+    assert log[:2] == [("resolved", False), ("env", "state", "walker_walk", "imitation_rl",
+                                             None, 0)]  # the task's own episode length
+
+
+@pytest.mark.parametrize("tiny, amp, flags, argv", [
+    (True, True, ["--compile"], ["--compile", "--tiny", "--amp"]),
+    (False, False, [], [])])
+def test_the_cem_action_is_built_from_the_checkout_with_the_flags_asked(stub_checkout, tiny, amp,
+                                                                       flags, argv):
+    stub, log = stub_checkout
+    act = bench.cem_from(stub, tiny, "cpu", amp, flags)
+    assert log == [("parse", argv), ("resolved", ["given"]), ("PlaNet", (64, 64, 3), 6, "cpu"),
+                   ("reset",)]
+    assert act() == ((64, 64, 3), "uint8", False)  # a pixel observation, no exploration
+
+
+def test_bench_against_times_each_work_of_both_checkouts_and_reports_it_against_the_other(
+        monkeypatch, capsys):
+    import timing
+    built, reported = [], []
+
+    def builder(name):
+        def build(*args):
+            built.append((name, *args))
+            return {"fenet": (name, args, "fenet"), "wm": (name, args, "wm")} if (
+                name == "updates_of") else (name, args)
+        return build
+    for name in ("updates_of", "cycle_from", "cem_from"):
+        monkeypatch.setattr(bench, name, builder(name))
+    timed = []
+
+    def interleaved(works, rounds):  # each label's own seconds
+        timed.append(works)
+        return {label: [rounds, len(str(label))] for label in works}
+    monkeypatch.setattr(timing, "interleaved", interleaved)
+    monkeypatch.setattr(timing, "products_work", lambda work: (("alone of", work), None))
+    monkeypatch.setattr(timing, "report_against", lambda *a: reported.append(a))
+    for native in (True, False):
+        monkeypatch.setattr(bench, "bfloat16_native", lambda device: native)
+        monkeypatch.setattr(bench, "plans_int8", lambda device: native)
+        built.clear(), reported.clear()
+        bench.bench_against({"update", "cycle", "cem"}, "THIS", "THAT", "cpu", True, 3,
+                            [(4, 9)], 2, compiled=True)
+        assert built[:4] == [("updates_of", code, obs, shape, 4, 9, "cpu", True)
+                             for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,)))
+                             for code in ("THIS", "THAT")]
+        assert built[4:6] == [("cycle_from", code, "cpu", True, 2) for code in ("THIS", "THAT")]
+        kinds = (False, True) if native else (False,)
+        assert built[6:] == [("cem_from", code, True, "cpu", amp) for code in ("THIS", "THAT")
+                             for amp in kinds] + [
+            ("cem_from", "THIS", True, "cpu", native, ["--compile"])] + (
+            [("cem_from", "THIS", True, "cpu", False, bench.INT8)] if native else [])
+
+        def seconds(label):
+            return [3, len(str(label))]
+        rows = [(f"update {obs} B=4+4 L=9", name, 3, "THIS", "THAT", seconds(("THIS", kind)),
+                 seconds(("THAT", kind))) for obs in ("pixels", "state")
+                for kind, name in (("fenet", "FENet imitation RL"), ("wm", "world model alone"))]
+        rows += [("cycle walker_walk state", "2 imitation-RL updates plus one exploring episode",
+                  3, "THIS", "THAT", seconds("THIS"), seconds("THAT"))]
+        names = ("fp32", "--amp") if native else ("fp32",)
+        rows += [("CEM action (pixels model)", name, 3, "THIS", "THAT", seconds(("THIS", name)),
+                  seconds(("THAT", name))) for name in names]
+        fast = "--amp --compile" if native else "--compile"
+        against = [(fast, f"this code {fast}, that fp32")] + (
+            [("alone", "this code's --amp bfloat16 products alone, that fp32"),
+             ("int8", "this code --plan-int8 --compile, that fp32")] if native else [])
+        rows += [("CEM action (pixels model)", name, 3, "THIS", "THAT", seconds(("THIS", key)),
+                  seconds(("THAT", "fp32"))) for key, name in against]
+        assert reported == rows
+        cem = timed[-1]  # the works of one label each: what was built for it
+        assert cem["THAT", "fp32"] == ("cem_from", ("THAT", True, "cpu", False))
+        if native:
+            assert cem["THIS", "alone"] == ("alone of", ("cem_from", ("THIS", True, "cpu", True)))
+        assert [timed[0]["THAT", "wm"], timed[2]["THIS"]] == [
+            ("updates_of", ("THAT", "pixels", (64, 64, 3), 4, 9, "cpu", True), "wm"),
+            ("cycle_from", ("THIS", "cpu", True, 2))]
+        timed.clear()
+    capsys.readouterr()
