@@ -1033,8 +1033,9 @@ def test_d_a_holds_the_episodes_the_counters_count_and_d_e_is_checked_against_th
     assert made == [((None,), {"keys": ("state", "action", "reward"), "limit": 0})]
 
 
+@pytest.mark.parametrize("C", [2, 1])
 def test_an_episode_s_row_logs_the_mean_of_its_updates_and_the_agent_collects_it(
-        expert_dir, tmp_path, monkeypatch):
+        C, expert_dir, tmp_path, monkeypatch):
     from fenet import FENet
     values, acted = [], []
 
@@ -1048,17 +1049,17 @@ def test_an_episode_s_row_logs_the_mean_of_its_updates_and_the_agent_collects_it
     monkeypatch.setattr(FENet, "update", update)
     monkeypatch.setattr(FENet, "act", act)
     began = time.time()
-    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
-                  tmp_path)
+    run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
+                   "--collect-interval", str(C)], tmp_path)
     rows = [r for r in metrics(run_dir) if "train/return" in r]
-    c1, c2 = values[-4:-2], values[-2:]  # C = 2 updates an episode (the estimate's before them)
-    assert [r["expert/F_IL"] for r in rows] == [sum(c1) / 2, sum(c2) / 2]
+    c1, c2 = values[-2 * C:-C], values[-C:]  # C updates an episode (the estimate's before them)
+    assert [r["expert/F_IL"] for r in rows] == [sum(c1) / C, sum(c2) / C]
     for r, f in zip(rows, ("000001.npz", "000002.npz")):
         episode = train.replay.load_episode(run_dir / "episodes" / f)
         np.testing.assert_array_equal(episode["action"][1:], 0.5)  # collected by the agent
         assert r["train/dense_return"] == train.dense_return(episode)
         assert 0 <= r["time/act_s"] <= r["time/collect_s"] <= time.time() - began  # progress.py
-        assert r["updates_per_s"] == pytest.approx(2 / r["time/collect_s"])
+        assert r["updates_per_s"] == pytest.approx(C / r["time/collect_s"])
     explored = [rng for explore, rng in acted if explore]  # the 2 episodes of T steps
     assert len(explored) == 2 * 20 and all(isinstance(g, np.random.Generator) for g in explored)
 
