@@ -636,3 +636,11 @@ def test_exploring_adds_the_runs_own_gaussian_noise_to_the_action_and_clips(agen
     want = np.clip(plain + np.random.default_rng(1).normal(0.0, 0.5, 3), -1, 1)
     np.testing.assert_allclose(act(True, np.random.default_rng(1)), want, atol=1e-6)
     np.testing.assert_array_equal(act(False, np.random.default_rng(2)), plain)  # no noise
+
+
+def test_baselines_help_is_its_own(capsys):
+    with pytest.raises(SystemExit) as e:
+        baselines.main(["--help"])
+    out = capsys.readouterr().out
+    assert e.value.code == 0 and baselines.__doc__.strip().splitlines()[0] in out
+    assert "--agent" in out

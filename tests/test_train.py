@@ -251,7 +251,10 @@ def test_nan_loss_stops_naming_the_term(expert_dir, tmp_path, monkeypatch):
         run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
             tmp_path)
     assert "non-finite" in str(e.value.code) and "agent/G_RL/reward" in str(e.value.code)
-    assert (next(Path(tmp_path).iterdir()) / "checkpoint.pt").exists()
+    run_dir = next(Path(tmp_path).iterdir())
+    assert (run_dir / "checkpoint.pt").exists()
+    assert re.search(rf"at update \d+; the checkpoint in {re.escape(str(run_dir))} holds the "
+                     r"parameters before this step$", e.value.code), e.value.code
 
 
 @pytest.mark.parametrize("args,message", [
@@ -1082,3 +1085,11 @@ def test_a_run_trained_without_progress_shows_no_bar(expert_dir, tmp_path, capsy
     err = capsys.readouterr().err
     assert "seed episodes" not in err and "FENet" not in err and "%|" not in err, err
     assert len([r for r in metrics(tmp_path / "run") if "train/return" in r]) == 2  # it ran
+
+
+def test_a_cuda_run_without_cuda_is_refused_before_a_run_directory(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(SystemExit) as e:
+        run(["--task", "cheetah_run", "--obs", "state", "--device", "cuda"], tmp_path)
+    assert e.value.code == 2 and not list(Path(tmp_path).iterdir())
+    assert "error: --device cuda: no CUDA device is visible to torch" in capsys.readouterr().err
