@@ -79,7 +79,9 @@ def test_tiny_run_on_pixels_with_video(expert_dir, tmp_path):
 def test_resume_continues_counters_and_keeps_episodes(expert_dir, tmp_path, capsys):
     run_dir = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
                   tmp_path)
-    bars = capsys.readouterr().err.replace("\r", "\n")  # the progress bars, with rates and ETA
+    said = capsys.readouterr()
+    assert said.err.startswith(f"run directory: {run_dir}\n") and "run directory" not in said.out
+    bars = said.err.replace("\r", "\n")  # the progress bars, with rates and ETA
     assert re.search(r"^seed episodes: 100%\|.*\| 1/1 \[\d\d:\d\d<\d\d:\d\d, "
                      r" *[\d.]+(episode/s|s/episode)\]$", bars, re.M), bars
     assert re.search(r"^FENet: 100%\|.*\| 4/4 \[.*, *[\d.]+(update/s|s/update), episode=2, "
