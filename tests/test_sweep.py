@@ -840,7 +840,8 @@ def test_run_all_starts_a_local_ray_queues_each_run_once_and_says_what_each_answ
                       None, None) for r in todo]
     assert "--resume" in tasks[0][0]
     assert ray.calls[-1] == ("shutdown",)
-    assert [c for c in ray.calls if c[0] == "wait"] == [("wait", n, 1, 60) for n in (5, 4, 3, 2, 1)]
+    waits = [c for c in ray.calls if c[0] == "wait"]
+    assert waits == [("wait", n, 1, 60) for n in (5, 4, 3, 2, 1)]
     assert (runs[0].folder / "STOP").exists() and not (runs[1].folder / "STOP").exists()
     assert [r.done for r in runs] == [True, False, False, True, False, False]
     text = said(capsys)
@@ -898,8 +899,10 @@ def test_a_cluster_that_refuses_is_one_line_with_the_first_line_of_what_ray_said
 def test_run_all_uses_a_ray_already_running_and_leaves_it_or_refuses_other_cores(
         tmp_path, scripted_ray):
     run = six_runs(tmp_path)[1]
-    for cpus, address, have, asked in ((3, None, 2, "--cpus 3"), (None, "h:1", 2, "--address h:1"),
-                                       (2, "h:1", 2, "--address h:1"), (3, None, None, "--cpus 3")):
+    for cpus, address, have, asked in ((3, None, 2, "--cpus 3"),
+                                       (None, "h:1", 2, "--address h:1"),
+                                       (2, "h:1", 2, "--address h:1"),
+                                       (3, None, None, "--cpus 3")):  # None: names no CPUs
         ray = scripted_ray(running=True, cpus=have)
         with pytest.raises(SystemExit) as e:
             sweep.run_all([run], address=address, cpus=cpus)
@@ -933,8 +936,8 @@ def test_run_all_gives_each_task_the_deadline_and_its_estimate_with_a_margin(
         todo = [runs[i] for i in (2, 0, 1)]  # begun first
         assert asked.pop() == (todo, pool)
         tasks = [c[1] for c in ray.calls if c[0] == "task"]
-        assert [t[4:] for t in tasks] == [(deadline, None), (deadline, None if fill else pytest.approx(3300.0)),
-                                          (deadline, None)]
+        margin = None if fill else pytest.approx(3300.0)  # 1.1 x 3000 s
+        assert [t[4:] for t in tasks] == [(deadline, None), (deadline, margin), (deadline, None)]
         lines = [line for line in said(capsys).splitlines() if line.startswith("not started")]
         late = [f"not started: {r.name}: the deadline had come" for r in todo]
         if deadline > 1000.0 and not fill:
