@@ -2,6 +2,7 @@
 times is built from the checkout and with the settings it names."""
 import builtins
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -325,3 +326,46 @@ def test_bench_against_times_each_work_of_both_checkouts_and_reports_it_against_
             ("cycle_from", ("THIS", "cpu", True, 2))]
         timed.clear()
     capsys.readouterr()
+
+
+def test_bench_cycle_times_one_cycle_of_t_steps_and_then_a_test_episode(monkeypatch):
+    import config
+    import timing
+    monkeypatch.setattr(timing, "flops_of", lambda update: 7.0)
+    began = time.perf_counter()
+    t_updates, t_act, t_test, steps, flops = bench.bench_cycle(
+        config.Config(tiny=True).resolved(), "cpu", 1, 20)
+    assert steps == 20 and flops == 7.0
+    assert 0 <= t_updates and 0 <= t_act and 0 <= t_test <= time.perf_counter() - began
+
+
+@pytest.mark.parametrize("task, camera, repeat", [("quadruped_walk", 2, 2),
+                                                  ("cheetah_run", 0, 4)])
+def test_bench_env_rates_ours_and_raw_dm_control_by_the_clock(monkeypatch, task, camera, repeat):
+    from dm_control import suite
+    loaded, rendered, stepped = [], [], []
+
+    class Raw:  # dm_control's environment as bench_env drives it
+        physics = type("Physics", (), {"render": lambda self, h, w, camera_id: rendered.append(
+            (h, w, camera_id))})()
+
+        def reset(self):
+            pass
+
+        def step(self, action):
+            stepped.append(action.shape)
+            return type("TimeStep", (), {"last": lambda self: False})()
+    real_load = suite.load
+
+    def load(*a, **kw):  # envs.make's environment is dm_control's own, bench_env's raw one not
+        loaded.append((a, kw))
+        return real_load(*a, **kw) if len(loaded) == 1 else Raw()
+    monkeypatch.setattr(suite, "load", load)
+    clock = iter([5.0, 7.0, 10.0, 14.0])  # ours: 2 s; raw: 4 s
+    real = time.perf_counter
+    monkeypatch.setattr(bench.time, "perf_counter", lambda: next(clock))
+    ours, raw, R = bench.bench_env(task, 6)
+    monkeypatch.setattr(bench.time, "perf_counter", real)
+    assert (ours, raw, R) == (3.0, 1.5, repeat)  # agent steps a second; the action repeat
+    assert loaded[1:] == [(tuple(task.split("_")), {"task_kwargs": {"random": 0}})]
+    assert rendered == [(64, 64, camera)] * 6 and len(stepped) == 6 * repeat
