@@ -174,8 +174,11 @@ class FENet:
         builtins.bench_log.append(("update", tuple(expert["obs"].shape), sorted(datasets)))
 """,
     "losses.py": """
+import builtins
 def free_energy(nets, batch, cfg, with_reward=True, with_policy_prior=True):
-    raise AssertionError("not called while building")
+    builtins.bench_log.append(("F", tuple(batch["obs"].shape), cfg.burn_in, with_reward,
+                               with_policy_prior))
+    return (nets.param_groups()["theta"][0] * 0).sum(), None, None
 """,
     "train.py": """
 import builtins, numpy as np
@@ -187,7 +190,7 @@ def make_env(cfg, seed):
     builtins.bench_log.append(("env", cfg.obs, cfg.task, cfg.mode, cfg.max_episode_steps, seed))
     return Env()
 def run_episode(env, agent, explore, rng):
-    builtins.bench_log.append(("episode", explore))
+    builtins.bench_log.append(("episode", type(agent).__name__, explore, type(rng).__name__))
     return {"action": [0] * 21}, 0.0
 def parse(argv, cls):
     builtins.bench_log.append(("parse", argv))
@@ -231,6 +234,9 @@ def test_the_updates_are_built_from_the_checkout_at_its_defaults_for_the_observa
     log.clear()
     steps["fenet"]()  # one update on B chunks of each dataset, of the shape asked
     assert log == [("update", (3, 8, 17), ["agent", "expert"])]
+    log.clear()
+    steps["wm"]()  # F_t on 2B chunks, all L rows, with the reward and no policy prior
+    assert log == [("F", (6, 8, 17), 0, True, False)]
     assert set(steps) == {"fenet", "wm"}
 
 
@@ -242,9 +248,11 @@ def test_the_cycle_is_built_from_the_checkout_as_a_walker_state_run_of_imitation
                    ("FENet", "state", True, 25, 50, 20, (5,), 2, "cpu"),
                    ("update", (25, 50, 5), ["agent", "expert"])]  # the warm-up
     log.clear()
+    began = time.perf_counter()
     t_updates, t_act, steps = cycle()  # the cycle itself, not the test episode
-    assert log == [("update", (25, 50, 5), ["agent", "expert"])] * 2 + [("episode", True)]
-    assert steps == 20 and t_updates >= 0 and t_act >= 0
+    explored = ("episode", "FENet", True, "Generator")  # the agent's, with noise
+    assert log == [("update", (25, 50, 5), ["agent", "expert"])] * 2 + [explored]
+    assert steps == 20 and 0 <= t_updates + t_act <= time.perf_counter() - began
     log.clear()
     bench.cycle_from(stub, "cpu", False, 1)
     assert log[:2] == [("resolved", False), ("env", "state", "walker_walk", "imitation_rl",
@@ -285,11 +293,17 @@ def test_bench_against_times_each_work_of_both_checkouts_and_reports_it_against_
     monkeypatch.setattr(timing, "products_work", lambda work: (("alone of", work), None))
     monkeypatch.setattr(timing, "report_against", lambda *a: reported.append(a))
     for native in (True, False):
-        monkeypatch.setattr(bench, "bfloat16_native", lambda device: native)
-        monkeypatch.setattr(bench, "plans_int8", lambda device: native)
+        probed = []
+
+        def probe(device):
+            probed.append(device)
+            return native
+        monkeypatch.setattr(bench, "bfloat16_native", probe)
+        monkeypatch.setattr(bench, "plans_int8", probe)
         built.clear(), reported.clear()
         bench.bench_against({"update", "cycle", "cem"}, "THIS", "THAT", "cpu", True, 3,
                             [(4, 9)], 2, compiled=True)
+        assert probed == ["cpu", "cpu"]  # the device's own probes
         assert built[:4] == [("updates_of", code, obs, shape, 4, 9, "cpu", True)
                              for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,)))
                              for code in ("THIS", "THAT")]
@@ -369,3 +383,24 @@ def test_bench_env_rates_ours_and_raw_dm_control_by_the_clock(monkeypatch, task,
     assert (ours, raw, R) == (3.0, 1.5, repeat)  # agent steps a second; the action repeat
     assert loaded[1:] == [(tuple(task.split("_")), {"task_kwargs": {"random": 0}})]
     assert rendered == [(64, 64, camera)] * 6 and len(stepped) == 6 * repeat
+
+
+def test_the_cycles_test_episode_and_update_are_the_agents(stub_checkout):
+    import timing
+    stub, log = stub_checkout
+    with timing.imports_from(stub):
+        import config
+        _, test, update = bench.cycle_of(config.Config(tiny=True).resolved(), "cpu", 2, 20)
+    log.clear()
+    test()
+    update()
+    assert log == [("episode", "FENet", False, "Generator"),  # no noise
+                   ("update", (25, 50, 5), ["agent", "expert"])]
+
+
+def test_plans_int8_asks_the_device_and_the_checkouts_config(monkeypatch):
+    probed = []
+    monkeypatch.setattr(bench, "native_int8", lambda device: probed.append(device) or True)
+    assert bench.plans_int8("cpu") and probed == ["cpu"]  # this checkout has --plan-int8
+    monkeypatch.setattr(bench, "baseline_knows", lambda field: field != "plan_int8")
+    assert not bench.plans_int8("cpu")  # a checkout of before it
