@@ -812,11 +812,6 @@ def six_runs(tmp_path):
     return runs
 
 
-def said(capsys):
-    out = capsys.readouterr()
-    return out.out + out.err
-
-
 def test_run_all_starts_a_local_ray_queues_each_run_once_and_says_what_each_answer_means(
         tmp_path, scripted_ray, monkeypatch, capsys):
     runs = six_runs(tmp_path)
@@ -844,7 +839,7 @@ def test_run_all_starts_a_local_ray_queues_each_run_once_and_says_what_each_answ
     assert waits == [("wait", n, 1, 60) for n in (5, 4, 3, 2, 1)]
     assert (runs[0].folder / "STOP").exists() and not (runs[1].folder / "STOP").exists()
     assert [r.done for r in runs] == [True, False, False, True, False, False]
-    text = said(capsys)
+    text = "".join(capsys.readouterr())
     assert (f"stopped at the deadline: {todo[1].name} (its checkpoint saved; the same command "
             "resumes it)") in text
     assert (f"skipped: {todo[2].name} is being run by another sweep (its "
@@ -938,7 +933,8 @@ def test_run_all_gives_each_task_the_deadline_and_its_estimate_with_a_margin(
         tasks = [c[1] for c in ray.calls if c[0] == "task"]
         margin = None if fill else pytest.approx(3300.0)  # 1.1 x 3000 s
         assert [t[4:] for t in tasks] == [(deadline, None), (deadline, margin), (deadline, None)]
-        lines = [line for line in said(capsys).splitlines() if line.startswith("not started")]
+        printed = "".join(capsys.readouterr()).splitlines()
+        lines = [line for line in printed if line.startswith("not started")]
         late = [f"not started: {r.name}: the deadline had come" for r in todo]
         if deadline > 1000.0 and not fill:
             late[1] = (f"not started: {runs[0].name}: its estimated 55 min would end after the "
@@ -961,7 +957,7 @@ def test_run_all_tells_the_time_left_at_its_start_each_idle_minute_and_each_end(
     sweep.run_all(runs + runs[1:2], pool=pool)
     assert len(asked) == 1 + 2 + 5 and asked[0] == (runs, pool, 8, True)  # start, idle, ends
     assert [c for c in ray.calls if c[0] == "wait"][:3] == [("wait", 5, 1, 60)] * 3
-    last = said(capsys).rstrip().split("\r")[-1]  # the bar's last state, off a terminal
+    last = "".join(capsys.readouterr()).rstrip().split("\r")[-1]  # the bar's last state
     assert last == "sweep: 100%|██████████| 6/6 runs [00:00], LEFT8", last
     for r in runs[1:]:
         (r.folder / "DONE").unlink()
@@ -974,8 +970,8 @@ def test_run_all_tells_the_time_left_at_its_start_each_idle_minute_and_each_end(
     scripted_ray(answers={r.name: 0 for r in runs}, cpus=None)
     sweep.run_all(runs)  # an estimate that fails never stops the sweep
     assert asked[0][2] is None  # a Ray that names no CPUs: cores unknown
-    assert said(capsys).rstrip().endswith("6/6 runs [00:00], time left unknown "
-                                          "(ZeroDivisionError)")
+    last = "".join(capsys.readouterr()).rstrip()
+    assert last.endswith("6/6 runs [00:00], time left unknown (ZeroDivisionError)"), last
     for r in runs[1:]:
         (r.folder / "DONE").unlink()
     monkeypatch.setattr(progress, "time_left_line", time_left_line)
@@ -989,7 +985,7 @@ def test_run_all_tells_the_time_left_at_its_start_each_idle_minute_and_each_end(
     asked.clear()
     scripted_ray(answers={r.name: 0 for r in runs})
     sweep.run_all(runs, show_bar=False)
-    assert asked == [] and said(capsys) == ""  # no bar, no estimates
+    assert asked == [] and "".join(capsys.readouterr()) == ""  # no bar, no estimates
 
 
 def test_an_interrupted_run_all_stops_every_run_it_queued_and_says_how_to_go_on(
