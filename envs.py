@@ -42,6 +42,15 @@ def use_headless_gl():
     os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+def _render_error(e):
+    """HEADLESS_HELP with the user's MUJOCO_GL and the error. An empty MUJOCO_GL is a choice,
+    not an absence: dm_control (and mujoco) read it as glfw, which needs a display."""
+    gl = os.environ.get("MUJOCO_GL")
+    empty = "; dm_control reads an empty MUJOCO_GL as glfw: unset it or set it to egl"
+    return SetupError(f"{HEADLESS_HELP} (MUJOCO_GL={gl!r}{empty if gl == '' else ''}; "
+                      f"error: {e})")
+
+
 def _suite():
     """dm_control.suite, imported on first use; a bad MUJOCO_GL gets the rendering advice."""
     try:
@@ -50,8 +59,7 @@ def _suite():
         raise SetupError(f"Python package {e.name!r} is not installed (needed by dm_control); "
                            "run `pip install -r requirements.txt`") from e
     except (ImportError, RuntimeError) as e:
-        raise SetupError(f"{HEADLESS_HELP} (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}; "
-                         f"error: {e})") from e
+        raise _render_error(e) from e
     absl = logging.getLogger("absl")
     if _not_settotalmass not in absl.filters:
         absl.addFilter(_not_settotalmass)
@@ -199,8 +207,7 @@ class DMCEnv:
             try:
                 self._camera = engine.Camera(self._env.physics, self.size, self.size, self.camera)
             except Exception as e:  # noqa: BLE001 - any GL failure gets the same advice
-                raise SetupError(f"{HEADLESS_HELP} (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}; "
-                                 f"error: {e})") from e
+                raise _render_error(e) from e
         return self._camera.render().copy()
 
     def _row(self, ts, reward, dense, sparse, first):

@@ -120,14 +120,17 @@ def test_actions_in_unit_box_map_onto_domain_bounds_and_beyond_it_are_clipped():
     np.testing.assert_allclose(seen[4][0], spec.minimum)
 
 
-@pytest.mark.parametrize("backend", ["glfw", "nonsense"])
+@pytest.mark.parametrize("backend", ["glfw", "nonsense", ""])
 def test_rendering_failure_says_what_to_install(backend):
     env = {k: v for k, v in os.environ.items() if k != "DISPLAY"} | {"MUJOCO_GL": backend}
-    code = "import envs; envs.make('cheetah_run').reset()"
+    code = "import envs; envs.use_headless_gl(); envs.make('cheetah_run').reset()"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          cwd=Path(__file__).resolve().parents[1], timeout=120)
     assert out.returncode != 0
     assert "MUJOCO_GL=egl" in out.stderr and "apt-get install libegl1" in out.stderr
+    assert f"(MUJOCO_GL={backend!r}" in out.stderr
+    # dm_control reads "" as glfw: the user's choice, kept, and the message says what it meant
+    assert ("reads an empty MUJOCO_GL as glfw" in out.stderr) == (backend == "")
 
 
 def test_state_index_finds_a_scalar_observation():
@@ -293,3 +296,6 @@ def test_headless_gl_only_where_the_user_chose_none(monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", "osmesa")
     envs.use_headless_gl()
     assert os.environ["MUJOCO_GL"] == "osmesa"
+    monkeypatch.setenv("MUJOCO_GL", "")  # glfw to dm_control: a choice, not an absence
+    envs.use_headless_gl()
+    assert os.environ["MUJOCO_GL"] == ""
