@@ -51,6 +51,7 @@ def _die_with_parent():
 
 BUSY = "busy"  # execute's answer for a run that another sweep is running
 NO_TIME = "no time"  # and for one that would not finish before the sweep's deadline
+LATE = "late"  # and for one that Ray started after the deadline (by its node's clock)
 STOPPED = "stopped at the deadline"  # and for one that was still going at the deadline
 
 
@@ -60,11 +61,15 @@ def execute(argv, log, cwd, stop, deadline=None, estimate=None):
     (flock; the lock dies with the process), so two sweeps never run one run at once. If the
     file `stop` appears (the sweep was interrupted; a shared file system on a cluster), the run
     gets SIGTERM, saves its checkpoint and stops. With a deadline (time.time() seconds), a run
-    that starts after it, or whose estimate (seconds; None: unknown) would end after it,
-    returns NO_TIME unstarted, and a run still going at the deadline is stopped so."""
+    that starts after it returns LATE unstarted, one whose estimate (seconds; None: unknown)
+    would end after it NO_TIME, and a run still going at the deadline is stopped so. The two
+    answers are this node's reading of its own clock: a cluster's driver may read another."""
     if stop.exists():  # the sweep was stopped while this task waited in Ray's queue
         return 130
-    if deadline is not None and time.time() + (estimate or 0) > deadline:
+    now = time.time()
+    if deadline is not None and now > deadline:
+        return LATE
+    if deadline is not None and now + (estimate or 0) > deadline:
         return NO_TIME
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log.parent / "LOCK", "a") as lock:
@@ -183,12 +188,11 @@ def run_all(runs, address=None, gpus=0.0, show_bar=True, cpus=None, finished=Non
             elif status == STOPPED:
                 bar.write(f"stopped at the deadline: {run.name} (its checkpoint saved; the same "
                           "command resumes it)")
-            elif status == NO_TIME:  # by the clock of the node that ran the task
-                estimate = margin(run.folder)
-                bar.write(f"not started: {run.name}: " + (
-                    f"its estimated {estimate / 60:.0f} min would end after the deadline"
-                    if estimate is not None and time.time() < deadline else
-                    "the deadline had come"))
+            elif status == LATE:
+                bar.write(f"not started: {run.name}: the deadline had come")
+            elif status == NO_TIME:  # only ever for a run with an estimate, the one it was given
+                bar.write(f"not started: {run.name}: its estimated {margin(run.folder) / 60:.0f} "
+                          "min would end after the deadline")
             elif status == BUSY:
                 bar.write(f"skipped: {run.name} is being run by another sweep (its "
                           f"{run.folder / 'LOCK'} is held); it is left to that one")

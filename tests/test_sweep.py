@@ -249,10 +249,12 @@ def test_a_deadline_starts_no_run_that_would_end_after_it_and_stops_those_going(
                       "signal.signal(signal.SIGTERM, lambda *a: (print('saved'), sys.exit(130)))\n"
                       "time.sleep(60)\n")
     stop, now = tmp_path / "STOP", time.time()
-    for deadline, estimate in ((now + 3600, 7200.0), (now - 1, None)):  # too long; too late
-        log = tmp_path / f"never_{estimate}.txt"
+    for deadline, estimate, status in ((now + 3600, 7200.0, sweep.NO_TIME),  # too long
+                                       (now - 1, None, sweep.LATE),  # too late
+                                       (now - 1, 7200.0, sweep.LATE)):  # too late, whatever else
+        log = tmp_path / f"never_{deadline}_{estimate}.txt"
         assert sweep.execute([str(script)], log, str(tmp_path), stop, deadline,
-                             estimate) == sweep.NO_TIME
+                             estimate) == status
         assert not log.exists()
     log = tmp_path / "log.txt"  # an estimate that fits, or none: it runs until the deadline
     t = time.time()
@@ -655,6 +657,8 @@ def test_an_estimate_ending_at_the_deadline_starts_and_a_ctrl_c_exits_130(tmp_pa
     assert sweep.execute([run], tmp_path / "b.txt", str(tmp_path), stop, 1000.0, None) == 0
     assert sweep.execute([run], tmp_path / "c.txt", str(tmp_path), stop, 1010.0,
                          10.5) == sweep.NO_TIME
+    assert sweep.execute([run], tmp_path / "d.txt", str(tmp_path), stop, 999.99,
+                         None) == sweep.LATE
     monkeypatch.undo()
 
     def interrupted(*a, **kw):
@@ -921,10 +925,14 @@ def test_run_all_gives_each_task_the_deadline_and_its_estimate_with_a_margin(
         return {runs[0].folder: (3000.0, False), runs[1].folder: (None, True)}
     monkeypatch.setattr(progress, "estimates", estimates)
     monkeypatch.setattr(sweep.time, "time", lambda: 1000.0)
-    # every task answers NO_TIME; one whose estimate is unknown says so only where its node's
-    # clock is past the deadline (a cluster's clocks differ): the deadline had come
-    for deadline, fill in ((9000.0, False), (9000.0, True), (1000.0, False)):
-        ray = scripted_ray(answers={r.name: sweep.NO_TIME for r in runs})
+    # every task answers unstarted, as its node's clock reads it: the run with an estimate
+    # NO_TIME where it had one to go by, the others LATE. The driver's clock (1000 s) is before
+    # both deadlines: on a cluster the nodes' clocks differ, and the line gives the node's reason
+    # (last: a node whose clock is past the deadline answers LATE for the run with an estimate)
+    for deadline, fill, first in ((9000.0, False, sweep.NO_TIME), (9000.0, True, sweep.LATE),
+                                  (1001.0, False, sweep.NO_TIME), (1001.0, False, sweep.LATE)):
+        answers = {r.name: sweep.LATE for r in runs} | {runs[0].name: first}
+        ray = scripted_ray(answers=answers)
         filling = {"fill": True} if fill else {}  # by default: False
         assert sweep.run_all(runs, deadline=deadline, pool=pool, show_bar=False,
                              **filling) == []
@@ -936,7 +944,7 @@ def test_run_all_gives_each_task_the_deadline_and_its_estimate_with_a_margin(
         printed = "".join(capsys.readouterr()).splitlines()
         lines = [line for line in printed if line.startswith("not started")]
         late = [f"not started: {r.name}: the deadline had come" for r in todo]
-        if deadline > 1000.0 and not fill:
+        if first == sweep.NO_TIME:
             late[1] = (f"not started: {runs[0].name}: its estimated 55 min would end after the "
                        "deadline")
         assert lines == late
