@@ -171,13 +171,15 @@ class FENet:
         self.nets = type("Nets", (), {"param_groups": lambda self: {"theta": [weight],
                                                                     "phi": []}})()
     def update(self, expert, agent, datasets):
-        builtins.bench_log.append(("update", tuple(expert["obs"].shape), sorted(datasets)))
+        builtins.bench_log.append(("update", tuple(expert["obs"].shape), sorted(datasets),
+                                   sorted({t.device.type for b in (expert, agent)
+                                           for t in b.values()})))
 """,
     "losses.py": """
 import builtins
 def free_energy(nets, batch, cfg, with_reward=True, with_policy_prior=True):
     builtins.bench_log.append(("F", tuple(batch["obs"].shape), cfg.burn_in, with_reward,
-                               with_policy_prior))
+                               with_policy_prior, sorted({t.device.type for t in batch.values()})))
     return (nets.param_groups()["theta"][0] * 0).sum(), None, None
 """,
     "train.py": """
@@ -200,8 +202,8 @@ def parse(argv, cls):
 import builtins, dataclasses
 @dataclasses.dataclass
 class BaselineConfig:
-    def resolved(self, given):
-        builtins.bench_log.append(("resolved", sorted(given)))
+    def resolved(self, given=None):  # None: a checkout whose parse gave no flags
+        builtins.bench_log.append(("resolved", None if given is None else sorted(given)))
         return self
 class PlaNetAgent:
     def __init__(self, cfg, shape, actions, device):
@@ -209,7 +211,7 @@ class PlaNetAgent:
     def reset(self):
         builtins.bench_log.append(("reset",))
     def act(self, obs, explore, rng):
-        return obs.shape, obs.dtype.name, explore
+        return obs.shape, obs.dtype.name, explore, int(rng.integers(10**9))
 """,
 }
 
@@ -233,10 +235,10 @@ def test_the_updates_are_built_from_the_checkout_at_its_defaults_for_the_observa
     assert sys.modules["config"] is config  # this checkout's modules are back
     log.clear()
     steps["fenet"]()  # one update on B chunks of each dataset, of the shape asked
-    assert log == [("update", (3, 8, 17), ["agent", "expert"])]
+    assert log == [("update", (3, 8, 17), ["agent", "expert"], ["cpu"])]
     log.clear()
     steps["wm"]()  # F_t on 2B chunks, all L rows, with the reward and no policy prior
-    assert log == [("F", (6, 8, 17), 0, True, False)]
+    assert log == [("F", (6, 8, 17), 0, True, False, ["cpu"])]
     assert set(steps) == {"fenet", "wm"}
 
 
@@ -246,12 +248,12 @@ def test_the_cycle_is_built_from_the_checkout_as_a_walker_state_run_of_imitation
     cycle = bench.cycle_from(stub, "cpu", True, 2)
     assert log == [("resolved", True), ("env", "state", "walker_walk", "imitation_rl", 20, 0),
                    ("FENet", "state", True, 25, 50, 20, (5,), 2, "cpu"),
-                   ("update", (25, 50, 5), ["agent", "expert"])]  # the warm-up
+                   ("update", (25, 50, 5), ["agent", "expert"], ["cpu"])]  # the warm-up
     log.clear()
     began = time.perf_counter()
     t_updates, t_act, steps = cycle()  # the cycle itself, not the test episode
     explored = ("episode", "FENet", True, "Generator")  # the agent's, with noise
-    assert log == [("update", (25, 50, 5), ["agent", "expert"])] * 2 + [explored]
+    assert log == [("update", (25, 50, 5), ["agent", "expert"], ["cpu"])] * 2 + [explored]
     assert steps == 20 and 0 <= t_updates + t_act <= time.perf_counter() - began
     log.clear()
     bench.cycle_from(stub, "cpu", False, 1)
@@ -268,7 +270,8 @@ def test_the_cem_action_is_built_from_the_checkout_with_the_flags_asked(stub_che
     act = bench.cem_from(stub, tiny, "cpu", amp, flags)
     assert log == [("parse", argv), ("resolved", ["given"]), ("PlaNet", (64, 64, 3), 6, "cpu"),
                    ("reset",)]
-    assert act() == ((64, 64, 3), "uint8", False)  # a pixel observation, no exploration
+    assert act()[:3] == ((64, 64, 3), "uint8", False)  # a pixel observation, no exploration
+    assert act()[3] == act()[3]  # each action from the same fixed seed: the same draws
 
 
 def test_bench_against_times_each_work_of_both_checkouts_and_reports_it_against_the_other(
@@ -395,7 +398,7 @@ def test_the_cycles_test_episode_and_update_are_the_agents(stub_checkout):
     test()
     update()
     assert log == [("episode", "FENet", False, "Generator"),  # no noise
-                   ("update", (25, 50, 5), ["agent", "expert"])]
+                   ("update", (25, 50, 5), ["agent", "expert"], ["cpu"])]
 
 
 def test_plans_int8_asks_the_device_and_the_checkouts_config(monkeypatch):
@@ -404,3 +407,47 @@ def test_plans_int8_asks_the_device_and_the_checkouts_config(monkeypatch):
     assert bench.plans_int8("cpu") and probed == ["cpu"]  # this checkout has --plan-int8
     monkeypatch.setattr(bench, "baseline_knows", lambda field: field != "plan_int8")
     assert not bench.plans_int8("cpu")  # a checkout of before it
+
+
+def test_the_chunks_and_the_updates_are_on_the_device_asked(stub_checkout):
+    b = bench.batch((17,), 3, 8, 6, "meta")  # "meta": a device other than the CPU, on any machine
+    assert tuple(b["obs"].shape) == (3, 8, 17) and "state" not in b and len(b) > 2
+    assert {t.device.type for t in b.values()} == {"meta"}
+    stub, log = stub_checkout
+    steps = bench.updates_of(stub, "state", (17,), 3, 8, "meta", True)
+    steps["fenet"]()
+    steps["wm"]()
+    assert log[-2:] == [("update", (3, 8, 17), ["agent", "expert"], ["meta"]),
+                        ("F", (6, 8, 17), 0, True, False, ["meta"])]
+
+
+def test_a_checkout_of_before_the_newer_signatures_is_still_timed(stub_checkout):
+    stub, log = stub_checkout
+    # free_energy without with_policy_prior (its F_t had the prior): called without it
+    (stub / "losses.py").write_text(STUB_CHECKOUT["losses.py"].replace(
+        ", with_policy_prior=True):", "):").replace("with_policy_prior,", "None,"))
+    bench.updates_of(stub, "state", (17,), 3, 8, "cpu", True)["wm"]()
+    assert log[-1] == ("F", (6, 8, 17), 0, True, None, ["cpu"])
+    # parse giving (cfg, run_dir, parser), before it kept the flags given: resolved() bare
+    (stub / "train.py").write_text(STUB_CHECKOUT["train.py"].replace(
+        'return cls(), None, None, {"given"}', "return cls(), None, None"))
+    log.clear()
+    act = bench.cem_from(stub, True, "cpu", False)
+    assert log[:2] == [("parse", ["--tiny"]), ("resolved", None)] and act()[2] is False
+    # rssm without native_bfloat16: such a checkout planned in bfloat16 everywhere
+    import timing
+    (stub / "rssm.py").write_text("")
+    with timing.imports_from(stub):
+        assert bench.bfloat16_native("cpu") is True
+    (stub / "rssm.py").write_text("native_bfloat16 = lambda device: device == 'bf16 here'\n")
+    with timing.imports_from(stub):
+        assert bench.bfloat16_native("bf16 here") is True and bench.bfloat16_native("cpu") is False
+
+
+def test_a_state_model_plans_from_a_float_observation(stub_checkout):
+    import timing
+    stub, log = stub_checkout
+    with timing.imports_from(stub):
+        act = bench.planet_act(True, (5,), "cpu")
+    assert act()[:2] == ((5,), "float32")
+    assert log[0] == ("parse", ["--tiny"]) and ("PlaNet", (5,), 6, "cpu") in log  # fp32 default
