@@ -451,3 +451,114 @@ def test_a_state_model_plans_from_a_float_observation(stub_checkout):
         act = bench.planet_act(True, (5,), "cpu")
     assert act()[:2] == ((5,), "float32")
     assert log[0] == ("parse", ["--tiny"]) and ("PlaNet", (5,), 6, "cpu") in log  # fp32 default
+
+
+def scripted_bench(monkeypatch):
+    """bench.main's measurements as stand-ins, on a CPU with neither bfloat16 nor int8
+    products; what main asks of them lands in the list returned. Each answer is fixed, so each
+    printed number can be checked by hand."""
+    import timing
+    calls = []
+
+    def work(*labels):  # a work that says what it was built as
+        fn = lambda: None  # noqa: E731
+        fn.labels = labels
+        return fn
+
+    def planet_act(tiny, shape, device, amp=False, planner=()):
+        calls.append(("planet", tiny, shape, device, amp, list(planner)))
+        return work("planet", tuple(planner))
+
+    # seconds per round: matmul at 100 GFLOPS; fp32 1.5 s, compiled 1.4 s; products 1.25 s
+    per_round = {"matmul": timing.MATMUL_FLOP / 100e9, "fp32": 1.5, "--compile": 1.4}
+
+    def interleaved(works, rounds):
+        calls.append(("rounds", rounds, list(works)))
+        return {n: [per_round.get(n, 1.25)] * rounds for n in works}
+    as_machine(monkeypatch, bfloat16=False, int8=False)
+    monkeypatch.setattr(bench, "bench_updates", lambda cfg, shape, B, L, device, repeats: (
+        calls.append(("updates", cfg.obs, cfg.amp, cfg.tiny, shape, B, L, device, repeats))
+        or (1.5, 0.25)))
+    monkeypatch.setattr(bench, "bench_cycle", lambda base, device, C, steps: (
+        calls.append(("cycle", base.tiny, device, C, steps)) or (10.0, 5.0, 2.0, 500, 2e9)))
+    monkeypatch.setattr(bench, "planet_act", planet_act)
+    monkeypatch.setattr(bench, "bench_env", lambda task, steps: (
+        calls.append(("env", task, steps)) or (120.0, 80.0, 4)))
+    monkeypatch.setattr(timing, "matmul_gflops", lambda device: 100.0)
+    monkeypatch.setattr(timing, "flops_of", lambda act: 1.2e11)
+    monkeypatch.setattr(timing, "products_work", lambda act: (work("products"), 1088))
+    monkeypatch.setattr(timing, "matmul_work", lambda device: work("matmul"))
+    monkeypatch.setattr(timing, "interleaved", interleaved)
+    monkeypatch.setattr(timing, "timed", lambda fn, repeats: (
+        calls.append(("timed", fn.labels, repeats)) or (0.1 if "300" in fn.labels[1] else 0.6)))
+    return calls
+
+
+def test_bench_at_its_defaults_times_every_part_at_the_papers_sizes_and_prints_the_arithmetic(
+        monkeypatch, capsys):
+    calls = scripted_bench(monkeypatch)
+    bench.main([])  # every part, kaixhin left out without --kaixhin: the defaults a user gets
+    out = capsys.readouterr().out.splitlines()
+    updates = [("updates", obs, False, False, shape, B, L, "cpu", 2)  # --repeats 2
+               for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,)))
+               for B, L in ((25, 50), (8, 20))]
+    assert calls[:5] == [*updates, ("cycle", False, "cpu", 100, None)]  # C = 100, the paper's
+    cpu, paper = (experiments_planner()[n] for n in ("cpu", "paper"))
+    assert calls[5:8] == [("planet", False, (64, 64, 3), "cpu", False, []),
+                          ("rounds", 4, ["matmul", "fp32", "products alone (its 1088 products "
+                                         "in its order, nothing between)"]),
+                          ("planet", False, (24,), "cpu", False, cpu)]
+    plain = [f for f in paper if f not in ("--plan-amp", "--compile")]  # the float32 round
+    assert calls[-2:] == [("timed", ("planet", tuple(plain)), 2), ("env", "cheetah_run", 300)]
+    assert "update pixels       B=25+25 L=50: FENet imitation RL 1.500 s; world model alone (F_t " \
+           "on 50 chunks, no burn-in) 0.250 s" in out
+    assert ("cycle walker_walk state: 100 imitation-RL updates 10.0 s + one 500-step episode of "
+            "acting 5.0 s = 15.0 s per episode cycle; a test episode 2.0 s; an update is 2.00 "
+            "GFLOP, so at the fp32 matmul rate (100 GFLOPS) the 100 updates take at least "
+            "2.0 s") in out
+    assert ("CEM action (pixels model): 1500 ms; 120.0 GFLOP; matmul (1000x200)@(200x600) fp32 "
+            "100 GFLOPS, so the fp32 limit is 1200 ms: 80% of it reached (medians of 4 "
+            "interleaved rounds; per round 80-80%)") in out
+    assert any(line.startswith("CEM action (pixels model) products alone (its 1088 products")
+               and line.endswith(": 96% of it reached (medians of 4 interleaved rounds; per "
+                                 "round 96-96%)") for line in out)
+    assert ("CEM action over its products alone (the time of all that is not a product): fp32 "
+            "x1.20 (median per round)") in out
+    assert ("CEM action (walker state model) float32: experiments.toml's paper preset 600 ms, "
+            f"its cpu preset ({' '.join(cpu[:6])}) 100 ms: x6.0 less") in out
+    assert cpu[6:] == ["--plan-amp", "--compile"]  # what the float32 round leaves out
+    assert ("env cheetah_run R=4: 120.0 agent steps/s with fast 64x64 pixels; raw simulator + "
+            "default render 80.0/s") in out
+    assert not any("Kaixhin" in line for line in out)
+
+
+def experiments_planner():
+    import experiments
+    return experiments.load_spec("planner")["planner"]
+
+
+def test_bench_names_what_it_refuses_and_the_fix(monkeypatch, capsys, tmp_path):
+    calls = scripted_bench(monkeypatch)
+    for argv, message in (
+            (["--parts", "cyle,cem"], "--parts: unknown ['cyle']; choose from update, cycle, "
+                                      "cem, env, kaixhin"),
+            (["--code", str(tmp_path)], f"--code {tmp_path}: no fenet.py there; give a "
+                                        "checkout of this project"),
+            (["--against", str(tmp_path)], f"--against {tmp_path}: no fenet.py there"),
+            (["--against", str(Path(bench.__file__).parent), "--parts", "env"],
+             "--against times the update, cycle and cem parts: add one of them to --parts")):
+        with pytest.raises(SystemExit) as e:
+            bench.main(argv)
+        assert e.value.code == 2 and message in capsys.readouterr().err
+    assert calls == []  # before any timing
+    # --kaixhin without the kaixhin part: its folder is not read
+    bench.main(["--parts", "env", "--kaixhin", str(tmp_path)])
+    assert calls == [("env", "cheetah_run", 300)]
+
+
+def test_bench_code_imports_from_the_checkout_named_first(monkeypatch, tmp_path):
+    scripted_bench(monkeypatch)
+    (tmp_path / "fenet.py").write_text("")
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    bench.main(["--code", str(tmp_path / ".." / tmp_path.name), "--parts", "env"])
+    assert sys.path[0] == str(tmp_path.resolve())
