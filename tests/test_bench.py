@@ -562,3 +562,27 @@ def test_bench_code_imports_from_the_checkout_named_first(monkeypatch, tmp_path)
     monkeypatch.setattr(sys, "path", list(sys.path))
     bench.main(["--code", str(tmp_path / ".." / tmp_path.name), "--parts", "env"])
     assert sys.path[0] == str(tmp_path.resolve())
+
+
+def test_bench_where_bfloat16_and_int8_are_native_reads_each_precision_against_fp32(
+        monkeypatch, capsys):
+    calls = scripted_bench(monkeypatch)
+    as_machine(monkeypatch, bfloat16=True, int8=True)
+    bench.main(["--parts", "update,cem", "--compile", "--rounds", "3", "--repeats", "1"])
+    out = capsys.readouterr().out.splitlines()
+    amp = [c for c in calls if c[0] == "updates" and c[2]]
+    assert amp == [("updates", "pixels", True, False, (64, 64, 3), 25, 50, "cpu", 1)]  # one size
+    rounds, = [c for c in calls if c[0] == "rounds"]
+    assert rounds[1] == 3 and rounds[2][-4:] == [
+        "--amp", "--amp: its bfloat16 products alone (the least any bfloat16 planner of these "
+        "products can take)", "--amp --compile", "--plan-int8 --compile"]
+    assert ("CEM action (pixels model) --compile: 1400 ms; 120.0 GFLOP (the plain planner's; "
+            "this form multiplies W_hh h_0 once, not J times); matmul (1000x200)@(200x600) fp32 "
+            "100 GFLOPS, so the fp32 limit is 1200 ms: 86% of it reached (medians of 3 "
+            "interleaved rounds; per round 86-86%)") in out
+    assert ("CEM action over its products alone (the time of all that is not a product): fp32 "
+            "x1.20, --compile x1.12 (median per round)") in out
+    assert ("CEM action --amp --compile: 1250 ms, x0.83 of fp32 (median per round, 0.83-0.83; 3 "
+            "interleaved rounds)") in out
+    assert sum("of fp32 (median per round" in line for line in out) == 4
+    assert not any("not timed" in line for line in out)
