@@ -1,6 +1,7 @@
 """bench.py prints numbers and asserts none; this checks that it still runs, and that what it
 times is built from the checkout and with the settings it names."""
 import builtins
+import re
 import sys
 import time
 from pathlib import Path
@@ -499,6 +500,10 @@ def test_bench_at_its_defaults_times_every_part_at_the_papers_sizes_and_prints_t
     calls = scripted_bench(monkeypatch)
     bench.main([])  # every part, kaixhin left out without --kaixhin: the defaults a user gets
     out = capsys.readouterr().out.splitlines()
+    assert re.fullmatch(r"# fenet bench  \d{4}-\d\d-\d\d \d\d:\d\d  code \S+  torch \S+  "
+                        r"device cpu  \S+  threads \d+  malloc \S+", out[0]), out[0]
+    assert out[1] == ("update pixels --amp: not timed: this cpu has no native bfloat16, so --amp "
+                      "runs the convolutions in float32")
     updates = [("updates", obs, False, False, shape, B, L, "cpu", 2)  # --repeats 2
                for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,)))
                for B, L in ((25, 50), (8, 20))]
@@ -556,19 +561,45 @@ def test_bench_names_what_it_refuses_and_the_fix(monkeypatch, capsys, tmp_path):
     assert calls == [("env", "cheetah_run", 300)]
 
 
-def test_bench_code_imports_from_the_checkout_named_first(monkeypatch, tmp_path):
+def test_bench_code_imports_from_the_checkout_named_first_and_threads_are_set(monkeypatch,
+                                                                              tmp_path):
     scripted_bench(monkeypatch)
     (tmp_path / "fenet.py").write_text("")
     monkeypatch.setattr(sys, "path", list(sys.path))
+    threads = []
+    monkeypatch.setattr(bench.torch, "set_num_threads", threads.append)
     bench.main(["--code", str(tmp_path / ".." / tmp_path.name), "--parts", "env"])
-    assert sys.path[0] == str(tmp_path.resolve())
+    assert sys.path[0] == str(tmp_path.resolve()) and threads == []  # torch's choice
+    bench.main(["--threads", "3", "--parts", "env"])
+    assert threads == [3]
+
+
+def test_bench_against_hands_its_parts_to_bench_against_and_times_them_once(monkeypatch,
+                                                                           tmp_path):
+    calls = scripted_bench(monkeypatch)
+    monkeypatch.setattr(bench, "bench_against",  # the parts as given (main then drops them)
+                        lambda parts, *a: calls.append(("against", set(parts), *a)))
+    (tmp_path / "fenet.py").write_text("")
+    this = Path(bench.__file__).resolve().parent
+    bench.main(["--against", str(tmp_path / ".." / tmp_path.name), "--parts", "update,cem,env",
+                "--compile"])
+    assert calls == [("against", {"update", "cem", "env"}, this, tmp_path.resolve(), "cpu",
+                      False, 4, [(25, 50), (8, 20)], 100, True), ("env", "cheetah_run", 300)]
+    calls.clear()
+    bench.main(["--against", str(tmp_path), "--parts", "cycle", "--tiny", "--rounds", "2",
+                "--updates", "7", "--device", "meta"])
+    assert calls == [("against", {"cycle"}, this, tmp_path.resolve(), "meta", True, 2, [(3, 8)],
+                      2, False)]  # --tiny: 2 updates a cycle
 
 
 def test_bench_where_bfloat16_and_int8_are_native_reads_each_precision_against_fp32(
         monkeypatch, capsys):
     calls = scripted_bench(monkeypatch)
     as_machine(monkeypatch, bfloat16=True, int8=True)
+    probed = []
+    monkeypatch.setattr(bench, "bfloat16_native", lambda device: probed.append(device) or True)
     bench.main(["--parts", "update,cem", "--compile", "--rounds", "3", "--repeats", "1"])
+    assert probed == ["cpu", "cpu"]  # the update part's and the cem part's
     out = capsys.readouterr().out.splitlines()
     amp = [c for c in calls if c[0] == "updates" and c[2]]
     assert amp == [("updates", "pixels", True, False, (64, 64, 3), 25, 50, "cpu", 1)]  # one size
