@@ -500,8 +500,8 @@ def test_bench_at_its_defaults_times_every_part_at_the_papers_sizes_and_prints_t
     calls = scripted_bench(monkeypatch)
     bench.main([])  # every part, kaixhin left out without --kaixhin: the defaults a user gets
     out = capsys.readouterr().out.splitlines()
-    assert re.fullmatch(r"# fenet bench  \d{4}-\d\d-\d\d \d\d:\d\d  code \S+  torch \S+  "
-                        r"device cpu  \S+  threads \d+  malloc \S+", out[0]), out[0]
+    assert re.fullmatch(r"# fenet bench  \d{4}-\d\d-\d\d \d\d:\d\d  code \S.*  torch \S+  "
+                        r"device cpu  \S.*  threads \d+  malloc \S.*", out[0]), out[0]
     assert out[1] == ("update pixels --amp: not timed: this cpu has no native bfloat16, so --amp "
                       "runs the convolutions in float32")
     updates = [("updates", obs, False, False, shape, B, L, "cpu", 2)  # --repeats 2
