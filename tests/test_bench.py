@@ -601,6 +601,9 @@ def test_bench_where_bfloat16_and_int8_are_native_reads_each_precision_against_f
     bench.main(["--parts", "update,cem", "--compile", "--rounds", "3", "--repeats", "1"])
     assert probed == ["cpu", "cpu"]  # the update part's and the cem part's
     out = capsys.readouterr().out.splitlines()
+    pixels = [c[4:] for c in calls if c[0] == "planet" and c[2] == (64, 64, 3)]
+    assert pixels == [(False, []), (False, ["--compile"]), (True, []), (True, ["--compile"]),
+                      (False, ["--plan-int8", "--compile"])]  # fp32, then the rounds
     amp = [c for c in calls if c[0] == "updates" and c[2]]
     assert amp == [("updates", "pixels", True, False, (64, 64, 3), 25, 50, "cpu", 1)]  # one size
     rounds, = [c for c in calls if c[0] == "rounds"]
@@ -617,3 +620,21 @@ def test_bench_where_bfloat16_and_int8_are_native_reads_each_precision_against_f
             "interleaved rounds)") in out
     assert sum("of fp32 (median per round" in line for line in out) == 4
     assert not any("not timed" in line for line in out)
+
+
+def test_bench_gives_each_measurement_the_device_and_the_tiny_sizes(monkeypatch, capsys):
+    calls = scripted_bench(monkeypatch)
+    import timing
+    asked = []
+    for name in ("matmul_gflops", "matmul_work"):
+        measure = getattr(timing, name)
+        monkeypatch.setattr(timing, name, lambda device, m=measure, n=name: (
+            asked.append((n, device)) or m(device)))
+    monkeypatch.setattr(bench, "native_int8", lambda device: asked.append(("int8", device)))
+    bench.main(["--tiny", "--device", "meta", "--parts", "cycle,cem", "--compile",
+                "--updates", "7", "--rounds", "5"])
+    assert calls[0] == ("cycle", True, "meta", 2, 20)  # --tiny: 2 updates, 20-step episodes
+    assert {c[1:4] for c in calls if c[0] == "planet"} == {(True, (64, 64, 3), "meta"),
+                                                          (True, (24,), "meta")}
+    assert [c[1] for c in calls if c[0] == "rounds"] == [1]  # --tiny: one round
+    assert asked == [("matmul_gflops", "meta"), ("matmul_work", "meta"), ("int8", "meta")]
