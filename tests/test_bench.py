@@ -581,10 +581,13 @@ def test_bench_against_hands_its_parts_to_bench_against_and_times_them_once(monk
                         lambda parts, *a: calls.append(("against", set(parts), *a)))
     (tmp_path / "fenet.py").write_text("")
     this = Path(bench.__file__).resolve().parent
-    bench.main(["--against", str(tmp_path / ".." / tmp_path.name), "--parts", "update,cem,env",
+    bench.main(["--against", str(tmp_path / ".." / tmp_path.name), "--parts", "update,env",
                 "--compile"])
-    assert calls == [("against", {"update", "cem", "env"}, this, tmp_path.resolve(), "cpu",
+    assert calls == [("against", {"update", "env"}, this, tmp_path.resolve(), "cpu",
                       False, 4, [(25, 50), (8, 20)], 100, True), ("env", "cheetah_run", 300)]
+    calls.clear()
+    bench.main(["--against", str(tmp_path), "--parts", "cem"])  # each of the three parts alone
+    assert [c[:2] for c in calls] == [("against", {"cem"})]
     calls.clear()
     bench.main(["--against", str(tmp_path), "--parts", "cycle", "--tiny", "--rounds", "2",
                 "--updates", "7", "--device", "meta"])
