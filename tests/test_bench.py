@@ -549,12 +549,13 @@ def test_bench_names_what_it_refuses_and_the_fix(monkeypatch, capsys, tmp_path):
                                       "cem, env, kaixhin"),
             (["--code", str(tmp_path)], f"--code {tmp_path}: no fenet.py there; give a "
                                         "checkout of this project"),
-            (["--against", str(tmp_path)], f"--against {tmp_path}: no fenet.py there"),
+            (["--against", str(tmp_path)], f"--against {tmp_path}: no fenet.py there; give a "
+                                           "checkout of this project"),
             (["--against", str(Path(bench.__file__).parent), "--parts", "env"],
              "--against times the update, cycle and cem parts: add one of them to --parts")):
         with pytest.raises(SystemExit) as e:
             bench.main(argv)
-        assert e.value.code == 2 and message in capsys.readouterr().err
+        assert e.value.code == 2 and capsys.readouterr().err.endswith(f"error: {message}\n")
     assert calls == []  # before any timing
     # --kaixhin without the kaixhin part: its folder is not read
     bench.main(["--parts", "env", "--kaixhin", str(tmp_path)])
