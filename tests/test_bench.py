@@ -491,7 +491,7 @@ def scripted_bench(monkeypatch):
     monkeypatch.setattr(timing, "matmul_work", lambda device: work("matmul"))
     monkeypatch.setattr(timing, "interleaved", interleaved)
     monkeypatch.setattr(timing, "timed", lambda fn, repeats: (
-        calls.append(("timed", fn.labels, repeats)) or (0.1 if "300" in fn.labels[1] else 0.6)))
+        calls.append(("timed", fn.labels, repeats)) or (1.0 if "300" in fn.labels[1] else 6.0)))
     return calls
 
 
@@ -529,8 +529,12 @@ def test_bench_at_its_defaults_times_every_part_at_the_papers_sizes_and_prints_t
                                  "round 96-96%)") for line in out)
     assert ("CEM action over its products alone (the time of all that is not a product): fp32 "
             "x1.20 (median per round)") in out
-    assert ("CEM action (walker state model) float32: experiments.toml's paper preset 600 ms, "
-            f"its cpu preset ({' '.join(cpu[:6])}) 100 ms: x6.0 less") in out
+    assert ("CEM action (walker state model) --plan-amp --compile: experiments.toml's paper "
+            f"preset 6000 ms, its cpu preset ({' '.join(cpu)}) 1000 ms: x6.0 less") in out
+    assert ("CEM action (walker state model) float32: experiments.toml's paper preset 6000 ms, "
+            f"its cpu preset ({' '.join(cpu[:6])}) 1000 ms: x6.0 less") in out
+    assert ("CEM action --amp: not timed: this cpu has no native bfloat16, so --amp and "
+            "--plan-amp plan in float32 (the lines above)") in out
     assert cpu[6:] == ["--plan-amp", "--compile"]  # what the float32 round leaves out
     assert ("env cheetah_run R=4: 120.0 agent steps/s with fast 64x64 pixels; raw simulator + "
             "default render 80.0/s") in out
@@ -635,10 +639,29 @@ def test_bench_gives_each_measurement_the_device_and_the_tiny_sizes(monkeypatch,
         monkeypatch.setattr(timing, name, lambda device, m=measure, n=name: (
             asked.append((n, device)) or m(device)))
     monkeypatch.setattr(bench, "native_int8", lambda device: asked.append(("int8", device)))
-    bench.main(["--tiny", "--device", "meta", "--parts", "cycle,cem", "--compile",
+    bench.main(["--tiny", "--device", "meta", "--parts", "cycle,cem,env", "--compile",
                 "--updates", "7", "--rounds", "5"])
+    assert calls[-1] == ("env", "cheetah_run", 20)  # --tiny: 20 steps
     assert calls[0] == ("cycle", True, "meta", 2, 20)  # --tiny: 2 updates, 20-step episodes
     assert {c[1:4] for c in calls if c[0] == "planet"} == {(True, (64, 64, 3), "meta"),
                                                           (True, (24,), "meta")}
     assert [c[1] for c in calls if c[0] == "rounds"] == [1]  # --tiny: one round
     assert asked == [("matmul_gflops", "meta"), ("matmul_work", "meta"), ("int8", "meta")]
+
+
+def test_bench_says_why_it_plans_int8_in_float32_and_times_an_old_checkout_in_float32(
+        monkeypatch, capsys):
+    from int8 import NOT_NATIVE_INT8
+    scripted_bench(monkeypatch)
+    probed = []
+    monkeypatch.setattr(bench, "native_int8", lambda device: probed.append(device) and False)
+    bench.main(["--parts", "cem", "--compile"])
+    out = capsys.readouterr().out.splitlines()
+    assert probed == ["cpu", "cpu"]  # plans_int8's, then the line's
+    assert (f"CEM action --plan-int8 --compile: not timed: this cpu has {NOT_NATIVE_INT8}, so "
+            "--plan-int8 plans in float32") in out
+    # a checkout of before --plan-amp (--code DIR): its state planners in float32 only
+    monkeypatch.setattr(bench, "baseline_knows", lambda field: False)
+    bench.main(["--parts", "cem"])
+    state = [line for line in capsys.readouterr().out.splitlines() if "walker state" in line]
+    assert len(state) == 1 and state[0].startswith("CEM action (walker state model) float32: ")
