@@ -665,3 +665,42 @@ def test_bench_says_why_it_plans_int8_in_float32_and_times_an_old_checkout_in_fl
     bench.main(["--parts", "cem"])
     state = [line for line in capsys.readouterr().out.splitlines() if "walker state" in line]
     assert len(state) == 1 and state[0].startswith("CEM action (walker state model) float32: ")
+
+
+def test_bench_reads_each_of_ours_against_kaixhin_planet_per_round(monkeypatch, capsys, tmp_path):
+    calls = scripted_bench(monkeypatch)
+    import timing
+    per_round = {"theirs": [2.0, 4.0, 2.0], "": [1.0, 1.0, 1.0]}  # x0.50, x0.25, x0.50
+
+    def interleaved(works, rounds):
+        calls.append(("rounds", rounds, list(works)))
+        return {n: per_round.get(n, [3.0, 3.0, 3.0])[:rounds] for n in works}
+    monkeypatch.setattr(timing, "interleaved", interleaved)
+    monkeypatch.setattr(bench.kaixhin, "load", lambda d: calls.append(("load", d)) or ("M", "P"))
+    monkeypatch.setattr(bench.kaixhin, "world_model_update", lambda models, shape, B, L, device: (
+        calls.append(("theirs wm", models, shape, B, L, device))))
+    monkeypatch.setattr(bench.kaixhin, "planner_action", lambda models, planner, device, tiny: (
+        calls.append(("theirs cem", models, planner, device, tiny))))
+    monkeypatch.setattr(bench, "fenet_agent", lambda cfg, shape, B, L, device: (
+        calls.append(("ours", cfg.obs, cfg.amp, shape, B, L, device)) or ("agent", cfg)))
+    monkeypatch.setattr(bench, "world_model_update", lambda agent, cfg, shape, B, L, device: (
+        lambda: None))
+    bench.main(["--parts", "kaixhin", "--kaixhin", str(tmp_path), "--rounds", "3"])
+    out = [line for line in capsys.readouterr().out.splitlines() if "Kaixhin" in line]
+    assert calls[:4] == [("load", str(tmp_path)),
+                         ("ours", "pixels", False, (64, 64, 3), 50, 50, "cpu"),
+                         ("theirs wm", "M", (64, 64, 3), 50, 50, "cpu"),
+                         ("rounds", 3, ["theirs", ""])]
+    assert ("theirs cem", "M", "P", "cpu", False) in calls
+    assert out[0] == ("world-model update pixels B=50 L=50: fenet 1.000 s, Kaixhin/PlaNet 2.000 s "
+                      "(fp32; medians of 3 interleaved rounds): x0.50 per round (range "
+                      "0.25-0.50)")
+    assert out[1].startswith("world-model update state B=50 L=50: fenet 1.000 s")
+    assert out[2].startswith("CEM action: fenet 1.000 s, Kaixhin/PlaNet 2.000 s") and len(out) == 3
+    calls.clear()
+    bench.main(["--parts", "kaixhin", "--kaixhin", str(tmp_path), "--tiny", "--rounds", "3"])
+    out = [line for line in capsys.readouterr().out.splitlines() if "Kaixhin" in line]
+    assert ("ours", "state", False, (17,), 6, 8, "cpu") in calls
+    assert {c[1] for c in calls if c[0] == "rounds"} == {1}  # --tiny: one round
+    assert all(line.endswith("(range 0.50-0.50)  (--tiny: our networks are tiny, theirs full: "
+                             "no ratio to read)") for line in out) and len(out) == 3
