@@ -612,6 +612,8 @@ def test_bench_where_bfloat16_and_int8_are_native_reads_each_precision_against_f
     pixels = [c[4:] for c in calls if c[0] == "planet" and c[2] == (64, 64, 3)]
     assert pixels == [(False, []), (False, ["--compile"]), (True, []), (True, ["--compile"]),
                       (False, ["--plan-int8", "--compile"])]  # fp32 first, then in round order
+    assert {c[1:4] for c in calls if c[0] == "planet"} == {(False, (64, 64, 3), "cpu"),
+                                                          (False, (24,), "cpu")}  # not --tiny
     amp = [c for c in calls if c[0] == "updates" and c[2]]
     assert amp == [("updates", "pixels", True, False, (64, 64, 3), 25, 50, "cpu", 1)]  # one size
     rounds, = [c for c in calls if c[0] == "rounds"]
