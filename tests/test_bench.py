@@ -687,8 +687,11 @@ def test_bench_reads_each_of_ours_against_kaixhin_planet_per_round(monkeypatch, 
         calls.append(("ours", cfg.obs, cfg.amp, shape, B, L, device)) or ("agent", cfg)))
     monkeypatch.setattr(bench, "world_model_update", lambda agent, cfg, shape, B, L, device: (
         lambda: None))
+    probed = []
+    monkeypatch.setattr(bench, "bfloat16_native", lambda device: probed.append(device) and False)
     bench.main(["--parts", "kaixhin", "--kaixhin", str(tmp_path), "--rounds", "3"])
     out = [line for line in capsys.readouterr().out.splitlines() if "Kaixhin" in line]
+    assert probed == ["cpu"]
     assert calls[:4] == [("load", str(tmp_path)),
                          ("ours", "pixels", False, (64, 64, 3), 50, 50, "cpu"),
                          ("theirs wm", "M", (64, 64, 3), 50, 50, "cpu"),
