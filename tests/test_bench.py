@@ -686,14 +686,14 @@ def test_bench_reads_each_of_ours_against_kaixhin_planet_per_round(monkeypatch, 
     monkeypatch.setattr(bench, "fenet_agent", lambda cfg, shape, B, L, device: (
         calls.append(("ours", cfg.obs, cfg.amp, shape, B, L, device)) or ("agent", cfg)))
     monkeypatch.setattr(bench, "world_model_update", lambda agent, cfg, shape, B, L, device: (
-        lambda: None))
+        calls.append(("ours wm", device)) or (lambda: None)))
     probed = []
     monkeypatch.setattr(bench, "bfloat16_native", lambda device: probed.append(device) and False)
     bench.main(["--parts", "kaixhin", "--kaixhin", str(tmp_path), "--rounds", "3"])
     out = [line for line in capsys.readouterr().out.splitlines() if "Kaixhin" in line]
     assert probed == ["cpu"]
-    assert calls[:4] == [("load", str(tmp_path)),
-                         ("ours", "pixels", False, (64, 64, 3), 50, 50, "cpu"),
+    assert calls[:5] == [("load", str(tmp_path)),
+                         ("ours", "pixels", False, (64, 64, 3), 50, 50, "cpu"), ("ours wm", "cpu"),
                          ("theirs wm", "M", (64, 64, 3), 50, 50, "cpu"),
                          ("rounds", 3, ["theirs", ""])]
     assert ("theirs cem", "M", "P", "cpu", False) in calls
@@ -709,3 +709,13 @@ def test_bench_reads_each_of_ours_against_kaixhin_planet_per_round(monkeypatch, 
     assert {c[1] for c in calls if c[0] == "rounds"} == {1}  # --tiny: one round
     assert all(line.endswith("(range 0.50-0.50)  (--tiny: our networks are tiny, theirs full: "
                              "no ratio to read)") for line in out) and len(out) == 3
+    # where bfloat16 and int8 are native, with --compile: --amp rows beside fp32's
+    monkeypatch.setattr(bench, "bfloat16_native", lambda device: True)
+    monkeypatch.setattr(bench, "native_int8", lambda device: True)
+    calls.clear()
+    bench.main(["--parts", "kaixhin", "--kaixhin", str(tmp_path), "--compile", "--device", "meta"])
+    assert [c[1:3] for c in calls if c[0] == "ours"] == [("pixels", False), ("pixels", True),
+                                                        ("state", False)]
+    assert {c for c in calls if c[0] == "ours wm"} == {("ours wm", "meta")}
+    assert [c[4:] for c in calls if c[0] == "planet"] == [
+        (False, []), (True, []), (True, ["--compile"]), (False, ["--plan-int8", "--compile"])]
