@@ -711,11 +711,27 @@ def test_bench_reads_each_of_ours_against_kaixhin_planet_per_round(monkeypatch, 
                              "no ratio to read)") for line in out) and len(out) == 3
     # where bfloat16 and int8 are native, with --compile: --amp rows beside fp32's
     monkeypatch.setattr(bench, "bfloat16_native", lambda device: True)
-    monkeypatch.setattr(bench, "native_int8", lambda device: True)
+    monkeypatch.setattr(bench, "native_int8", lambda device: probed.append(device) or True)
     calls.clear()
+    probed.clear()
     bench.main(["--parts", "kaixhin", "--kaixhin", str(tmp_path), "--compile", "--device", "meta"])
     assert [c[1:3] for c in calls if c[0] == "ours"] == [("pixels", False), ("pixels", True),
                                                         ("state", False)]
     assert {c for c in calls if c[0] == "ours wm"} == {("ours wm", "meta")}
     assert [c[4:] for c in calls if c[0] == "planet"] == [
         (False, []), (True, []), (True, ["--compile"]), (False, ["--plan-int8", "--compile"])]
+    assert {c[1:4] for c in calls if c[0] == "planet"} == {(False, (64, 64, 3), "meta")}
+    assert probed == ["meta"]  # the int8 probe's
+
+
+def test_bench_ends_with_its_peak_memory_and_cudas_where_there_is_one(monkeypatch, capsys):
+    scripted_bench(monkeypatch)
+    usage = type("Usage", (), {"ru_maxrss": 2048 * 1024})()  # KiB on Linux
+    monkeypatch.setattr(bench.resource, "getrusage", lambda who: usage)
+    monkeypatch.setattr(bench.torch.cuda, "is_available", lambda: False)
+    bench.main(["--parts", "env"])
+    assert capsys.readouterr().out.splitlines()[-1] == "peak memory: 2048 MiB RSS"
+    monkeypatch.setattr(bench.torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(bench.torch.cuda, "max_memory_allocated", lambda: 3 * 2**20)
+    bench.main(["--parts", "env"])
+    assert capsys.readouterr().out.splitlines()[-1] == "peak memory: 2048 MiB RSS, CUDA 3 MiB"
