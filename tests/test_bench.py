@@ -454,10 +454,11 @@ def test_a_state_model_plans_from_a_float_observation(stub_checkout):
     assert log[0] == ("parse", ["--tiny"]) and ("PlaNet", (5,), 6, "cpu") in log  # fp32 default
 
 
-def scripted_bench(monkeypatch):
+def scripted_bench(monkeypatch, per_round=()):
     """bench.main's measurements as stand-ins, on a CPU with neither bfloat16 nor int8
     products; what main asks of them lands in the list returned. Each answer is fixed, so each
-    printed number can be checked by hand."""
+    printed number can be checked by hand. per_round: {work's name: its seconds in each round,
+    repeated as the rounds need}, beside and over the defaults below."""
     import timing
     calls = []
 
@@ -470,12 +471,14 @@ def scripted_bench(monkeypatch):
         calls.append(("planet", tiny, shape, device, amp, list(planner)))
         return work("planet", tuple(planner))
 
-    # seconds per round: matmul at 100 GFLOPS; fp32 1.5 s, compiled 1.4 s; products 1.25 s
-    per_round = {"matmul": timing.MATMUL_FLOP / 100e9, "fp32": 1.5, "--compile": 1.4}
+    # seconds: matmul at 100 GFLOPS; fp32 1.5 s, compiled 1.4 s; any other (products) 1.25 s
+    per_round = {"matmul": [timing.MATMUL_FLOP / 100e9], "fp32": [1.5], "--compile": [1.4],
+                 **dict(per_round)}
 
     def interleaved(works, rounds):
         calls.append(("rounds", rounds, list(works)))
-        return {n: [per_round.get(n, 1.25)] * rounds for n in works}
+        seconds = {n: per_round.get(n, [1.25]) for n in works}
+        return {n: [t[i % len(t)] for i in range(rounds)] for n, t in seconds.items()}
     as_machine(monkeypatch, bfloat16=False, int8=False)
     monkeypatch.setattr(bench, "bench_updates", lambda cfg, shape, B, L, device, repeats: (
         calls.append(("updates", cfg.obs, cfg.amp, cfg.tiny, shape, B, L, device, repeats))
@@ -508,7 +511,9 @@ def test_bench_at_its_defaults_times_every_part_at_the_papers_sizes_and_prints_t
                for obs, shape in (("pixels", (64, 64, 3)), ("state", (17,)))
                for B, L in ((25, 50), (8, 20))]
     assert calls[:5] == [*updates, ("cycle", False, "cpu", 100, None)]  # C = 100, the paper's
-    cpu, paper = (experiments_planner()[n] for n in ("cpu", "paper"))
+    import experiments
+    planner = experiments.load_spec("planner")["planner"]
+    cpu, paper = planner["cpu"], planner["paper"]
     assert calls[5:8] == [("planet", False, (64, 64, 3), "cpu", False, []),
                           ("rounds", 4, ["matmul", "fp32", "products alone (its 1088 products "
                                          "in its order, nothing between)"]),
@@ -539,11 +544,6 @@ def test_bench_at_its_defaults_times_every_part_at_the_papers_sizes_and_prints_t
     assert ("env cheetah_run R=4: 120.0 agent steps/s with fast 64x64 pixels; raw simulator + "
             "default render 80.0/s") in out
     assert not any("Kaixhin" in line for line in out)
-
-
-def experiments_planner():
-    import experiments
-    return experiments.load_spec("planner")["planner"]
 
 
 def test_bench_names_what_it_refuses_and_the_fix(monkeypatch, capsys, tmp_path):
@@ -670,14 +670,7 @@ def test_bench_says_why_it_plans_int8_in_float32_and_times_an_old_checkout_in_fl
 
 
 def test_bench_reads_each_of_ours_against_kaixhin_planet_per_round(monkeypatch, capsys, tmp_path):
-    calls = scripted_bench(monkeypatch)
-    import timing
-    per_round = {"theirs": [2.0, 4.0, 2.0], "": [1.0, 1.0, 1.0]}  # x0.50, x0.25, x0.50
-
-    def interleaved(works, rounds):
-        calls.append(("rounds", rounds, list(works)))
-        return {n: per_round.get(n, [3.0, 3.0, 3.0])[:rounds] for n in works}
-    monkeypatch.setattr(timing, "interleaved", interleaved)
+    calls = scripted_bench(monkeypatch, {"theirs": [2.0, 4.0, 2.0], "": [1.0]})  # x0.5, .25, .5
     monkeypatch.setattr(bench.kaixhin, "load", lambda d: calls.append(("load", d)) or ("M", "P"))
     monkeypatch.setattr(bench.kaixhin, "world_model_update", lambda models, shape, B, L, device: (
         calls.append(("theirs wm", models, shape, B, L, device))))
