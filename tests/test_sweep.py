@@ -1001,10 +1001,11 @@ def test_an_interrupted_run_all_stops_every_run_it_queued_and_says_how_to_go_on(
     runs = six_runs(tmp_path)[1:4]
     for r in runs:  # not even the experiment's folder: as a sweep's first runs wait queued
         r.folder = tmp_path / "new" / "two" / r.name
+    runs[1].folder.mkdir(parents=True)  # but one begun before: its folder is there
     ray = scripted_ray(interrupt=True)
     with pytest.raises(KeyboardInterrupt):
         sweep.run_all(runs)
-    assert all((r.folder / "STOP").exists() for r in runs)  # folders made where none was
+    assert all((r.folder / "STOP").exists() for r in runs)  # folders made where none was, one kept
     todo = runs
     assert [c for c in ray.calls if c[0] in ("cancel", "wait")] == [
         ("wait", 3, 1, 60), *[("cancel", r.name) for r in todo], ("wait", 3, 3, 300)]
