@@ -164,6 +164,72 @@ def test_a_missing_package_is_reported_as_such_not_as_rendering(monkeypatch):
         envs._suite()
 
 
+@pytest.mark.parametrize("gl, shown", [
+    (None, "MUJOCO_GL=None; error: no display"),
+    ("egl", "MUJOCO_GL='egl'; error: no display"),
+    ("", "MUJOCO_GL=''; dm_control reads an empty MUJOCO_GL as glfw: unset it or set it to egl; "
+         "error: no display")])
+def test_a_rendering_error_names_the_users_backend_and_what_failed(monkeypatch, gl, shown):
+    # in this process, where mutmut can reach it (the test above runs a child)
+    if gl is None:
+        monkeypatch.delenv("MUJOCO_GL", raising=False)
+    else:
+        monkeypatch.setenv("MUJOCO_GL", gl)
+    error = envs._render_error(RuntimeError("no display"))
+    assert isinstance(error, envs.SetupError)
+    assert str(error) == f"{envs.HEADLESS_HELP} ({shown})"
+
+
+def test_a_failing_import_or_camera_gets_the_rendering_advice_in_process(monkeypatch):
+    import builtins
+    real_import = builtins.__import__
+
+    def failing_import(name, *args, **kwargs):
+        if name == "dm_control":
+            raise RuntimeError("gl context failed")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    with monkeypatch.context() as m:
+        m.setattr(builtins, "__import__", failing_import)
+        with pytest.raises(envs.SetupError) as e:
+            envs._suite()
+    assert str(e.value).endswith("(MUJOCO_GL='egl'; error: gl context failed)")
+    assert isinstance(e.value.__cause__, RuntimeError)
+    from dm_control.mujoco import engine
+    env = envs.make("cheetah_run", obs="state", render=False)
+
+    def failing_camera(*args):
+        raise ValueError("no EGL device")
+
+    monkeypatch.setattr(engine, "Camera", failing_camera)
+    with pytest.raises(envs.SetupError) as e:
+        env.render()
+    assert str(e.value).endswith("(MUJOCO_GL='egl'; error: no EGL device)")
+    assert isinstance(e.value.__cause__, ValueError)
+    env.close()
+
+
+def test_the_missing_package_message_whole(monkeypatch):
+    monkeypatch.setitem(sys.modules, "dm_control", None)
+    with pytest.raises(envs.SetupError) as e:
+        envs._suite()
+    assert str(e.value) == ("Python package 'dm_control' is not installed (needed by "
+                            "dm_control); run `pip install -r requirements.txt`")
+
+
+def test_the_settotalmass_warning_is_filtered_from_absl_once(monkeypatch):
+    import logging
+    absl = logging.getLogger("absl")
+    monkeypatch.setattr(absl, "filters", [])
+    envs._suite()
+    envs._suite()
+    assert absl.filters == [envs._not_settotalmass]
+    record = lambda msg: logging.LogRecord("absl", logging.WARNING, "", 0, msg, None, None)
+    assert not envs._not_settotalmass(record("The settotalmass attribute is deprecated"))
+    assert envs._not_settotalmass(record("something else"))
+
+
 def test_cheetah_makes_no_deprecation_noise():
     code = "import envs; envs.make('cheetah_run', obs='state', render=False)"
     out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
