@@ -160,8 +160,10 @@ def test_simulate_replays_step_from_a_saved_physics_state():
 
 def test_a_missing_package_is_reported_as_such_not_as_rendering(monkeypatch):
     monkeypatch.setitem(sys.modules, "dm_control", None)
-    with pytest.raises(envs.SetupError, match="'dm_control' is not installed"):
+    with pytest.raises(envs.SetupError) as e:
         envs._suite()
+    assert str(e.value) == ("Python package 'dm_control' is not installed (needed by "
+                            "dm_control); run `pip install -r requirements.txt`")
 
 
 @pytest.mark.parametrize("gl, shown", [
@@ -210,14 +212,6 @@ def test_a_failing_import_or_camera_gets_the_rendering_advice_in_process(monkeyp
     env.close()
 
 
-def test_the_missing_package_message_whole(monkeypatch):
-    monkeypatch.setitem(sys.modules, "dm_control", None)
-    with pytest.raises(envs.SetupError) as e:
-        envs._suite()
-    assert str(e.value) == ("Python package 'dm_control' is not installed (needed by "
-                            "dm_control); run `pip install -r requirements.txt`")
-
-
 def test_the_settotalmass_warning_is_filtered_from_absl_once(monkeypatch):
     import logging
     absl = logging.getLogger("absl")
@@ -225,7 +219,10 @@ def test_the_settotalmass_warning_is_filtered_from_absl_once(monkeypatch):
     envs._suite()
     envs._suite()
     assert absl.filters == [envs._not_settotalmass]
-    record = lambda msg: logging.LogRecord("absl", logging.WARNING, "", 0, msg, None, None)
+
+    def record(msg):
+        return logging.LogRecord("absl", logging.WARNING, "", 0, msg, None, None)
+
     assert not envs._not_settotalmass(record("The settotalmass attribute is deprecated"))
     assert envs._not_settotalmass(record("something else"))
 

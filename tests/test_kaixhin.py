@@ -1,6 +1,6 @@
 """kaixhin.py: Kaixhin/PlaNet's world-model step and planner as its main.py builds them, so that
-bench.py times the same work as theirs (issue 12). Each test reads the step's own models and
-batch and restates the loss of its main.py by hand."""
+bench.py times the same work as theirs (issue 12). The tests read the step's own models and
+batch from its closure, and restate its main.py's loss, clip and Adam by hand."""
 import warnings
 from pathlib import Path
 
@@ -104,24 +104,20 @@ def test_the_world_model_step_is_their_main_pys(obs_shape, monkeypatch):
 
 
 @needs_anchor
-def test_the_world_model_step_is_built_on_the_device_asked():
+def test_the_world_model_step_is_built_and_runs_on_the_device_asked(monkeypatch):
+    # "meta": not the CPU on any machine, and a step there mixes in no CPU tensor (its initial
+    # belief and state are made in the step); meta tensors hold no values, so neither Normal's
+    # argument checks nor the clip's norm can run
     models, _ = kaixhin.load(KAIXHIN)
-    c = closure(kaixhin.world_model_update(models, (17,), 2, 3, "meta"))
+    step = kaixhin.world_model_update(models, (17,), 2, 3, "meta")
+    c = closure(step)
     tensors = [*c["params"], c["obs"], c["act"], c["reward"], c["nonterminals"], c["free_nats"]]
     assert {t.device.type for t in tensors} == {"meta"}
     assert c["dims"] == 2  # a state's squared errors summed over its one dimension
-
-
-@needs_anchor
-def test_the_world_model_step_runs_on_the_device_asked(monkeypatch):
-    # its initial belief and state on that device too: a step on "meta" mixes in no CPU tensor
-    # (meta tensors hold no values: no argument checks of Normal, no clipping's norm)
-    models, _ = kaixhin.load(KAIXHIN)
     monkeypatch.setattr(torch.distributions.Distribution, "_validate_args", False)
     monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", lambda *args, **kwargs: None)
-    step = kaixhin.world_model_update(models, (17,), 2, 3, "meta")
     step()
-    assert {p.grad.device.type for p in closure(step)["params"]} == {"meta"}
+    assert {p.grad.device.type for p in c["params"]} == {"meta"}
 
 
 @needs_anchor
