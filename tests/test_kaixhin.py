@@ -67,7 +67,7 @@ def test_the_world_model_step_is_their_main_pys(obs_shape, monkeypatch):
                                        for p in c[m].parameters()]
     assert [id(p) for p in c["opt"].param_groups[0]["params"]] == [id(p) for p in params]
 
-    with torch.no_grad():  # a posterior far from the prior: KL above the 3 free nats (8.3-8.8)
+    with torch.no_grad():  # a posterior far from the prior: KL above the 3 free nats (7.8-8.7)
         c["trans"].fc_state_posterior.bias[:30] += torch.linspace(0, 1, 30)
 
     # the same step by hand, on copies: their main.py's loss, clip at norm 1000, Adam
