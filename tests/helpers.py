@@ -1,10 +1,18 @@
 """Small shared builders for the tests."""
 import json
+from pathlib import Path
 
+import pytest
 import torch
 
 import replay
 from config import Config
+
+
+# Kaixhin/PlaNet's models.py and planner.py beside the project (issue 12), absent in a clean clone
+KAIXHIN = Path(__file__).resolve().parents[2] / "shared" / "anchors" / "kaixhin-planet"
+needs_kaixhin = pytest.mark.skipif(not KAIXHIN.is_dir(),
+                                   reason="Kaixhin/PlaNet anchors not in this checkout")
 
 
 def assert_same_gradients(a, b, params, **tolerance):

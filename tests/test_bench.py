@@ -10,8 +10,7 @@ import pytest
 
 import bench
 import runtime
-
-KAIXHIN = Path(__file__).resolve().parents[2] / "shared" / "anchors" / "kaixhin-planet"
+from helpers import KAIXHIN, needs_kaixhin
 
 
 @pytest.fixture(params=[True, False], ids=["bfloat16-native", "no-bfloat16"])
@@ -83,7 +82,7 @@ def test_bench_rejects_an_unknown_part_and_a_folder_without_the_code(tmp_path):
         bench.main(["--tiny", "--parts", "kaixhin", "--kaixhin", str(tmp_path)])
 
 
-@pytest.mark.skipif(not KAIXHIN.is_dir(), reason="Kaixhin/PlaNet anchors not in this checkout")
+@needs_kaixhin
 def test_bench_times_kaixhin_planet_beside_ours(capsys, native):
     bench.main(["--tiny", "--repeats", "1", "--parts", "kaixhin", "--kaixhin", str(KAIXHIN),
                 "--compile"])

@@ -2,17 +2,13 @@
 bench.py times the same work as theirs (issue 12). The tests read the step's own models and
 batch from its closure, and restate its main.py's loss, clip and Adam by hand."""
 import warnings
-from pathlib import Path
 
 import pytest
 import torch
 from torch.distributions import Normal, kl_divergence
 
 import kaixhin
-
-KAIXHIN = Path(__file__).resolve().parents[2] / "shared" / "anchors" / "kaixhin-planet"
-needs_anchor = pytest.mark.skipif(not KAIXHIN.is_dir(),
-                                  reason="Kaixhin/PlaNet anchors not in this checkout")
+from helpers import KAIXHIN, needs_kaixhin
 
 
 def test_a_folder_without_its_files_exits_naming_the_one_missing(tmp_path):
@@ -38,7 +34,16 @@ def shapes(*modules):
     return [tuple(p.shape) for m in modules for p in m.parameters()]
 
 
-@needs_anchor
+def papers_models(models, symbolic=True, size=17):
+    """Their four models at PlaNet's sizes: belief 200, state 30, walker's 6 actions, hidden
+    200, embedding 1024 (the observation's: `size` for states, None for pixels)."""
+    return {"enc": models.Encoder(symbolic, size, 1024),
+            "trans": models.TransitionModel(200, 30, 6, 200, 1024),
+            "dec": models.ObservationModel(symbolic, size, 200, 30, 1024),
+            "rew": models.RewardModel(200, 30, 200)}
+
+
+@needs_kaixhin
 @pytest.mark.parametrize("obs_shape", [(17,), (3, 64, 64)], ids=["state", "pixels"])
 def test_the_world_model_step_is_their_main_pys(obs_shape, monkeypatch):
     models, _ = kaixhin.load(KAIXHIN)
@@ -48,11 +53,9 @@ def test_the_world_model_step_is_their_main_pys(obs_shape, monkeypatch):
     c = closure(step)
     symbolic = len(obs_shape) == 1
     size = obs_shape[0] if symbolic else None
-    # PlaNet's sizes: belief 200, state 30, walker's 6 actions, hidden 200, embedding 1024
-    assert shapes(c["enc"]) == shapes(models.Encoder(symbolic, size, 1024))
-    assert shapes(c["trans"]) == shapes(models.TransitionModel(200, 30, 6, 200, 1024))
-    assert shapes(c["dec"]) == shapes(models.ObservationModel(symbolic, size, 200, 30, 1024))
-    assert shapes(c["rew"]) == shapes(models.RewardModel(200, 30, 200))
+    names = ("enc", "trans", "dec", "rew")
+    copies = papers_models(models, symbolic, size)  # for the same step by hand, below
+    assert [shapes(c[name]) for name in names] == [shapes(copies[name]) for name in names]
     obs, act, reward = c["obs"], c["act"], c["reward"]
     assert obs.shape == (L, B, *obs_shape) and obs.min() < -1 < 1 < obs.max()  # randn
     assert act.shape == (L, B, 6) and act.min() < -0.2 and act.max() > 0.2
@@ -63,20 +66,16 @@ def test_the_world_model_step_is_their_main_pys(obs_shape, monkeypatch):
     assert [g["lr"] for g in c["opt"].param_groups] == [1e-3]
     assert [g["eps"] for g in c["opt"].param_groups] == [1e-4]
     params = c["params"]
-    assert [id(p) for p in params] == [id(p) for m in ("enc", "trans", "dec", "rew")
-                                       for p in c[m].parameters()]
+    assert [id(p) for p in params] == [id(p) for name in names for p in c[name].parameters()]
     assert [id(p) for p in c["opt"].param_groups[0]["params"]] == [id(p) for p in params]
 
     with torch.no_grad():  # a posterior far from the prior: KL above the 3 free nats (7.8-8.7)
         c["trans"].fc_state_posterior.bias[:30] += torch.linspace(0, 1, 30)
 
     # the same step by hand, on copies: their main.py's loss, clip at norm 1000, Adam
-    enc, trans, dec, rew = (models.Encoder(symbolic, size, 1024),
-                            models.TransitionModel(200, 30, 6, 200, 1024),
-                            models.ObservationModel(symbolic, size, 200, 30, 1024),
-                            models.RewardModel(200, 30, 200))
-    for m, name in zip((enc, trans, dec, rew), ("enc", "trans", "dec", "rew")):
-        m.load_state_dict(c[name].state_dict())
+    for name in names:
+        copies[name].load_state_dict(c[name].state_dict())
+    enc, trans, dec, rew = (copies[name] for name in names)
     mine = [p for m in (enc, trans, dec, rew) for p in m.parameters()]
     opt = torch.optim.Adam(mine, lr=1e-3, eps=1e-4)
     torch.manual_seed(1)  # the transition draws its states: the same draws for both steps
@@ -103,7 +102,7 @@ def test_the_world_model_step_is_their_main_pys(obs_shape, monkeypatch):
         torch.testing.assert_close(theirs, ours, rtol=1e-5, atol=1e-7)
 
 
-@needs_anchor
+@needs_kaixhin
 def test_the_world_model_step_is_built_and_runs_on_the_device_asked(monkeypatch):
     # "meta": not the CPU on any machine, and a step there mixes in no CPU tensor (its initial
     # belief and state are made in the step); meta tensors hold no values, so neither Normal's
@@ -120,7 +119,7 @@ def test_the_world_model_step_is_built_and_runs_on_the_device_asked(monkeypatch)
     assert {p.grad.device.type for p in c["params"]} == {"meta"}
 
 
-@needs_anchor
+@needs_kaixhin
 def test_loading_silences_torch_jits_deprecation_of_their_torchscript_only():
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
@@ -133,7 +132,7 @@ def test_loading_silences_torch_jits_deprecation_of_their_torchscript_only():
     assert [str(w.message) for w in seen] == ["another deprecation", "torch.jit's other warnings"]
 
 
-@needs_anchor
+@needs_kaixhin
 @pytest.mark.parametrize("tiny, sizes", [(False, (10, 1000, 100)), (True, (2, 50, 5))])
 def test_the_planner_is_their_cem_at_the_papers_sizes_or_tiny(tiny, sizes):
     models, _ = kaixhin.load(KAIXHIN)
@@ -150,8 +149,8 @@ def test_the_planner_is_their_cem_at_the_papers_sizes_or_tiny(tiny, sizes):
                                  tiny)  # "meta": a device that is not the CPU on any machine
     (action_size, H, I, J, K, trans, rew, low, high), = made
     assert (action_size, H, (I, J, K), low, high) == (6, 12, sizes, -1.0, 1.0)
-    assert shapes(trans) == shapes(models.TransitionModel(200, 30, 6, 200, 1024))
-    assert shapes(rew) == shapes(models.RewardModel(200, 30, 200))
+    papers = papers_models(models)
+    assert (shapes(trans), shapes(rew)) == (shapes(papers["trans"]), shapes(papers["rew"]))
     assert calls == []
     act()
     act()
