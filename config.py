@@ -260,7 +260,8 @@ def flag(name):
 
 def value_index(argv, name):
     """Where the value of flag `name` (e.g. "--threads") sits in argv, a list of words as a sweep
-    writes them ("--threads", "2"); None where the flag is absent or last, with no value after it."""
+    writes them ("--threads", "2"); None where the flag is absent or last, with no value after
+    it."""
     words = list(argv[:-1])
     return words.index(name) + 1 if name in words else None
 

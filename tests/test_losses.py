@@ -255,7 +255,8 @@ class MockNets(nn.Module):
 
 
 def mock_cfg(**kw):
-    """The mock's hand-computed values take sigma_a = 1: KL(q_psi||p_theta) = ||mu_q - mu_p||^2 / 2."""
+    """The mock's hand-computed values take sigma_a = 1:
+    KL(q_psi||p_theta) = ||mu_q - mu_p||^2 / 2."""
     return tiny_cfg(action_std=1.0, **kw)
 
 

@@ -19,8 +19,9 @@ def test_verdicts_follow_the_papers_claims():
         "walker_walk": {"fenet": [900], "fenet_imitation_only": [950]}})
     assert lines == ["- supported: cheetah_run: imitation only best, imitation RL second",
                      "- not supported: walker_walk: imitation RL best"]
-    lines, _ = verdicts.verdicts("planner", {"cheetah_run": {"planet_cpu": [90], "planet_paper": [100]},
-                                          "walker_walk": {"planet_cpu": [50], "planet_paper": [100]}})
+    lines, _ = verdicts.verdicts("planner",
+                                 {"cheetah_run": {"planet_cpu": [90], "planet_paper": [100]},
+                                  "walker_walk": {"planet_cpu": [50], "planet_paper": [100]}})
     assert lines == ["- supported: cheetah_run: PlaNet with the cpu planner within 20% of the "
                      "paper's planner",
                      "- not supported: walker_walk: PlaNet with the cpu planner within 20% of "
