@@ -27,23 +27,23 @@ def project_imports(folder):
     return graph
 
 
+def cycle_through(graph, start):
+    """A path of `graph` from `start` back to itself, or None."""
+    paths, seen = [[start]], set()
+    while paths:
+        path = paths.pop()
+        for nxt in graph[path[-1]]:
+            if nxt == start:
+                return path + [start]
+            if nxt not in seen:
+                seen.add(nxt)
+                paths.append(path + [nxt])
+    return None
+
+
 def import_cycles(graph):
     """Every module that reaches itself through `graph`, with the path it takes."""
-    cycles = []
-    for start in sorted(graph):
-        paths = [[start]]
-        seen = set()
-        while paths:
-            path = paths.pop()
-            for nxt in graph[path[-1]]:
-                if nxt == start:
-                    cycles.append(path + [start])
-                    paths = []
-                    break
-                if nxt not in seen:
-                    seen.add(nxt)
-                    paths.append(path + [nxt])
-    return cycles
+    return [cycle for cycle in (cycle_through(graph, m) for m in sorted(graph)) if cycle]
 
 
 def test_the_cycle_finder_finds_a_cycle_through_a_function_level_import(tmp_path):
