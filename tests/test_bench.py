@@ -108,7 +108,6 @@ def test_bench_against_a_checkout_times_both_in_one_process_and_restores_the_imp
     assert "cycle walker_walk state, 2 imitation-RL updates plus one exploring episode" in out
     assert out.count("this / that per round: median x") == 5
     assert "per episode cycle" not in out  # the cycle ran interleaved only, not again alone
-    import sys
     assert sys.modules["rssm"] is rssm  # the modules built for the rounds are gone again
     with pytest.raises(SystemExit):
         bench.main(["--tiny", "--parts", "env", "--against", str(here)])

@@ -155,8 +155,7 @@ def test_the_planner_is_their_cem_at_the_papers_sizes_or_tiny(tiny, sizes):
     act()
     act()
     (belief, state, grad), _ = calls
-    assert [p.device.type for p in [*trans.parameters(), *rew.parameters()]] == ["meta"] * len(
-        shapes(trans, rew))
+    assert {p.device.type for m in (trans, rew) for p in m.parameters()} == {"meta"}
     assert (belief.device.type, state.device.type) == ("meta", "meta")
     assert (belief.shape, state.shape) == ((1, 200), (1, 30))
     assert not grad  # planning builds no autograd graph
