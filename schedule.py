@@ -1,5 +1,5 @@
 """When a run evaluates (every K-th collected episode and the last) and what its work left
-costs: the updates, actions and evaluations still due, and the start-up estimate of their hours,
+costs: the updates, actions and evaluations still due, and the start-up estimate of their time,
 timed on the run's own agent before any expensive work."""
 import copy
 import sys
@@ -40,6 +40,16 @@ def actions_left(cfg, episodes_done, steps, policies):
     return (cfg.episodes - episodes_done + evaluations * cfg.eval_episodes * policies) * steps
 
 
+def duration(seconds):
+    """A run's time as people read it: '40 s' under a minute, '5 min' under an hour, else hours
+    to the tenth ('5.3 h'); never '0.0 h' for a short run."""
+    if seconds < 59.5:
+        return f"{seconds:.0f} s"
+    if seconds < 3570:  # 59.5 min: rounds to 60 min, so as hours
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
 def estimate_cost(run):
     """Time an update on a synthetic batch, then put the agent, its optimisers and the global
     generators back as they were; print the whole run's cost, on its own line, before any
@@ -73,13 +83,13 @@ def estimate_cost(run):
     updates = (cfg.episodes - run.counters["episode"]) * cfg.collect_interval
     actions = actions_left(cfg, run.counters["episode"], run.env.max_steps,
                            len(agent.test_policies))
-    hours = (seconds * updates + per_action * actions) / 3600
+    total_s = seconds * updates + per_action * actions
     advice = (" Use a GPU (--device cuda), or --obs state for CPU experiments, or --tiny for a "
-              "first look." if run.device == "cpu" and cfg.obs == "pixels" and hours > 24
+              "first look." if run.device == "cpu" and cfg.obs == "pixels" and total_s > 24 * 3600
               else "")
     print(f"estimate: {seconds:.2f} s per update and {per_action:.3f} s per action on "
           f"{run.device}, so {updates} updates and {actions} actions (collected and test "
-          f"episodes) take about {hours:.1f} h (the simulator comes on top).{advice}",
+          f"episodes) take about {duration(total_s)} (the simulator comes on top).{advice}",
           file=sys.stderr)
     return seconds
 

@@ -140,6 +140,18 @@ def test_a_first_update_of_10_s_or_more_is_the_one_timed(clock, capsys):
         in capsys.readouterr().err
 
 
+def test_a_duration_reads_in_seconds_minutes_or_hours_by_its_size():
+    assert [schedule.duration(s) for s in (0.2, 59.4, 59.5, 90, 3569, 3570, 19000)] == \
+        ["0 s", "59 s", "1 min", "2 min", "59 min", "1.0 h", "5.3 h"]
+
+
+def test_a_short_run_is_estimated_in_minutes_not_as_0_0_h(clock, capsys):
+    # 2000 updates of 0.1 s and 30000 actions of 0.004 s: 200 + 120 = 320 s, 5.3 min
+    schedule.estimate_cost(fake_run(FakeAgent(clock, update_s=[0.1, 0.1], act_s=0.004)))
+    assert "30000 actions (collected and test episodes) take about 5 min (the simulator" \
+        in capsys.readouterr().err
+
+
 def test_a_long_pixel_run_on_the_cpu_is_told_of_the_faster_ways(clock, capsys, monkeypatch):
     synced = []
     monkeypatch.setattr(torch.cuda, "synchronize", lambda: synced.append(1))
