@@ -212,6 +212,8 @@ def phase_of(mode, episode, pretrain_episodes):
 
 
 # Range checks of Config.check beyond ">= 1": (field, test, what the message says it must be).
+# numpy and dm_control take seeds in [0, 2^32); train.py's test environment is seeded seed + 10,000
+SEED_MAX = 2**32 - 1 - 10_000
 RANGES = (
     ("lr", lambda x: x > 0, "> 0"),
     ("grad_clip", lambda x: x > 0, "> 0"),
@@ -227,6 +229,7 @@ RANGES = (
     ("obs_std", lambda x: x > 0, "> 0"),
     ("reward_std", lambda x: x > 0, "> 0"),
     ("action_std", lambda x: x > 0, "> 0"),
+    ("seed", lambda x: 0 <= x <= SEED_MAX, f"in [0, {SEED_MAX}]"),
 )
 
 

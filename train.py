@@ -443,7 +443,11 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
     except ValueError as e:
         parser.error(str(e))
     fresh = run_dir is None
-    run_dir = run_dir or rundir.new_run_dir(cfg.logdir, rundir.run_name(cfg))
+    try:
+        run_dir = run_dir or rundir.new_run_dir(cfg.logdir, rundir.run_name(cfg))
+    except OSError as e:  # a parent that is a file, or not writable, or on a read-only disk
+        parser.error(f"--logdir {cfg.logdir}: cannot make a run directory there "
+                     f"({e.strerror or e}); give a writable folder")
     print(f"run directory: {run_dir}", file=sys.stderr)
     try:
         train(cfg, run_dir, agent_cls, datasets_of and datasets_of(cfg))

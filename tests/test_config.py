@@ -90,7 +90,7 @@ BOUNDS = [("lr", [1e-9], [0.0, -1.0]), ("grad_clip", [1e-9], [0.0]),
           ("policy_kl_floor", [0.0], [-0.01]), ("reward_scale", [0.0], [-0.01]),
           ("policy_prior_scale", [0.0], [-0.01]), ("pretrain_episodes", [0], [-1]),
           ("min_std", [0.0], [-0.01]), ("obs_std", [1e-9], [0.0]), ("reward_std", [1e-9], [0.0]),
-          ("action_std", [1e-9], [0.0])]
+          ("action_std", [1e-9], [0.0]), ("seed", [0, 2**32 - 1 - 10_000], [-1, 2**32 - 10_000])]
 
 
 @pytest.mark.parametrize("name,allowed,refused", BOUNDS)

@@ -274,11 +274,22 @@ def test_nan_loss_stops_naming_the_term(expert_dir, tmp_path, monkeypatch):
     (["--gamma", "1.5"], "--gamma 1.5 must be in [0, 1]"),
     (["--action-std", "0"], "--action-std 0.0 must be > 0"),
     (["--max-episode-steps", "6"], "gives episodes of 7 rows, fewer than --chunk-length 8"),
+    (["--seed", "-3"], "--seed -3 must be in [0, 4294957295]"),
 ])
 def test_bad_flags_give_clear_errors(args, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         run(args, tmp_path)
     assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_a_logdir_that_cannot_hold_runs_is_a_one_line_error(tmp_path, capsys):
+    (tmp_path / "file").write_text("")  # a file where a folder must go
+    with pytest.raises(SystemExit) as e:
+        train.main(["--tiny", "--logdir", str(tmp_path / "file" / "runs")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "Traceback" not in err
+    assert f"--logdir {tmp_path / 'file' / 'runs'}: cannot make a run directory there (" in err
+    assert "estimate:" not in err  # refused before any timing
 
 
 def test_missing_expert_dir_names_the_fix(tmp_path):
