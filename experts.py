@@ -318,6 +318,11 @@ def main(argv=None):
                            help="std of Gaussian action noise (default: none)")
     args = p.parse_args(argv)
     refuse_below_one(p, args, ("episodes", "candidates"))
+    if hasattr(args, "seed"):  # record seeds its episode i with seed + i: all below 2^32
+        most = 2**32 - (args.episodes if args.command == "record" else 1)
+        if not 0 <= args.seed <= most:
+            p.error(f"--seed {args.seed}: give 0 to {most} (the environments' seeds are below "
+                    "2^32)")
     try:
         envs.split_task(args.task)
         run_dir = Path(getattr(args, "run_dir", None) or ROOT / "runs" / "experts" / args.task)

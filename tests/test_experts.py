@@ -762,3 +762,22 @@ def test_counts_below_one_are_refused_before_any_work(argv, flag, tmp_path, caps
         experts.main([str(out) if a == "OUT" else a for a in argv])
     assert f"{flag}: give 1 or more" in capsys.readouterr().err
     assert not out.exists()  # record made no folder
+
+
+@pytest.mark.parametrize("argv,fix", [
+    (["record", "--task", "walker_walk", "--seed", "-1", "--out", "OUT"],
+     "-1: give 0 to 4294967286"),  # 10 episodes by default: seeds up to seed + 9
+    (["record", "--task", "walker_walk", "--episodes", "2", "--seed", str(2**32 - 1), "--out",
+      "OUT"], f"{2**32 - 1}: give 0 to {2**32 - 2}"),  # the second episode's seed is 2^32
+    (["evaluate", "--task", "walker_walk", "--seed", str(2**32)],
+     f"{2**32}: give 0 to {2**32 - 1}"),
+    (["righting", "--task", "quadruped_walk", "--seed", "-5"], "-5: give 0 to 4294967295"),
+])
+def test_a_seed_out_of_the_environments_range_is_refused_before_any_work(argv, fix, tmp_path,
+                                                                           capsys):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as e:
+        experts.main([str(out) if a == "OUT" else a for a in argv])
+    assert e.value.code == 2 and f"--seed {fix} (the environments' seeds are below 2^32)" \
+        in capsys.readouterr().err
+    assert not out.exists()
