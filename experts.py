@@ -28,7 +28,7 @@ import envs
 import replay
 import sac
 from config import flag
-from runtime import refuse_below_one, stop_on_sigterm
+from runtime import refuse_bad_seed, refuse_below_one, stop_on_sigterm
 from sac import POLICY_DIR, ROOT, Actor, SACConfig, atomic_torch_save, evaluate_policy
 
 DATA_DIR = Path(os.environ.get("FENET_DATA", ROOT / "data"))
@@ -318,11 +318,8 @@ def main(argv=None):
                            help="std of Gaussian action noise (default: none)")
     args = p.parse_args(argv)
     refuse_below_one(p, args, ("episodes", "candidates"))
-    if hasattr(args, "seed"):  # record seeds its episode i with seed + i: all below 2^32
-        most = 2**32 - (args.episodes if args.command == "record" else 1)
-        if not 0 <= args.seed <= most:
-            p.error(f"--seed {args.seed}: give 0 to {most} (the environments' seeds are below "
-                    "2^32)")
+    if hasattr(args, "seed"):  # record seeds its episode i with seed + i
+        refuse_bad_seed(p, args.seed, 2**32 - (args.episodes if args.command == "record" else 1))
     try:
         envs.split_task(args.task)
         run_dir = Path(getattr(args, "run_dir", None) or ROOT / "runs" / "experts" / args.task)

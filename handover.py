@@ -21,7 +21,7 @@ import torch
 
 import envs
 import train
-from runtime import refuse_below_one
+from runtime import refuse_bad_seed, refuse_below_one
 
 SEED = 50_000  # start states: apart from the run's training (seed) and test (seed + 10,000) ones
 
@@ -78,6 +78,7 @@ def main(argv=None):
     p.add_argument("--csv", help="also write one row per episode here")
     args = p.parse_args(argv)
     refuse_below_one(p, args, ("episodes", "threads"))
+    refuse_bad_seed(p, args.seed)  # one environment, seeded once
     envs.use_headless_gl()  # before dm_control is imported
     if any(k < 1 for k in args.handover):
         p.error(f"--handover {args.handover}: each K is a number of policy steps, at least 1")

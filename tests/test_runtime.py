@@ -110,6 +110,17 @@ def test_the_first_count_below_one_is_refused_naming_its_flag(capsys):
         assert e.value.code == 2 and capsys.readouterr().err.endswith(f"error: {message}\n")
 
 
+def test_a_seed_is_refused_outside_0_to_its_most(capsys):
+    parser = argparse.ArgumentParser()
+    for seed, most in ((0, 2**32 - 1), (2**32 - 1, 2**32 - 1), (5, 5)):
+        runtime.refuse_bad_seed(parser, seed, most)  # the bounds themselves pass
+    for seed, most in ((-1, 2**32 - 1), (2**32, 2**32 - 1), (6, 5)):
+        with pytest.raises(SystemExit) as e:
+            runtime.refuse_bad_seed(parser, seed, most)
+        assert e.value.code == 2 and capsys.readouterr().err.endswith(
+            f"error: --seed {seed}: give 0 to {most} (the environments' seeds are below 2^32)\n")
+
+
 def test_the_machine_is_the_gpus_name_or_the_cpus_model_kernels_and_cores(monkeypatch):
     cpu = runtime.machine("cpu")
     model = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo")
