@@ -35,6 +35,7 @@ import sys
 import time
 from pathlib import Path
 
+import envs
 import experiments
 import progress
 import verdicts
@@ -281,8 +282,10 @@ def main(argv=None):
                         "AGENT_TASK_sSEED) matches this shell pattern, e.g. 'planet_walker*' or "
                         "'sparse/planet_*' (repeatable); they queue in the order of the "
                         "patterns (begun runs first, as always); the experiment is still "
-                        "summarised only when all its runs are done")
+                        "summarised only when all its runs are done; with --status, only these "
+                        "are listed")
     args = p.parse_args(argv)
+    envs.use_headless_gl()  # before the flags' check imports dm_control (else glfw, no display)
     refuse_below_one(p, args, ("episodes", "seeds"), ", or leave it out for the spec's")
     if args.gpus < 0:
         p.error(f"--gpus {args.gpus}: give 0 (CPU runs) or a positive share of a GPU per run")
@@ -316,6 +319,10 @@ def main(argv=None):
             raise SystemExit(f"sweep.py: {run.name}: {run.script} refuses its flags "
                              f"({' '.join(run.args)}): {refused}; mend the spec's flags for it "
                              "(or the override given)")
+    every = selected([r for rs in runs.values() for r in rs], args.only)
+    if not every:
+        raise SystemExit(f"sweep.py: --only {' '.join(args.only)} matches none of the runs of "
+                         f"{', '.join(names)}; --status without --only lists their names")
     unique = experiments.one_per_folder([r for rs in runs.values() for r in rs])
     # every distinct run of the spec: whose logged times estimate the time left of each kind
     pool = experiments.one_per_folder(experiments.share_twins(everything, everything))
@@ -325,8 +332,11 @@ def main(argv=None):
     if backfill:
         print(f"wrote the records of {len(backfill)} finished runs to "
               f"{Path(args.results) / 'runs'}: commit them to keep the runs", file=sys.stderr)
-    if args.status:
-        print("\n".join(line for rs in runs.values() for line in progress.status(rs)))
+    if args.status:  # of the runs --only selects, in the spec's order
+        chosen, folders = {id(r) for r in every}, {r.folder for r in every}
+        print("\n".join(progress.status([r for rs in runs.values() for r in rs
+                                         if id(r) in chosen])))
+        unique = [r for r in unique if r.folder in folders]  # a run and its twins: one
         done = sum(r.done for r in unique)
         begun = sum(not r.done and r.run_dir() is not None for r in unique)
         print(f"{done} of {len(unique)} runs done, {begun} begun, "
@@ -354,10 +364,6 @@ def main(argv=None):
                 written.add(name)
                 print(verdicts.summarise(name, specs[name], rs, Path(args.results), stem))
     summarise_finished()  # those finished before this command
-    every = selected([r for rs in runs.values() for r in rs], args.only)
-    if not every:
-        raise SystemExit(f"sweep.py: --only {' '.join(args.only)} matches none of the runs of "
-                         f"{', '.join(names)}; --status lists their names")
     try:
         failed = run_all(every, args.address, args.gpus, cpus=args.cpus,
                          finished=summarise_finished, deadline=deadline, pool=pool,

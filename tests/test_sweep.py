@@ -386,6 +386,10 @@ def test_status_tells_each_runs_progress_and_runs_nothing(tmp_path, capsys):
     # the finished run's record, kept to commit, was written for it
     assert fenet.saved_record()["metrics"] == [{"episode": 2, "test/return_mean": 12.3,
                                                 "test/prior_return_mean": 4.0}]
+    sweep.main(args(tmp_path, spec) + ["--status", "--only", "planet_*"])  # this run only
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 3 and out[0].startswith("two_tiny/planet_cheetah_run_s0: episode 1 of 2")
+    assert out[1] == "0 of 1 runs done, 1 begun, 0 not started"
     (planet.folder / "some_run" / "config.json").unlink()
     (planet.folder / "some_run" / "metrics.jsonl").unlink()
     assert progress.status([planet]) == ["two_tiny/planet_cheetah_run_s0: not started"]
@@ -429,6 +433,16 @@ def test_a_run_finished_elsewhere_is_done_and_summarised_from_its_committed_reco
                            records=records)[0].done
 
 
+def test_the_sweep_renders_headless_unless_the_user_chose_a_backend(tmp_path, monkeypatch):
+    spec = make_sweep_spec(tmp_path)
+    monkeypatch.delenv("MUJOCO_GL")  # as in a user's shell: dm_control would pick glfw
+    sweep.main(args(tmp_path, spec) + ["--status"])
+    assert os.environ["MUJOCO_GL"] == "egl"
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")  # the user's choice stays
+    sweep.main(args(tmp_path, spec) + ["--status"])
+    assert os.environ["MUJOCO_GL"] == "osmesa"
+
+
 def test_only_selects_the_matching_runs_in_the_patterns_order(tmp_path):
     spec = make_sweep_spec(tmp_path, '["cheetah_run", "walker_walk"]')
     runs = expand_spec("two", tmp_path / "sweeps", spec, tiny=True)
@@ -443,7 +457,7 @@ def test_only_selects_the_matching_runs_in_the_patterns_order(tmp_path):
     with pytest.raises(SystemExit) as e:
         sweep.main(args(tmp_path, spec) + ["--only", "nothing_*", "--only", "x"])
     assert str(e.value) == ("sweep.py: --only nothing_* x matches none of the runs of two; "
-                            "--status lists their names")
+                            "--status without --only lists their names")
 
 
 @pytest.mark.usefixtures("one_ray")
