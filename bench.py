@@ -46,7 +46,7 @@ import torch
 import kaixhin
 import timing
 from int8 import NOT_NATIVE_INT8, native_int8  # the machine's, whichever checkout is timed
-from runtime import malloc, refuse_below_one
+from runtime import malloc, refuse_below_one, resolve_device
 
 PARTS = ("update", "cycle", "cem", "env", "kaixhin")
 
@@ -295,6 +295,12 @@ def main(argv=None):
             p.error(f"{flag} {folder}: no fenet.py there; give a checkout of this project")
     if args.against and not parts & {"update", "cycle", "cem"}:
         p.error("--against times the update, cycle and cem parts: add one of them to --parts")
+    try:
+        torch.device(resolve_device(args.device))
+    except ValueError as e:
+        p.error(str(e))
+    except RuntimeError:  # torch's long list of device types
+        p.error(f"--device {args.device}: not a device torch knows; give cpu or cuda")
     if args.code:
         sys.path.insert(0, str(Path(args.code).resolve()))
     if args.threads:
@@ -302,6 +308,11 @@ def main(argv=None):
     import envs
     from config import Config
     envs.use_headless_gl()
+    if "env" in parts:
+        try:
+            envs.split_task(args.task)  # an unknown task fails now, not after the other parts
+        except ValueError as e:
+            p.error(str(e))
     base = Config(tiny=args.tiny).resolved()
     device, tiny = args.device, args.tiny
     print(f"# fenet bench  {time.strftime('%Y-%m-%d %H:%M')}  code {Path(envs.__file__).parent}"

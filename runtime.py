@@ -57,6 +57,18 @@ def check_stop():
         raise KeyboardInterrupt
 
 
+def resolve_device(name):
+    """--device as torch takes it: "auto" is cuda where torch sees a GPU, else cpu; cuda where
+    torch sees none is a ValueError naming the fix."""
+    import torch
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA device is visible to torch (torch "
+                         f"{torch.__version__}); use --device cpu or install a CUDA build")
+    return name
+
+
 def machine(device="cpu"):
     """What a run's times hang on, as its timed metrics rows name it, so that progress.py can
     estimate a run by times logged on the same kind of machine first: a GPU's name; or the CPU's
@@ -65,9 +77,7 @@ def machine(device="cpu"):
     AVX-512 plans in bfloat16: NOTES.md section 8). "unknown" where it cannot tell."""
     import torch
     try:
-        if device == "auto":  # as train.resolve_device reads --device auto
-            device = "cuda" if torch.cuda.is_available() else "cpu"
-        device = torch.device(device)
+        device = torch.device(resolve_device(device))
         if device.type == "cuda":
             return torch.cuda.get_device_name(device)
         model = "cpu"

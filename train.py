@@ -29,16 +29,7 @@ import replay
 import rundir
 import schedule
 from fenet import FENet, NonFiniteLoss
-from runtime import check_stop, machine, stop_on_sigterm
-
-def resolve_device(name):
-    if name == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda: no CUDA device is visible to torch (torch "
-                         f"{torch.__version__}); use --device cpu or install a CUDA build")
-    return name
-
+from runtime import check_stop, machine, resolve_device, stop_on_sigterm
 
 def obs_key(cfg):
     return "image" if cfg.obs == "pixels" else "state"

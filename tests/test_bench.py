@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 import bench
 import runtime
@@ -138,6 +139,19 @@ def test_counts_below_one_are_refused_before_any_timing(flag, capsys):
     with pytest.raises(SystemExit):
         bench.main(["--tiny", flag, "0"])
     assert f"{flag} 0: give 1 or more" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--parts", "update,env", "--task", "walker_wlak"], "unknown task 'walker_wlak'"),
+    (["--device", "cuda"], "--device cuda: no CUDA device is visible to torch"),
+    (["--device", "cdua"], "--device cdua: not a device torch knows; give cpu or cuda"),
+])
+def test_a_bad_task_or_device_is_refused_before_any_timing(argv, message, capsys, monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--tiny", *argv])
+    out, err = capsys.readouterr()
+    assert e.value.code == 2 and message in err and "# fenet bench" not in out
 
 
 # What each timed work is: built from a stand-in checkout whose modules record what bench asks

@@ -121,6 +121,17 @@ def test_a_seed_is_refused_outside_0_to_its_most(capsys):
             f"error: --seed {seed}: give 0 to {most} (the environments' seeds are below 2^32)\n")
 
 
+def test_resolve_device_picks_cuda_only_where_torch_sees_one(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert runtime.resolve_device("auto") == "cpu" and runtime.resolve_device("cpu") == "cpu"
+    with pytest.raises(ValueError, match=r"^--device cuda: no CUDA device is visible to torch "
+                       r"\(torch .*\); use --device cpu or install a CUDA build$"):
+        runtime.resolve_device("cuda")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert runtime.resolve_device("auto") == "cuda" and runtime.resolve_device("cuda") == "cuda"
+    assert runtime.resolve_device("cpu") == "cpu"
+
+
 def test_the_machine_is_the_gpus_name_or_the_cpus_model_kernels_and_cores(monkeypatch):
     cpu = runtime.machine("cpu")
     model = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo")

@@ -683,17 +683,6 @@ class ScriptedAgent:
         return np.array([self.test_policies.index(policy), len(self.seen)], np.float32)
 
 
-def test_resolve_device_picks_cuda_only_where_torch_sees_one(monkeypatch):
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    assert train.resolve_device("auto") == "cpu" and train.resolve_device("cpu") == "cpu"
-    with pytest.raises(ValueError, match=r"^--device cuda: no CUDA device is visible to torch "
-                       r"\(torch .*\); use --device cpu or install a CUDA build$"):
-        train.resolve_device("cuda")
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
-    assert train.resolve_device("auto") == "cuda" and train.resolve_device("cuda") == "cuda"
-    assert train.resolve_device("cpu") == "cpu"
-
-
 def test_observation_shape_and_key_follow_the_observation_kind():
     env = SimpleNamespace(size=64, state_dim=17)
     assert train.observation_shape(env, "image") == (64, 64, 3)
