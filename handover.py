@@ -21,7 +21,7 @@ import torch
 
 import envs
 import train
-from runtime import refuse_bad_seed, refuse_below_one
+from runtime import refuse_bad_seed, refuse_below_one, refuse_unwritable
 
 SEED = 50_000  # start states: apart from the run's training (seed) and test (seed + 10,000) ones
 
@@ -79,6 +79,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     refuse_below_one(p, args, ("episodes", "threads"))
     refuse_bad_seed(p, args.seed)  # one environment, seeded once
+    if args.csv:
+        refuse_unwritable(p, "--csv", args.csv)  # before the episodes, not after them
     envs.use_headless_gl()  # before dm_control is imported
     if any(k < 1 for k in args.handover):
         p.error(f"--handover {args.handover}: each K is a number of policy steps, at least 1")

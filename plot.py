@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from runtime import refuse_unwritable
 
 # test returns in metrics.jsonl: the posterior's (every agent) and FENet's policy prior's
 POLICIES = {"test/": "", "test/prior_": " [policy prior]"}
@@ -364,6 +365,9 @@ def main(argv=None):
     p.add_argument("--expert", choices=("optimal", "suboptimal"),
                    help="draw that shipped expert's return (experts/TASK.json) on each panel")
     args = p.parse_args(argv)
+    for flag, path in (("--out", args.out), ("--csv", args.csv)):
+        if path is not None:
+            refuse_unwritable(p, flag, path)
     args.runs = expand(args.runs)
     if args.terms:
         print(plot_terms(args.runs, args.out)[0])

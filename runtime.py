@@ -1,7 +1,9 @@
-"""Process set-up shared by the entry points (train.py, baselines.py, experts.py): below all of
-them, so imports run one way."""
+"""Process set-up shared by the entry points (train.py, baselines.py, experts.py, plot.py, ...):
+below all of them, so imports run one way."""
 import os
 import signal
+import tempfile
+from pathlib import Path
 
 from config import flag
 
@@ -48,6 +50,17 @@ def refuse_bad_seed(parser, seed, most=2**32 - 1):
     [0, 2^32); `most` is less where the command seeds seed + i too."""
     if not 0 <= seed <= most:
         parser.error(f"--seed {seed}: give 0 to {most} (the environments' seeds are below 2^32)")
+
+
+def refuse_unwritable(parser, flag, path):
+    """Make the folder of `path` (as `--out figures/curves.png` asks), then parser.error, before
+    any work, if no file can be written there (a file where a folder must go, a read-only disk)."""
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=Path(path).parent).close()
+    except OSError as e:
+        parser.error(f"{flag} {path}: cannot write there ({e.strerror or e}); give a writable "
+                     "path")
 
 
 def check_stop():

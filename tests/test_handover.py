@@ -121,6 +121,10 @@ def test_bad_input_is_refused_before_any_episode(run_dir, tmp_path, capsys):
     with pytest.raises(SystemExit):
         handover.main([str(run_dir), "--seed", "-1"])
     assert "--seed -1: give 0 to 4294967295" in capsys.readouterr().err
+    (tmp_path / "file").write_text("")  # a file where the CSV's folder must go
+    with pytest.raises(SystemExit):
+        handover.main([str(run_dir), "--csv", str(tmp_path / "file" / "h.csv")])
+    assert "cannot write there" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="no .*checkpoint.pt"):
         handover.main([str(tmp_path)])
     (tmp_path / "checkpoint.pt").write_bytes(b"")

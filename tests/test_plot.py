@@ -301,8 +301,14 @@ def test_the_command_line_draws_curves_a_csv_or_the_terms(tmp_path, capsys, monk
     monkeypatch.setattr(plot, "plot_beliefs", lambda d, out: [f"{d.name} in {out}", "b.png"])
     plot.main(["--beliefs", str(runs / "f.json"), str(runs / "g.json"), "--out", "x.png"])
     assert capsys.readouterr().out == "f.json in x.png\nb.png\n" and drawn[-1] == "headless"
+    plot.main([str(runs / "g.json"), "--out", "figures/new/c.png"])  # its folder is made
+    assert (tmp_path / "figures" / "new" / "c.png").exists()
+    (tmp_path / "file").write_text("")  # a file where a folder must go
     for flags, message in ((["--x", "time"], "invalid choice: 'time'"),
-                           (["--expert", "best"], "invalid choice: 'best'")):
+                           (["--expert", "best"], "invalid choice: 'best'"),
+                           (["--out", "file/c.png"], "--out file/c.png: cannot write there ("),
+                           (["--csv", "file/c.csv"], "--csv file/c.csv: cannot write there (")):
+        before = len(drawn)
         with pytest.raises(SystemExit):
             plot.main([str(runs), *flags])
-        assert message in capsys.readouterr().err
+        assert message in capsys.readouterr().err and len(drawn) == before  # nothing drawn

@@ -132,6 +132,18 @@ def test_resolve_device_picks_cuda_only_where_torch_sees_one(monkeypatch):
     assert runtime.resolve_device("cpu") == "cpu"
 
 
+def test_an_output_path_gets_its_folder_or_a_one_line_error(tmp_path, capsys):
+    parser = argparse.ArgumentParser()
+    runtime.refuse_unwritable(parser, "--out", tmp_path / "a" / "b" / "c.png")
+    assert (tmp_path / "a" / "b").is_dir() and not list((tmp_path / "a" / "b").iterdir())
+    (tmp_path / "file").write_text("")
+    with pytest.raises(SystemExit) as e:
+        runtime.refuse_unwritable(parser, "--csv", tmp_path / "file" / "c.csv")
+    assert e.value.code == 2 and capsys.readouterr().err.endswith(
+        f"error: --csv {tmp_path / 'file' / 'c.csv'}: cannot write there (File exists); give a "
+        "writable path\n")
+
+
 def test_the_machine_is_the_gpus_name_or_the_cpus_model_kernels_and_cores(monkeypatch):
     cpu = runtime.machine("cpu")
     model = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo")
