@@ -28,7 +28,7 @@ import envs
 import replay
 import sac
 from config import flag
-from runtime import refuse_bad_seed, refuse_below_one, stop_on_sigterm
+from runtime import refuse_bad_seed, refuse_below_one, refuse_unwritable, stop_on_sigterm
 from sac import POLICY_DIR, ROOT, Actor, SACConfig, atomic_torch_save, evaluate_policy
 
 DATA_DIR = Path(os.environ.get("FENET_DATA", ROOT / "data"))
@@ -322,6 +322,9 @@ def main(argv=None):
         refuse_bad_seed(p, args.seed, 2**32 - (args.episodes if args.command == "record" else 1))
     try:
         envs.split_task(args.task)
+        for name in {"record": ("out",), "train": ("run_dir", "policy_dir")}.get(args.command, ()):
+            if getattr(args, name):  # folders given: made now, or refused before any work
+                refuse_unwritable(p, flag(name), getattr(args, name), folder=True)
         run_dir = Path(getattr(args, "run_dir", None) or ROOT / "runs" / "experts" / args.task)
         if args.command == "train":
             cfg = SACConfig(**{k: getattr(args, k) for k in asdict(SACConfig())})

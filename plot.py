@@ -368,6 +368,7 @@ def main(argv=None):
     for flag, path in (("--out", args.out), ("--csv", args.csv)):
         if path is not None:
             refuse_unwritable(p, flag, path)
+            Path(path).parent.mkdir(parents=True, exist_ok=True)  # --out figures/curves.png
     args.runs = expand(args.runs)
     if args.terms:
         print(plot_terms(args.runs, args.out)[0])

@@ -1,5 +1,6 @@
 """Process set-up shared by the entry points (train.py, baselines.py, experts.py, plot.py, ...):
 below all of them, so imports run one way."""
+import errno
 import os
 import signal
 import tempfile
@@ -52,15 +53,19 @@ def refuse_bad_seed(parser, seed, most=2**32 - 1):
         parser.error(f"--seed {seed}: give 0 to {most} (the environments' seeds are below 2^32)")
 
 
-def refuse_unwritable(parser, flag, path):
-    """Make the folder of `path` (as `--out figures/curves.png` asks), then parser.error, before
-    any work, if no file can be written there (a file where a folder must go, a read-only disk)."""
+def refuse_unwritable(parser, flag, path, folder=False):
+    """parser.error, before any work, where no file could be written at `path` (or, folder=True,
+    in the folder `path`): its nearest existing folder is a file, or takes no new file (a
+    read-only disk). Makes nothing: the command makes the folders it writes into."""
+    where = Path(path) if folder else Path(path).parent
+    existing = next(p for p in (where, *where.parents) if p.exists())  # "." or "/" at the last
     try:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        tempfile.TemporaryFile(dir=Path(path).parent).close()
+        if not existing.is_dir():
+            raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR))
+        tempfile.TemporaryFile(dir=existing).close()
     except OSError as e:
         parser.error(f"{flag} {path}: cannot write there ({e.strerror or e}); give a writable "
-                     "path")
+                     f"{'folder' if folder else 'path'}")
 
 
 def check_stop():

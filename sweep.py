@@ -39,7 +39,7 @@ import envs
 import experiments
 import progress
 import verdicts
-from runtime import refuse_below_one, stop_on_sigterm
+from runtime import refuse_below_one, refuse_unwritable, stop_on_sigterm
 
 def _die_with_parent():
     """In the child: SIGTERM when the Ray worker that started it dies (Linux), so a stopped
@@ -323,6 +323,9 @@ def main(argv=None):
     if not every:
         raise SystemExit(f"sweep.py: --only {' '.join(args.only)} matches none of the runs of "
                          f"{', '.join(names)}; --status without --only lists their names")
+    if not args.status:  # where the runs and their records go: before Ray starts
+        for name in ("root", "results"):
+            refuse_unwritable(p, f"--{name}", getattr(args, name), folder=True)
     unique = experiments.one_per_folder([r for rs in runs.values() for r in rs])
     # every distinct run of the spec: whose logged times estimate the time left of each kind
     pool = experiments.one_per_folder(experiments.share_twins(everything, everything))

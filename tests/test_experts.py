@@ -764,6 +764,24 @@ def test_counts_below_one_are_refused_before_any_work(argv, flag, tmp_path, caps
     assert not out.exists()  # record made no folder
 
 
+@pytest.mark.parametrize("argv,flag", [
+    (["record", "--task", "walker_walk", "--out", "FILE/out"], "--out"),
+    (["train", "--task", "walker_walk", "--run-dir", "FILE/run"], "--run-dir"),
+    (["train", "--task", "walker_walk", "--policy-dir", "FILE/policies"], "--policy-dir"),
+])
+def test_a_folder_that_cannot_be_made_is_refused_before_any_work(argv, flag, tmp_path, capsys,
+                                                                  monkeypatch):
+    monkeypatch.setattr(sac, "train", lambda *a, **k: pytest.fail("trained"))
+    monkeypatch.setattr(experts, "record", lambda *a, **k: pytest.fail("recorded"))
+    (tmp_path / "file").write_text("")  # a file where the folder's parent must go
+    argv = [a.replace("FILE", str(tmp_path / "file")) for a in argv]
+    with pytest.raises(SystemExit) as e:
+        experts.main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and f"{flag} {tmp_path / 'file'}/" in err
+    assert "cannot write there (Not a directory); give a writable folder" in err
+
+
 @pytest.mark.parametrize("argv,fix", [
     (["record", "--task", "walker_walk", "--seed", "-1", "--out", "OUT"],
      "-1: give 0 to 4294967286"),  # 10 episodes by default: seeds up to seed + 9

@@ -132,16 +132,19 @@ def test_resolve_device_picks_cuda_only_where_torch_sees_one(monkeypatch):
     assert runtime.resolve_device("cpu") == "cpu"
 
 
-def test_an_output_path_gets_its_folder_or_a_one_line_error(tmp_path, capsys):
+def test_an_output_path_under_a_file_is_a_one_line_error_and_nothing_is_made(tmp_path, capsys):
     parser = argparse.ArgumentParser()
-    runtime.refuse_unwritable(parser, "--out", tmp_path / "a" / "b" / "c.png")
-    assert (tmp_path / "a" / "b").is_dir() and not list((tmp_path / "a" / "b").iterdir())
+    runtime.refuse_unwritable(parser, "--out", tmp_path / "a" / "b" / "c.png")  # to be made
+    runtime.refuse_unwritable(parser, "--root", tmp_path / "a" / "b", folder=True)
+    assert not (tmp_path / "a").exists()  # checked, not made
     (tmp_path / "file").write_text("")
-    with pytest.raises(SystemExit) as e:
-        runtime.refuse_unwritable(parser, "--csv", tmp_path / "file" / "c.csv")
-    assert e.value.code == 2 and capsys.readouterr().err.endswith(
-        f"error: --csv {tmp_path / 'file' / 'c.csv'}: cannot write there (File exists); give a "
-        "writable path\n")
+    for path, folder in ((tmp_path / "file" / "x" / "c.csv", False), (tmp_path / "file", True)):
+        with pytest.raises(SystemExit) as e:
+            runtime.refuse_unwritable(parser, "--csv", path, folder)
+        assert e.value.code == 2 and capsys.readouterr().err.endswith(
+            f"error: --csv {path}: cannot write there (Not a directory); give a writable "
+            f"{'folder' if folder else 'path'}\n")
+    assert list(tmp_path.iterdir()) == [tmp_path / "file"]
 
 
 def test_the_machine_is_the_gpus_name_or_the_cpus_model_kernels_and_cores(monkeypatch):

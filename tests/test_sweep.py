@@ -433,6 +433,19 @@ def test_a_run_finished_elsewhere_is_done_and_summarised_from_its_committed_reco
                            records=records)[0].done
 
 
+def test_a_root_or_results_folder_that_cannot_be_made_stops_the_sweep_before_ray(tmp_path,
+                                                                                    capsys):
+    spec = make_sweep_spec(tmp_path)
+    (tmp_path / "file").write_text("")  # a file where a folder must go
+    for flag in ("--root", "--results"):
+        with pytest.raises(SystemExit) as e:  # refused before Ray or any run starts
+            sweep.main(args(tmp_path, spec) + [flag, str(tmp_path / "file" / "x")])
+        assert e.value.code == 2 and f"{flag} {tmp_path / 'file' / 'x'}: cannot write there" \
+            in capsys.readouterr().err
+    sweep.main(args(tmp_path, spec) + ["--status", "--root", str(tmp_path / "file" / "x")])
+    assert "0 of 2 runs done" in capsys.readouterr().out  # --status writes no run
+
+
 def test_the_sweep_renders_headless_unless_the_user_chose_a_backend(tmp_path, monkeypatch):
     spec = make_sweep_spec(tmp_path)
     monkeypatch.delenv("MUJOCO_GL")  # as in a user's shell: dm_control would pick glfw
