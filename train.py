@@ -158,6 +158,7 @@ class Run:
         self.next_file = 1 + max((int(f.stem) for f in files if f.stem.isdigit()), default=-1)
         if self.ckpt.exists():  # --resume
             self.counters = rundir.load_checkpoint(self.ckpt, self.agent, self.rngs)
+            self.resume_to(cfg.episodes)
         elif files:  # --resume of a run stopped in its seed episodes, before any checkpoint
             self.counters["seed_episodes"] = n = min(len(files), cfg.seed_episodes)
             self.counters["env_steps"] = self.env.action_repeat * sum(
@@ -172,6 +173,26 @@ class Run:
                   file=sys.stderr)
         self.logger = rundir.Logger(self.run_dir)
         self.logger.drop_after(self.counters["env_steps"])  # rows of work about to be redone
+
+    def resume_to(self, episodes):
+        """A resumed run goes on to `episodes` collected episodes, at least those it has; its
+        config.json says so from now on, so that a later --resume without --episodes goes on
+        to the same end (written whole, then renamed: a crash leaves the old file)."""
+        done = self.counters["episode"]
+        if episodes < done:
+            raise rundir.CheckpointError(
+                f"--episodes {episodes}: {self.run_dir} has collected {done} episodes already; "
+                f"give --episodes {done} or more to resume it")
+        if episodes == done:
+            print(f"{self.run_dir} has all its {done} episodes; give --episodes more than {done} "
+                  "to go on", file=sys.stderr)
+        path = self.run_dir / "config.json"
+        saved = json.loads(path.read_text())
+        if saved.get("episodes") != episodes:
+            saved["episodes"] = episodes
+            partial = path.with_suffix(".json.tmp")
+            partial.write_text(json.dumps(saved, indent=2))
+            partial.replace(path)
 
     def save(self):
         rundir.save_checkpoint(self.ckpt, self.agent, self.counters, self.rngs, self.cfg)
@@ -391,7 +412,8 @@ def parse(argv, cls=config_lib.Config, description=__doc__):
     config_lib.add_arguments(p, cls)
     p.add_argument("--resume", metavar="RUN_DIR", default=None,
                    help="continue the run in RUN_DIR with its saved config (--episodes, "
-                        "--device and --threads may be changed)")
+                        "--device and --threads may be changed; --episodes is saved for the "
+                        "next --resume)")
     args = p.parse_args(argv)
     if args.resume:
         run_dir = Path(args.resume)

@@ -101,6 +101,28 @@ def test_resume_continues_counters_and_keeps_episodes(expert_dir, tmp_path, caps
     assert trained == [1, 2, 3]
 
 
+def test_resume_goes_on_to_the_episodes_last_asked_and_never_to_fewer_than_done(
+        expert_dir, tmp_path, capsys):
+    run_dir = Path(run(["--task", "cheetah_run", "--obs", "state", "--expert-dir",
+                        str(expert_dir)], tmp_path))  # --tiny: 2 episodes
+    rows = (run_dir / "metrics.jsonl").read_text()
+    with pytest.raises(SystemExit) as e:
+        train.main(["--resume", str(run_dir), "--episodes", "1"])
+    assert e.value.code == (f"error: --episodes 1: {run_dir} has collected 2 episodes already; "
+                            "give --episodes 2 or more to resume it")
+    assert (run_dir / "metrics.jsonl").read_text() == rows  # no row dropped, nothing run
+    assert json.loads((run_dir / "config.json").read_text())["episodes"] == 2
+    train.main(["--resume", str(run_dir), "--episodes", "3"])
+    assert json.loads((run_dir / "config.json").read_text())["episodes"] == 3
+    capsys.readouterr()
+    train.main(["--resume", str(run_dir)])  # to the 3 asked last, not the 2 it began with
+    err = capsys.readouterr().err
+    assert f"{run_dir} has all its 3 episodes; give --episodes more than 3 to go on" in err
+    assert "so 0 updates and 0 actions" in err  # none left, never a negative count
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert state["counters"]["episode"] == 3 and not list(run_dir.glob("*.tmp"))
+
+
 @pytest.mark.parametrize("agent", ["fenet", "planet_demos"])
 def test_a_run_is_its_seed_and_a_resumed_run_the_same_run(agent, expert_dir, tmp_path):
     """Two runs of one seed end with the same weights and returns, bit for bit, and so does a
@@ -826,7 +848,8 @@ def test_parse_shows_the_usage_and_the_resume_flag(capsys, monkeypatch):
     out = capsys.readouterr().out
     assert "\n    python train.py --resume runs/RUN_DIR" in out  # the docstring as written
     assert re.search(r"--resume RUN_DIR +continue the run in RUN_DIR with its saved config "
-                     r"\(--episodes, --device and --threads may be changed\)", out)
+                     r"\(--episodes, --device and --threads may be changed; --episodes is "
+                     r"saved for the next --resume\)", out)
 
 
 def test_parse_gives_each_script_its_config_and_a_resume_the_saved_one(tmp_path, capsys):
