@@ -101,7 +101,8 @@ def find_righting(task, actor, states=6, horizon=30, hold=3, population=128, eli
                               for s in starts]))
 
     mean, std = np.zeros((k, a_dim)), np.ones((k, a_dim))
-    for _ in tqdm(range(iterations), desc=f"righting {task}", disable=not progress):
+    for _ in tqdm(range(iterations), desc=f"righting {task}", unit="iteration",
+                  disable=not progress, dynamic_ncols=True):
         seqs = np.clip(mean + std * rng.normal(size=(population, k, a_dim)), -1, 1)
         best = seqs[np.argsort([score(q) for q in seqs])[-elites:]]
         mean, std = best.mean(0), best.std(0) + 0.05  # a floor keeps the search exploring
@@ -234,7 +235,7 @@ def record(task, expert, episodes, out_dir, noise=0.0, seed=1, size=64, progress
     env = envs.make(task, obs="pixels", seed=seed + done, size=size, max_steps=max_steps)
     rng = np.random.default_rng(seed + done)
     for i in tqdm(range(done, episodes), desc=f"recording {expert} {task}", initial=done,
-                  total=episodes, disable=not progress, dynamic_ncols=True):
+                  total=episodes, unit="episode", disable=not progress, dynamic_ncols=True):
         rows, actions = [env.reset()], []
         actor.reset()
         while not rows[-1]["is_last"]:

@@ -262,7 +262,7 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
             f"experts shipped in {policy_dir or POLICY_DIR} are its export. Give --steps above "
             f"{step} to train further, or --policy-dir NEW_DIR --run-dir NEW_DIR to train anew")
     (run_dir / "config.json").write_text(json.dumps(asdict(cfg) | {"task": task}, indent=2))
-    bar = tqdm(total=cfg.steps, initial=step, desc=f"SAC {task}", disable=not progress,
+    bar = tqdm(total=cfg.steps, initial=step, desc=f"SAC {task}", unit="step", disable=not progress,
                dynamic_ncols=True, mininterval=1 if sys.stderr.isatty() else 60)
     row, info = env.reset(), {}
 

@@ -1,5 +1,6 @@
 import dataclasses
 import json
+import re
 
 import numpy as np
 import pytest
@@ -563,6 +564,15 @@ def test_record_stores_the_experts_own_actions_and_resumes_with_the_next_seed(tr
     np.testing.assert_allclose(ep["state"], states, atol=1e-6)
     np.testing.assert_allclose(ep["action"][1:], actions, atol=1e-6)
     assert np.abs(actions - _expert_rows(actor, 1, 5, noise=2.0)[1]).max() > 0.1
+
+
+def test_the_recording_bar_counts_episodes(trained, tmp_path, capsys):
+    root, _, _ = trained
+    experts.record("cheetah_run", "optimal", 1, tmp_path, policy_dir=root / "policies",
+                   max_steps=3)
+    bar = capsys.readouterr().err.replace("\r", "\n")
+    assert re.search(r"^recording optimal cheetah_run: 100%.*\| 1/1 \[.*(episode/s|s/episode)\]$",
+                     bar, re.M), bar
 
 
 def test_train_py_records_expert_data_on_first_use_and_caches_it(trained, tmp_path,
