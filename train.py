@@ -317,12 +317,22 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
         lambda ep: config_lib.phase_of(cfg.mode, ep, cfg.pretrain_episodes))
     run = Run(cfg, run_dir, agent_cls, datasets_of)
     n, agent = run.counters, run.agent
-    if run.uses_expert:
-        # a missing or mismatched expert is said before any timing
-        demonstrations.check_source(cfg, run.key, run.obs_shape, run.env.action_repeat)
-    schedule.estimate_cost(run)  # before the expensive work below, so a user can stop in time
-    # Algorithm 1: "Initialize expert dataset D_E with N expert trajectories" and D_A
-    run.init_datasets()
+    began = run.ckpt.exists() or (run.episode_dir.is_dir() and any(run.episode_dir.iterdir()))
+    try:
+        if run.uses_expert:
+            # a missing or mismatched expert is said before any timing
+            demonstrations.check_source(cfg, run.key, run.obs_shape, run.env.action_repeat)
+        schedule.estimate_cost(run)  # before the expensive work below, so a user can stop in time
+        # Algorithm 1: "Initialize expert dataset D_E with N expert trajectories" and D_A
+        run.init_datasets()
+    except KeyboardInterrupt:  # timing or recording demonstrations: nothing of the run to save
+        recording = run.uses_expert and not cfg.expert_dir
+        print("\ninterrupted before the seed episodes; "
+              + (f"continue with `python {Path(sys.argv[0]).name} --resume {run.run_dir}`"
+                 if began else "the run had not begun (main() removes its folder)")
+              + ("; the demonstrations recorded so far stay cached, and the next run goes on "
+                 "from them" if recording else ""), file=sys.stderr)
+        raise
     bar = tqdm(total=cfg.seed_episodes, initial=n["seed_episodes"], unit="episode",
                disable=not progress, dynamic_ncols=True, desc="seed episodes")
     try:
@@ -462,14 +472,17 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
         parser.error(f"--logdir {cfg.logdir}: cannot make a run directory there "
                      f"({e.strerror or e}); give a writable folder")
     print(f"run directory: {run_dir}", file=sys.stderr)
+    def remove_if_never_begun():  # a run that never started leaves no folder behind
+        if fresh and run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {"config.json"}:
+            shutil.rmtree(run_dir)
     try:
         train(cfg, run_dir, agent_cls, datasets_of and datasets_of(cfg))
     except KeyboardInterrupt:
+        remove_if_never_begun()
         sys.exit(130)
     except (NonFiniteLoss, FileNotFoundError, replay.EpisodeError, rundir.CheckpointError,
             envs.SetupError) as e:
-        if fresh and run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {"config.json"}:
-            shutil.rmtree(run_dir)  # a run that never started leaves no folder behind
+        remove_if_never_begun()
         sys.exit(f"error: {e}")
     return run_dir
 

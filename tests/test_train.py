@@ -188,6 +188,33 @@ def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monk
     assert state["counters"]["update"] == 4 and state["counters"]["episode"] == 2
 
 
+def test_a_stop_before_the_seed_episodes_says_what_is_kept(expert_dir, tmp_path, monkeypatch,
+                                                            capsys):
+    def stop(*args, **kwargs):  # as Ctrl-C or SIGTERM while demonstrations are recorded
+        raise KeyboardInterrupt
+    monkeypatch.setattr(train.demonstrations, "expert_dataset", stop)
+    flags = ["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)]
+    with pytest.raises(SystemExit) as e:
+        run(flags, tmp_path / "fresh")
+    assert e.value.code == 130 and not list((tmp_path / "fresh").iterdir())  # no folder left
+    err = capsys.readouterr().err
+    assert err.endswith("interrupted before the seed episodes; the run had not begun (main() "
+                        "removes its folder)\n")  # --expert-dir: nothing recorded
+    with pytest.raises(SystemExit):  # imitation RL's demonstrations recorded into the cache
+        run(flags[:4], tmp_path / "fresh")
+    assert capsys.readouterr().err.endswith(
+        "the run had not begun (main() removes its folder); the demonstrations recorded so far "
+        "stay cached, and the next run goes on from them\n")
+    monkeypatch.undo()
+    run_dir = run(flags, tmp_path / "begun")
+    monkeypatch.setattr(train.demonstrations, "expert_dataset", stop)
+    with pytest.raises(SystemExit) as e:
+        train.main(["--resume", str(run_dir), "--episodes", "3"])
+    assert e.value.code == 130 and (Path(run_dir) / "checkpoint.pt").exists()
+    assert (f"interrupted before the seed episodes; continue with `python "
+            f"{Path(sys.argv[0]).name} --resume {run_dir}`") in capsys.readouterr().err
+
+
 def test_an_evaluation_a_stop_cut_short_runs_again_on_resume(expert_dir, tmp_path, monkeypatch):
     # SIGTERM (here KeyboardInterrupt) during the test episodes after the last collected
     # episode: the checkpoint already counts that episode, so resume must evaluate first, or
