@@ -329,7 +329,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
         recording = run.uses_expert and not cfg.expert_dir
         print("\ninterrupted before the seed episodes; "
               + (f"continue with `python {Path(sys.argv[0]).name} --resume {run.run_dir}`"
-                 if began else "the run had not begun (main() removes its folder)")
+                 if began else "the run had not begun, so its folder is removed")
               + ("; the demonstrations recorded so far stay cached, and the next run goes on "
                  "from them" if recording else ""), file=sys.stderr)
         raise

@@ -198,12 +198,12 @@ def test_a_stop_before_the_seed_episodes_says_what_is_kept(expert_dir, tmp_path,
         run(flags, tmp_path / "fresh")
     assert e.value.code == 130 and not list((tmp_path / "fresh").iterdir())  # no folder left
     err = capsys.readouterr().err
-    assert err.endswith("interrupted before the seed episodes; the run had not begun (main() "
-                        "removes its folder)\n")  # --expert-dir: nothing recorded
+    assert err.endswith("interrupted before the seed episodes; the run had not begun, so its "
+                        "folder is removed\n")  # --expert-dir: nothing recorded
     with pytest.raises(SystemExit):  # imitation RL's demonstrations recorded into the cache
         run(flags[:4], tmp_path / "fresh")
     assert capsys.readouterr().err.endswith(
-        "the run had not begun (main() removes its folder); the demonstrations recorded so far "
+        "the run had not begun, so its folder is removed; the demonstrations recorded so far "
         "stay cached, and the next run goes on from them\n")
     monkeypatch.undo()
     run_dir = run(flags, tmp_path / "begun")
