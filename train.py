@@ -31,6 +31,8 @@ import schedule
 from fenet import FENet, NonFiniteLoss
 from runtime import check_stop, machine, resolve_device, stop_on_sigterm
 
+
+
 def obs_key(cfg):
     return "image" if cfg.obs == "pixels" else "state"
 
@@ -472,6 +474,7 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
         parser.error(f"--logdir {cfg.logdir}: cannot make a run directory there "
                      f"({e.strerror or e}); give a writable folder")
     print(f"run directory: {run_dir}", file=sys.stderr)
+
     def remove_if_never_begun():  # a run that never started leaves no folder behind
         if fresh and run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {"config.json"}:
             shutil.rmtree(run_dir)
