@@ -31,6 +31,7 @@ from rssm import (NOT_NATIVE, ConvDecoder, ConvEncoder, DenseDecoder, DenseEncod
                   Standardize, State, autocast, get_feat, mlp, unfused)
 
 AGENTS = ("planet", "planet_demos", "bc_rnn", "bc_rnn_decoder")
+PLANNERS = ("planet", "planet_demos")  # the agents that act by CEM planning
 USES = {"planet": {"agent"}, "planet_demos": {"agent", "expert"}, "bc_rnn": {"expert"},
         "bc_rnn_decoder": {"expert"}}  # the replays each learns from, at every update
 
@@ -67,6 +68,11 @@ class BaselineConfig(Config):
 
     def learner(self):
         return f"--agent {self.agent}"
+
+    def unread(self):
+        planner = ("planning_horizon", "optimisation_iters", "candidates", "top_candidates",
+                   "plan_amp", "plan_int8", "compile")  # PlaNet's CEM
+        return ("mode", "pretrain_episodes") + (() if self.agent in PLANNERS else planner)
 
     def data_at_first_update(self):
         return USES[self.agent]
@@ -366,7 +372,7 @@ class BCAgent(Agent):
 
 
 def agent_class(cfg):
-    return PlaNetAgent if cfg.agent in ("planet", "planet_demos") else BCAgent
+    return PlaNetAgent if cfg.agent in PLANNERS else BCAgent
 
 
 class BaselineAgent:

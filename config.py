@@ -195,6 +195,10 @@ class Config:
         """What learns, in an error message."""
         return f"--mode {self.mode}"
 
+    def unread(self):
+        """Fields this run's learner never reads: a flag given for one of them is a warning."""
+        return () if self.mode == "imitation_pretrained_rl" else ("pretrain_episodes",)
+
     def data_at_first_update(self):
         """The replays ('expert' D_E, 'agent' D_A) the first update step draws chunks from."""
         return phase_of(self.mode, 0, self.pretrain_episodes)

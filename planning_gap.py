@@ -99,7 +99,7 @@ def main(argv=None):
     for run in args.runs:
         cfg, env, agent = train.load_agent(run, baselines.BaselineConfig,
                                            baselines.BaselineAgent)
-        if cfg.agent not in ("planet", "planet_demos"):
+        if cfg.agent not in baselines.PLANNERS:
             raise SystemExit(f"error: {run} is a run of {cfg.agent}, which does not plan")
         key = train.obs_key(cfg)
         mine = replay.EpisodeDataset(f"{run}/episodes", keys=(key, "action", "reward"))

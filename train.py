@@ -468,6 +468,11 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
     except ValueError as e:
         parser.error(str(e))
     fresh = run_dir is None
+    unread = [f for f in dataclasses.fields(cfg) if f.name in set(cfg.unread()) & set(given)]
+    if fresh and unread:  # (on --resume, parse warns of every flag it ignores)
+        print(f"warning: {cfg.learner()} does not use "
+              f"{', '.join(config_lib.flag(f.name) for f in unread)}; ignoring them",
+              file=sys.stderr)
     try:
         run_dir = run_dir or rundir.new_run_dir(cfg.logdir, rundir.run_name(cfg))
     except OSError as e:  # a parent that is a file, or not writable, or on a read-only disk

@@ -644,3 +644,14 @@ def test_baselines_help_is_its_own(capsys):
     out = capsys.readouterr().out
     assert e.value.code == 0 and baselines.__doc__.strip().splitlines()[0] in out
     assert "--agent" in out
+
+
+@pytest.mark.parametrize("agent,warned", [
+    ("bc_rnn", "--mode, --candidates, --plan-amp"), ("planet", "--mode")])
+def test_a_flag_the_agent_never_reads_is_a_warning(agent, warned, monkeypatch, tmp_path, capsys):
+    import train
+    monkeypatch.setattr(train, "train", lambda *a, **k: None)  # the warning comes first
+    baselines.main(["--agent", agent, "--tiny", "--mode", "rl_only", "--candidates", "5",
+                    "--plan-amp", "--logdir", str(tmp_path)])
+    assert f"warning: --agent {agent} does not use {warned}; ignoring them\n" in \
+        capsys.readouterr().err

@@ -1,5 +1,6 @@
 """Command-line smoke runs of train.py and plot.py with --tiny settings; train.py's own functions
 on a scripted environment and agent (the end of the file)."""
+import dataclasses
 import json
 import re
 import subprocess
@@ -339,6 +340,23 @@ def test_a_logdir_that_cannot_hold_runs_is_a_one_line_error(tmp_path, capsys):
     assert e.value.code == 2 and "Traceback" not in err
     assert f"--logdir {tmp_path / 'file' / 'runs'}: cannot make a run directory there (" in err
     assert "estimate:" not in err  # refused before any timing
+
+
+def test_a_flag_the_mode_never_reads_is_a_warning_on_a_fresh_run_only(tmp_path, monkeypatch,
+                                                                      capsys):
+    def saves_config(cfg, run_dir, *args):  # what train() does first, and no more
+        (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg)))
+    monkeypatch.setattr(train, "train", saves_config)
+    train.main(["--tiny", "--pretrain-episodes", "3", "--logdir", str(tmp_path)])
+    assert ("warning: --mode imitation_rl does not use --pretrain-episodes; ignoring them\n"
+            in capsys.readouterr().err)
+    train.main(["--tiny", "--mode", "imitation_pretrained_rl", "--pretrain-episodes", "1",
+                "--logdir", str(tmp_path)])
+    assert "warning" not in capsys.readouterr().err  # the mode that reads it
+    run_dir, = tmp_path.glob("imitation_rl_*")  # its saved pretrain_episodes: 3
+    assert json.loads((run_dir / "config.json").read_text())["pretrain_episodes"] == 3
+    train.main(["--resume", str(run_dir)])  # a resumed run's saved fields are not "given"
+    assert "warning" not in capsys.readouterr().err
 
 
 def test_missing_expert_dir_names_the_fix(tmp_path):
