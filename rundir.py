@@ -3,6 +3,7 @@
 the folder's name, never one that another run has."""
 import contextlib
 import dataclasses
+import fcntl
 import json
 import os
 import random
@@ -99,6 +100,27 @@ def save_checkpoint(path, agent, counters, rngs, cfg):
 
 class CheckpointError(RuntimeError):
     """checkpoint.pt cannot be resumed from; the message names the file and the fix."""
+
+
+@contextlib.contextmanager
+def hold(run_dir):
+    """An exclusive lock on RUN_DIR/LOCK (flock) while the block runs, and no longer than this
+    process: a second train.py on the same run (a --resume while the run still goes, in another
+    shell) stops here instead of writing beside it. The file holds the holder's PID, for the
+    message."""
+    with open(Path(run_dir) / "LOCK", "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            pid = lock.read().strip() or "unknown"
+            raise CheckpointError(f"{run_dir} is being run by another process (PID {pid}); stop "
+                                  f"it first (`kill {pid}` saves its checkpoint), then resume "
+                                  "it") from None
+        lock.truncate(0)
+        lock.write(f"{os.getpid()}\n")
+        lock.flush()
+        yield
 
 
 def load_checkpoint(path, agent, rngs):

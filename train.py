@@ -6,9 +6,9 @@
     python plot.py runs/*                                  # learning curves
 
 A run directory holds config.json, metrics.jsonl (every loss term by name, one line per episode
-and per evaluation), tb/ (TensorBoard), episodes/ (D_A as .npz), videos/ and checkpoint.pt:
-rundir.py writes and restores metrics.jsonl, tb/ and checkpoint.pt; schedule.py says when a run
-evaluates and what is left.
+and per evaluation), tb/ (TensorBoard), episodes/ (D_A as .npz), videos/, checkpoint.pt and
+LOCK: rundir.py writes and restores metrics.jsonl, tb/ and checkpoint.pt and holds LOCK (one
+process per run); schedule.py says when a run evaluates and what is left.
 """
 import argparse
 import collections
@@ -481,10 +481,12 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
     print(f"run directory: {run_dir}", file=sys.stderr)
 
     def remove_if_never_begun():  # a run that never started leaves no folder behind
-        if fresh and run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {"config.json"}:
+        if fresh and run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {"config.json",
+                                                                                  "LOCK"}:
             shutil.rmtree(run_dir)
     try:
-        train(cfg, run_dir, agent_cls, datasets_of and datasets_of(cfg))
+        with rundir.hold(run_dir):  # one process per run
+            train(cfg, run_dir, agent_cls, datasets_of and datasets_of(cfg))
     except KeyboardInterrupt:
         remove_if_never_begun()
         sys.exit(130)

@@ -2,6 +2,7 @@
 on a scripted environment and agent (the end of the file)."""
 import dataclasses
 import json
+import os
 import re
 import subprocess
 import sys
@@ -214,6 +215,22 @@ def test_a_stop_before_the_seed_episodes_says_what_is_kept(expert_dir, tmp_path,
     assert e.value.code == 130 and (Path(run_dir) / "checkpoint.pt").exists()
     assert (f"interrupted before the seed episodes; continue with `python "
             f"{Path(sys.argv[0]).name} --resume {run_dir}`") in capsys.readouterr().err
+
+
+def test_a_run_that_another_process_runs_is_not_resumed_beside_it(expert_dir, tmp_path):
+    run_dir = Path(run(["--task", "cheetah_run", "--obs", "state", "--expert-dir",
+                        str(expert_dir)], tmp_path))
+    before = {p.name: p.stat().st_mtime_ns for p in run_dir.rglob("*") if p.is_file()}
+    with rundir.hold(run_dir):  # as a train.py still running it holds its lock
+        with pytest.raises(SystemExit) as e:
+            train.main(["--resume", str(run_dir), "--episodes", "3"])
+        assert e.value.code == (f"error: {run_dir} is being run by another process (PID "
+                                f"{os.getpid()}); stop it first (`kill {os.getpid()}` saves its "
+                                "checkpoint), then resume it")
+        assert {p.name: p.stat().st_mtime_ns for p in run_dir.rglob("*") if p.is_file()
+                and p.name != "LOCK"} == {k: v for k, v in before.items() if k != "LOCK"}
+    train.main(["--resume", str(run_dir), "--episodes", "3"])  # the lock went with its holder
+    assert torch.load(run_dir / "checkpoint.pt", weights_only=False)["counters"]["episode"] == 3
 
 
 def test_an_evaluation_a_stop_cut_short_runs_again_on_resume(expert_dir, tmp_path, monkeypatch):
