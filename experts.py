@@ -26,6 +26,7 @@ from torch import nn
 
 import envs
 import replay
+import rundir
 import sac
 from config import flag
 from runtime import refuse_bad_seed, refuse_below_one, refuse_unwritable, stop_on_sigterm
@@ -352,7 +353,7 @@ def main(argv=None):
                          args.out or default_data_dir(args.task, args.expert), args.noise,
                          args.seed)
             print(f"wrote {args.episodes} episodes to {out}")
-    except (ValueError, MissingPolicyError, replay.EpisodeError) as e:
+    except (ValueError, MissingPolicyError, replay.EpisodeError, rundir.CheckpointError) as e:
         sys.exit(f"error: {e}")
     except KeyboardInterrupt:
         done = {"train": "the checkpoint is saved; run the same command again to continue",

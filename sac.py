@@ -16,6 +16,7 @@ from torch import nn
 from torch.nn import functional as F
 
 import envs
+import rundir
 
 ROOT = Path(__file__).resolve().parent
 POLICY_DIR = ROOT / "experts"  # shipped actors (experts.py) and SAC's small progress files
@@ -222,10 +223,16 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
     """Train SAC on `task`; resumes from run_dir/checkpoint.pt (all state, replay included) or,
     failing that, from experts/TASK_progress.pt (networks, optimisers, counters: the replay
     refills from the policy). Keeps an actor snapshot with its measured test return at every
-    evaluation (run_dir/snapshots, curve.csv)."""
-    from tqdm import tqdm
+    evaluation (run_dir/snapshots, curve.csv). One training per run folder: a second one there
+    stops with rundir.CheckpointError naming the first one's PID (rundir.hold)."""
     run_dir = Path(run_dir)
     (run_dir / "snapshots").mkdir(parents=True, exist_ok=True)
+    with rundir.hold(run_dir):
+        return _train(task, run_dir, cfg, progress, policy_dir)
+
+
+def _train(task, run_dir, cfg, progress, policy_dir):
+    from tqdm import tqdm
     torch.set_num_threads(1)  # small networks: one thread is fastest, and leaves a core free
     device = "cuda" if cfg.device == "auto" and torch.cuda.is_available() else cfg.device
     device = "cpu" if device == "auto" else device

@@ -743,6 +743,21 @@ def test_each_command_hands_its_flags_on(tmp_path, monkeypatch, capsys):
     assert calls[-1][0] == "train"
 
 
+def test_a_second_training_of_one_run_folder_stops_before_any_work(tmp_path, monkeypatch):
+    import os
+    import rundir
+    monkeypatch.setattr(sac, "_train", lambda *a: pytest.fail("trained beside the first"))
+    (tmp_path / "run").mkdir()
+    with rundir.hold(tmp_path / "run"):  # as a training still going holds it
+        with pytest.raises(SystemExit) as e:
+            experts.main(["train", "--task", "cheetah_run", "--run-dir", str(tmp_path / "run"),
+                          "--policy-dir", str(tmp_path / "p"), "--steps", "1"])
+    assert e.value.code == (f"error: {tmp_path / 'run'} is being run by another process (PID "
+                            f"{os.getpid()}); stop it first (`kill {os.getpid()}` saves its "
+                            "checkpoint), then resume it")
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["LOCK", "snapshots"]
+
+
 def test_ctrl_c_or_sigterm_in_any_command_says_what_was_kept(monkeypatch, capsys):
     def stop(*args, **kwargs):
         raise KeyboardInterrupt  # what SIGTERM becomes (runtime.stop_on_sigterm)
