@@ -110,8 +110,10 @@ def read_run(path):
         record = json.loads(path.read_text())
         return record["config"], record["metrics"]
     cfg = json.loads((path / "config.json").read_text())
-    with open(path / "metrics.jsonl") as f:
-        return cfg, [json.loads(line) for line in f]
+    text = (path / "metrics.jsonl").read_text()
+    if not text.endswith("\n"):  # a running run is writing its last line (rundir.Logger)
+        text = text[:text.rfind("\n") + 1]
+    return cfg, [json.loads(line) for line in text.splitlines() if line.strip()]
 
 
 def load_run(run_dir, prefix="test/", x="env_steps"):

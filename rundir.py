@@ -28,8 +28,10 @@ class Logger:
         so each episode keeps one row (TensorBoard's event files keep both)."""
         if not self.path.exists():
             return
-        lines = self.path.read_text().splitlines()
-        kept = [x for x in lines if json.loads(x).get("env_steps", 0) <= step]
+        text = self.path.read_text()
+        lines = text.splitlines()
+        whole = lines if text.endswith("\n") or not lines else lines[:-1]  # a kill mid-write
+        kept = [x for x in whole if x.strip() and json.loads(x).get("env_steps", 0) <= step]
         if len(kept) < len(lines):
             tmp = self.path.with_suffix(".tmp")
             tmp.write_text("".join(x + "\n" for x in kept))

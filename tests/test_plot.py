@@ -85,6 +85,8 @@ def test_a_run_reads_its_test_returns_against_steps_or_episodes(tmp_path):
     rows = evaluations([10, 20], std=3.0, prior=[1, 2])
     folder = write_run_dir(tmp_path / "run", fenet_cfg(), rows)
     assert plot.read_run(folder) == (fenet_cfg(), rows)
+    running = write_run_dir(tmp_path / "running", fenet_cfg(), rows, partial='{"env_steps": 30')
+    assert plot.read_run(running) == (fenet_cfg(), rows)  # the line being written: not yet
     assert plot.read_run(write_record(tmp_path / "r.json", {"a": 1}, rows)) == ({"a": 1}, rows)
     cfg, x, mean, std = plot.load_run(folder)
     assert cfg == fenet_cfg() and x.tolist() == [1000, 2000]

@@ -34,6 +34,12 @@ def test_the_logger_appends_rows_and_drops_those_after_a_step(tmp_path, capsys):
     rundir.Logger(tmp_path).drop_after(0)
     assert [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()] == \
         [{"note": "a row without env_steps"}]
+    with open(tmp_path / "metrics.jsonl", "a") as f:
+        f.write('{"env_steps": 0, "episode": 1, "loss')  # a row that a kill cut short
+    capsys.readouterr()
+    rundir.Logger(tmp_path).drop_after(10)  # dropped with the rows after the checkpoint
+    assert (tmp_path / "metrics.jsonl").read_text() == '{"note": "a row without env_steps"}\n'
+    assert "dropped 1 rows" in capsys.readouterr().err
 
 
 def draws():
