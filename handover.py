@@ -15,6 +15,7 @@ standard deviation of each column; --csv writes the rows.
 import argparse
 import csv
 import math
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -81,6 +82,7 @@ def main(argv=None):
     refuse_bad_seed(p, args.seed)  # one environment, seeded once
     if args.csv:
         refuse_unwritable(p, "--csv", args.csv)  # before the episodes, not after them
+        Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
     envs.use_headless_gl()  # before dm_control is imported
     if any(k < 1 for k in args.handover):
         p.error(f"--handover {args.handover}: each K is a number of policy steps, at least 1")

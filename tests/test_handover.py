@@ -77,7 +77,7 @@ def test_cli_prints_and_writes_the_rows(run_dir, tmp_path, capsys, monkeypatch):
     import torch
     threads = []
     monkeypatch.setattr(torch, "set_num_threads", threads.append)
-    out = tmp_path / "h.csv"
+    out = tmp_path / "new" / "h.csv"  # its folder made
     handover.main([str(run_dir), "--episodes", "2", "--handover", "1", "3", "--csv", str(out),
                    "--seed", "7", "--threads", "2"])
     assert threads == [2]
