@@ -42,7 +42,6 @@ import verdicts
 from runtime import refuse_below_one, refuse_unwritable, stop_on_sigterm
 
 
-
 def _die_with_parent():
     """In the child: SIGTERM when the Ray worker that started it dies (Linux), so a stopped
     sweep never leaves runs behind; train.py checkpoints on SIGTERM."""

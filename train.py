@@ -32,7 +32,6 @@ from fenet import FENet, NonFiniteLoss
 from runtime import check_stop, machine, resolve_device, stop_on_sigterm
 
 
-
 def obs_key(cfg):
     return "image" if cfg.obs == "pixels" else "state"
 
@@ -168,7 +167,8 @@ class Run:
         else:
             (self.run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg),
                                                                  indent=2))
-        if self.ckpt.exists() or files:
+        self.resumed = self.ckpt.exists() or bool(files)  # a run begun before this process
+        if self.resumed:
             c = self.counters
             print(f"resumed {self.run_dir}: {c['seed_episodes']} of {cfg.seed_episodes} seed "
                   f"episodes, {c['episode']} collected episodes, {c['update']} updates",
@@ -319,7 +319,6 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
         lambda ep: config_lib.phase_of(cfg.mode, ep, cfg.pretrain_episodes))
     run = Run(cfg, run_dir, agent_cls, datasets_of)
     n, agent = run.counters, run.agent
-    began = run.ckpt.exists() or (run.episode_dir.is_dir() and any(run.episode_dir.iterdir()))
     try:
         if run.uses_expert:
             # a missing or mismatched expert is said before any timing
@@ -331,7 +330,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
         recording = run.uses_expert and not cfg.expert_dir
         print("\ninterrupted before the seed episodes; "
               + (f"continue with `python {Path(sys.argv[0]).name} --resume {run.run_dir}`"
-                 if began else "the run had not begun, so its folder is removed")
+                 if run.resumed else "the run had not begun, so its folder is removed")
               + ("; the demonstrations recorded so far stay cached, and the next run goes on "
                  "from them" if recording else ""), file=sys.stderr)
         raise
@@ -468,10 +467,9 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
     except ValueError as e:
         parser.error(str(e))
     fresh = run_dir is None
-    unread = [f for f in dataclasses.fields(cfg) if f.name in set(cfg.unread()) & set(given)]
+    unread = [config_lib.flag(name) for name in cfg.unread() if name in given]
     if fresh and unread:  # (on --resume, parse warns of every flag it ignores)
-        print(f"warning: {cfg.learner()} does not use "
-              f"{', '.join(config_lib.flag(f.name) for f in unread)}; ignoring them",
+        print(f"warning: {cfg.learner()} does not use {', '.join(unread)}; ignoring them",
               file=sys.stderr)
     try:
         run_dir = run_dir or rundir.new_run_dir(cfg.logdir, rundir.run_name(cfg))
