@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 MODES = ("imitation_rl", "imitation_pretrained_rl", "rl_only", "imitation_only")  # Sec. 4.4
+DEVICES = ("auto", "cpu", "cuda")  # --device; runtime.resolve_device reads them
 
 
 def doc(text, **kwargs):
@@ -156,27 +157,18 @@ class Config:
         return TINY
 
     def check(self):
-        choices = {"obs": ("pixels", "state"), "mode": MODES, "expert": ("optimal", "suboptimal"),
-                   "device": ("auto", "cpu", "cuda")}
-        for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"{flag(name)} {getattr(self, name)!r} is not one "
-                                 f"of {', '.join(allowed)}")
+        check_fields(self, choices={"obs": ("pixels", "state"), "mode": MODES,
+                                    "expert": ("optimal", "suboptimal"), "device": DEVICES})
         if not 0 <= self.burn_in < self.chunk_length - 2:
             raise ValueError(f"--burn-in {self.burn_in} must be >= 0 and leave at least 3 rows of "
                              f"the --chunk-length {self.chunk_length} for the losses")
         if self.start_chunk_weight is not None and not self.start_chunk_weight > 0:
             raise ValueError(f"--start-chunk-weight {self.start_chunk_weight} must be > 0 "
                              "(1: every chunk start equally likely)")
-        for name in ("episodes", "collect_interval", "batch_size", "eval_every",
-                     "checkpoint_every", "eval_episodes", "deter_size", "stoch_size",
-                     "hidden_size", "cnn_depth", "embed_size", "threads", "action_repeat",
-                     "max_episode_steps"):
-            if getattr(self, name) is not None and getattr(self, name) < 1:
-                raise ValueError(f"{flag(name)} must be >= 1")
-        for name, ok, what in RANGES:
-            if not ok(getattr(self, name)):
-                raise ValueError(f"{flag(name)} {getattr(self, name)} must be {what}")
+        check_fields(self, at_least_one=(
+            "episodes", "collect_interval", "batch_size", "eval_every", "checkpoint_every",
+            "eval_episodes", "deter_size", "stoch_size", "hidden_size", "cnn_depth", "embed_size",
+            "threads", "action_repeat", "max_episode_steps"), ranges=RANGES)
         used = self.data_at_first_update()
         for name, data, need in (("expert_episodes", "expert", "chunks of D_E"),
                                  ("seed_episodes", "agent", "chunks of D_A")):
@@ -213,6 +205,22 @@ def phase_of(mode, episode, pretrain_episodes):
     if mode == "rl_only":
         return {"agent"}
     return {"expert"} if episode < pretrain_episodes else {"agent"}
+
+
+def check_fields(cfg, choices=None, at_least_one=(), ranges=()):
+    """ValueError naming the flag for the first field of cfg (a config dataclass) outside what it
+    may take, in this order: choices {field: allowed values}; at_least_one, fields that must be
+    >= 1 (None passes: left to a default); ranges, (field, test, what it must be) triples."""
+    for name, allowed in (choices or {}).items():
+        if getattr(cfg, name) not in allowed:
+            raise ValueError(f"{flag(name)} {getattr(cfg, name)!r} is not one "
+                             f"of {', '.join(allowed)}")
+    for name in at_least_one:
+        if getattr(cfg, name) is not None and getattr(cfg, name) < 1:
+            raise ValueError(f"{flag(name)} must be >= 1")
+    for name, ok, what in ranges:
+        if not ok(getattr(cfg, name)):
+            raise ValueError(f"{flag(name)} {getattr(cfg, name)} must be {what}")
 
 
 # Range checks of Config.check beyond ">= 1": (field, test, what the message says it must be).

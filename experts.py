@@ -17,7 +17,6 @@ import json
 import os
 import sys
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +27,7 @@ import envs
 import replay
 import rundir
 import sac
-from config import flag
+from config import add_arguments, flag, from_args
 from runtime import refuse_bad_seed, refuse_below_one, refuse_unwritable, stop_on_sigterm
 from sac import POLICY_DIR, ROOT, Actor, SACConfig, atomic_torch_save, evaluate_policy
 
@@ -83,7 +82,9 @@ def side_states(task, actor, n, settle=100, band=0.3, seed=0, tries=1000):
             found.append(env.physics.get_state().copy())
             if len(found) == n:
                 return env, found
-    raise RuntimeError(f"the actor lay on its side in only {len(found)} of {tries} episodes")
+    raise ValueError(f"the actor lay on its side (|torso_upright| < --band {band}) in only "
+                     f"{len(found)} of {tries} episodes, fewer than --states {n}: give a wider "
+                     "--band or fewer --states")
 
 
 def find_righting(task, actor, states=6, horizon=30, hold=3, population=128, elites=8,
@@ -287,8 +288,7 @@ def main(argv=None):
     t = sub.add_parser("train", help="train a SAC expert from states (resumable)")
     t.add_argument("--task", required=True)
     t.add_argument("--run-dir", default=None, help="default runs/experts/TASK")
-    for k, v in asdict(SACConfig()).items():
-        t.add_argument(flag(k), type=type(v), default=v)
+    add_arguments(t, SACConfig)
     t.add_argument("--no-export", action="store_true", help="do not export when done")
     t.add_argument("--policy-dir", default=None,
                    help="where the progress checkpoint and exported actors go (default experts/)")
@@ -319,7 +319,15 @@ def main(argv=None):
             c.add_argument("--noise", type=float, default=0.0,
                            help="std of Gaussian action noise (default: none)")
     args = p.parse_args(argv)
-    refuse_below_one(p, args, ("episodes", "candidates"))
+    refuse_below_one(p, args, ("episodes", "candidates", "states", "horizon", "hold"))
+    if args.command == "righting" and args.horizon < args.hold:  # the sequence: horizon // hold
+        p.error(f"--horizon {args.horizon} is shorter than --hold {args.hold}, so the sequence "
+                "would hold no action: give --horizon at least --hold")
+    if args.command == "righting" and not args.band > 0:
+        p.error(f"--band {args.band}: give a number above 0 (a side state has |torso_upright| "
+                "below it)")
+    if args.command == "record" and args.noise < 0:
+        p.error(f"--noise {args.noise}: give 0 (none) or more (the std of the action noise)")
     if hasattr(args, "seed"):  # record seeds its episode i with seed + i
         refuse_bad_seed(p, args.seed, 2**32 - (args.episodes if args.command == "record" else 1))
     try:
@@ -329,7 +337,7 @@ def main(argv=None):
                 refuse_unwritable(p, flag(name), getattr(args, name), folder=True)
         run_dir = Path(getattr(args, "run_dir", None) or ROOT / "runs" / "experts" / args.task)
         if args.command == "train":
-            cfg = SACConfig(**{k: getattr(args, k) for k in asdict(SACConfig())})
+            cfg = from_args(args, SACConfig)
             sac.train(args.task, run_dir, cfg, policy_dir=args.policy_dir)
             if not args.no_export:
                 print(json.dumps(export(args.task, run_dir, out_dir=args.policy_dir or POLICY_DIR),

@@ -17,6 +17,8 @@ from torch.nn import functional as F
 
 import envs
 import rundir
+from config import DEVICES, check_fields, doc
+from runtime import resolve_device
 
 ROOT = Path(__file__).resolve().parent
 POLICY_DIR = ROOT / "experts"  # shipped actors (experts.py) and SAC's small progress files
@@ -29,23 +31,50 @@ class AlreadyTrained(ValueError):
 @dataclass
 class SACConfig:
     """SAC hyperparameters (SAC paper, Table 1, and CleanRL's sac_continuous_action)."""
-    steps: int = 500_000        # agent steps (at the task's action repeat)
-    start_steps: int = 5_000    # uniform random actions before learning
-    batch: int = 256
-    hidden: int = 256
-    lr: float = 3e-4
-    gamma: float = 0.99
-    tau: float = 0.005          # Polyak rate of the target critics
-    buffer: int = 1_000_000
-    eval_every: int = 10_000
-    eval_episodes: int = 5
-    checkpoint_every: int = 20_000
-    seed: int = 0
-    device: str = "auto"        # 'auto' (cuda when available), 'cpu' or 'cuda'
-    target_entropy_scale: float = 1.0  # target entropy = -scale * |A| (SAC paper: scale 1)
-    upright_shaping: float = 0.0  # c of the potential c * torso_upright (shaped_reward); 0: off
-    objective: str = "task"     # 'task': the task's reward; 'getup': torso_upright (getup_reward)
-    episode_steps: int = 0      # agent steps per training/test episode; 0: the task's 500/250
+    steps: int = doc("agent steps of training (at the task's action repeat)", default=500_000)
+    start_steps: int = doc("agent steps of uniform random actions before learning",
+                           default=5_000)
+    batch: int = doc("transitions per update", default=256)
+    hidden: int = doc("units of each of the two hidden layers of actor and critics",
+                      default=256)
+    lr: float = doc("Adam's learning rate of actor, critics and temperature", default=3e-4)
+    gamma: float = doc("discount", default=0.99)
+    tau: float = doc("Polyak rate of the target critics", default=0.005)
+    buffer: int = doc("replay buffer size, transitions", default=1_000_000)
+    eval_every: int = doc("agent steps between evaluations (each keeps an actor snapshot)",
+                          default=10_000)
+    eval_episodes: int = doc("test episodes per evaluation", default=5)
+    checkpoint_every: int = doc("agent steps between checkpoints", default=20_000)
+    seed: int = doc("seed of the networks, the buffer's draws and the environment", default=0)
+    device: str = doc("'auto' (cuda when available), 'cpu' or 'cuda'", default="auto")
+    target_entropy_scale: float = doc("target entropy = -scale * |A| (SAC paper: scale 1)",
+                                      default=1.0)
+    upright_shaping: float = doc("c of the potential c * torso_upright (shaped_reward); 0: off",
+                                 default=0.0)
+    objective: str = doc("'task': the task's reward; 'getup': torso_upright (getup_reward)",
+                         default="task")
+    episode_steps: int = doc("agent steps per training/test episode; 0: the task's 500/250",
+                             default=0)
+
+    def check(self):
+        """ValueError naming the flag, for a value SAC cannot train with (sac.train calls it
+        before it makes any folder): e.g. --eval-every 0 used to stop the first step with a
+        ZeroDivisionError, --batch 0 or --hidden 0 trained on regardless."""
+        check_fields(self, choices={"device": DEVICES, "objective": ("task", "getup")},
+                     at_least_one=("steps", "batch", "hidden", "buffer", "eval_every",
+                                   "eval_episodes", "checkpoint_every"),
+                     ranges=SAC_RANGES)
+
+
+# SACConfig.check's ranges beyond ">= 1": (field, test, what the message says it must be).
+SAC_RANGES = (
+    ("start_steps", lambda x: x >= 0, ">= 0"),
+    ("lr", lambda x: x > 0, "> 0"),
+    ("gamma", lambda x: 0 <= x <= 1, "in [0, 1]"),
+    ("tau", lambda x: 0 < x <= 1, "in (0, 1] (the target critics' Polyak rate)"),
+    ("upright_shaping", lambda x: x >= 0, ">= 0 (0: off)"),
+    ("episode_steps", lambda x: x >= 0, ">= 0 (0: the task's own length)"),
+)
 
 
 def mlp(inp, out, hidden):
@@ -225,19 +254,17 @@ def train(task, run_dir, cfg, progress=True, policy_dir=None):
     refills from the policy). Keeps an actor snapshot with its measured test return at every
     evaluation (run_dir/snapshots, curve.csv). One training per run folder: a second one there
     stops with rundir.CheckpointError naming the first one's PID (rundir.hold)."""
+    cfg.check()
+    device = resolve_device(cfg.device)  # both ValueErrors, before any folder is made
     run_dir = Path(run_dir)
     (run_dir / "snapshots").mkdir(parents=True, exist_ok=True)
     with rundir.hold(run_dir):
-        return _train(task, run_dir, cfg, progress, policy_dir)
+        return _train(task, run_dir, cfg, progress, policy_dir, device)
 
 
-def _train(task, run_dir, cfg, progress, policy_dir):
+def _train(task, run_dir, cfg, progress, policy_dir, device):
     from tqdm import tqdm
     torch.set_num_threads(1)  # small networks: one thread is fastest, and leaves a core free
-    device = "cuda" if cfg.device == "auto" and torch.cuda.is_available() else cfg.device
-    device = "cpu" if device == "auto" else device
-    if cfg.objective not in ("task", "getup"):
-        raise ValueError(f"objective must be 'task' or 'getup', got {cfg.objective!r}")
     env = envs.make(task, obs="state", render=False, seed=cfg.seed,
                     max_steps=cfg.episode_steps or None)
     torch.manual_seed(cfg.seed)  # before the networks: their initial weights follow the seed

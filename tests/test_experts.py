@@ -233,7 +233,8 @@ def test_side_states_finds_n_or_says_how_many():
     env, found = experts.side_states("quadruped_walk", actor, 3, settle=1, band=2.0, seed=0)
     assert len(found) == 3 and found[0].shape == env.physics.get_state().shape
     assert not np.array_equal(found[0], found[1])  # one per episode, each its own start
-    with pytest.raises(RuntimeError, match="on its side in only 0 of 2 episodes"):
+    with pytest.raises(ValueError, match=r"on its side \(\|torso_upright\| < --band -1.0\) in "
+                       "only 0 of 2 episodes, fewer than --states 1: give a wider --band"):
         experts.side_states("quadruped_walk", actor, 1, settle=1, band=-1.0, tries=2)
 
 
@@ -787,6 +788,49 @@ def test_counts_below_one_are_refused_before_any_work(argv, flag, tmp_path, caps
         experts.main([str(out) if a == "OUT" else a for a in argv])
     assert f"{flag}: give 1 or more" in capsys.readouterr().err
     assert not out.exists()  # record made no folder
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--eval-every", "0"], "--eval-every must be >= 1"),  # was a ZeroDivisionError at step 1
+    (["--batch", "0"], "--batch must be >= 1"),  # these two trained on regardless
+    (["--hidden", "0"], "--hidden must be >= 1"),
+    (["--steps", "0"], "--steps must be >= 1"),
+    (["--eval-episodes", "0"], "--eval-episodes must be >= 1"),
+    (["--start-steps", "-1"], "--start-steps -1 must be >= 0"),
+    (["--tau", "0"], "--tau 0.0 must be in (0, 1] (the target critics' Polyak rate)"),
+    (["--gamma", "1.5"], "--gamma 1.5 must be in [0, 1]"),
+    (["--lr", "0"], "--lr 0.0 must be > 0"),
+    (["--objective", "up"], "--objective 'up' is not one of task, getup"),
+    (["--device", "tpu"], "--device 'tpu' is not one of auto, cpu, cuda"),  # was a traceback
+    (["--device", "cuda"], "--device cuda: no CUDA device is visible to torch"),
+])
+def test_sac_settings_it_cannot_train_with_are_refused_before_any_folder(flags, message,
+                                                                        tmp_path, monkeypatch):
+    monkeypatch.setattr(sac, "_train", lambda *a: pytest.fail("trained"))
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(SystemExit) as e:
+        experts.main(["train", "--task", "walker_walk", "--run-dir", str(tmp_path / "run"),
+                      "--policy-dir", str(tmp_path / "p"), *flags])
+    assert str(e.value.code).startswith(f"error: {message}")
+    assert not (tmp_path / "run").exists() and not (tmp_path / "p").exists()
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["righting", "--task", "quadruped_walk", "--hold", "0"], "--hold 0: give 1 or more"),
+    (["righting", "--task", "quadruped_walk", "--states", "0"], "--states 0: give 1 or more"),
+    (["righting", "--task", "quadruped_walk", "--horizon", "2"],  # --hold 3: no action at all
+     "--horizon 2 is shorter than --hold 3, so the sequence would hold no action"),
+    (["righting", "--task", "quadruped_walk", "--band", "0"], "--band 0.0: give a number above 0"),
+    (["record", "--task", "walker_walk", "--noise", "-0.1", "--out", "OUT"],
+     "--noise -0.1: give 0 (none) or more"),
+])
+def test_righting_and_record_settings_are_refused_before_any_work(argv, message, tmp_path,
+                                                                 capsys, monkeypatch):
+    monkeypatch.setattr(experts, "make_righting", lambda *a: pytest.fail("searched"))
+    monkeypatch.setattr(experts, "record", lambda *a: pytest.fail("recorded"))
+    with pytest.raises(SystemExit) as e:  # righting would overwrite the shipped sequence
+        experts.main([str(tmp_path / "out") if a == "OUT" else a for a in argv])
+    assert e.value.code == 2 and message in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("argv,flag", [
