@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 MODES = ("imitation_rl", "imitation_pretrained_rl", "rl_only", "imitation_only")  # Sec. 4.4
-DEVICES = ("auto", "cpu", "cuda")  # --device; runtime.resolve_device reads them
+DEVICES = ("auto", "cpu", "cuda")  # --device: runtime.resolve_device turns "auto" into another
 
 
 def doc(text, **kwargs):
