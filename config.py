@@ -252,7 +252,7 @@ RESUME_CHANGES = ("episodes", "device", "threads")
 # What a run whose saved config.json predates a field did: --resume reads a missing field as
 # this, not as today's default, so an old run goes on as it began (sweep.py compares with it).
 BEFORE = {"episode_starts": False, "start_chunk_weight": 1.0, "policy_kl_at_filtered": False,
-          "compile": False, "plan_amp": False}
+          "compile": False, "plan_amp": False, "plan_int8": False}
 
 
 def saved_config(saved, cls=Config):

@@ -218,6 +218,21 @@ def test_the_committed_experiments_expand_to_the_paper_comparisons():
     assert int(pretrain["fenet_imitation_pretrained_rl"]) < episodes
 
 
+def test_every_committed_record_agrees_with_the_committed_spec(tmp_path):
+    # a fresh checkout has no sweeps/, only results/runs/: `python sweep.py NAME` compares each
+    # record's config with what the spec resolves to now and refuses the whole sweep at the first
+    # difference. A field added after a run (plan_int8, session 33) must read, through
+    # config.BEFORE, as what the run did, or every README sweep command stops there.
+    checked = 0
+    for name in experiments.experiment_names():
+        runs = expand_spec(name, tmp_path, records=experiments.ROOT / "results" / "runs")
+        recorded = [r for r in runs if r.saved_config() is not None]
+        assert {r.name: experiments.contradictions(r) for r in recorded if
+                experiments.contradictions(r)} == {}, name
+        checked += len(recorded)
+    assert checked >= 60  # dense 27, sparse 18, suboptimal 9, ablation's own, planner's own
+
+
 def test_planet_plans_with_the_experiments_planner_preset(tmp_path):
     cpu = ["--candidates", "300", "--top-candidates", "30", "--optimisation-iters", "5",
            "--plan-amp", "--compile"]  # in bfloat16, compiled (NOTES.md section 5)
