@@ -29,7 +29,7 @@ import envs
 import replay
 import train
 from rssm import State, get_feat
-from runtime import refuse_below_one
+from runtime import refuse_bad_seed, refuse_below_one
 
 PAPER = (1000, 100, 10)  # the paper's CEM: candidates J, elites K, iterations I (Appendix A)
 
@@ -93,6 +93,7 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
     refuse_below_one(p, args, ("episodes", "every", "threads"))
+    refuse_bad_seed(p, args.seed, why="it seeds torch's draws; every seed here is below 2^32")
     envs.use_headless_gl()  # before dm_control is imported
     torch.set_num_threads(args.threads)
     header = None

@@ -46,11 +46,11 @@ def refuse_below_one(parser, args, names, hint=""):
             parser.error(f"{flag(name)} {value}: give 1 or more{hint}")
 
 
-def refuse_bad_seed(parser, seed, most=2**32 - 1):
+def refuse_bad_seed(parser, seed, most=2**32 - 1, why="the environments' seeds are below 2^32"):
     """parser.error for a --seed the environments cannot take: numpy and dm_control seed with
-    [0, 2^32); `most` is less where the command seeds seed + i too."""
+    [0, 2^32); `most` is less where the command seeds seed + i too; `why` ends the message."""
     if not 0 <= seed <= most:
-        parser.error(f"--seed {seed}: give 0 to {most} (the environments' seeds are below 2^32)")
+        parser.error(f"--seed {seed}: give 0 to {most} ({why})")
 
 
 def refuse_unwritable(parser, flag, path, folder=False):

@@ -174,6 +174,10 @@ def test_the_cli_refuses_counts_below_one_and_keeps_its_docstrings_layout(run_di
         with pytest.raises(SystemExit):
             planning_gap.main([str(run_dir), flag, "0"])
         assert f"{flag} 0: give 1 or more" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # was torch's ValueError, after the runs were loaded
+        planning_gap.main([str(run_dir), "--seed", str(2**64)])
+    assert (f"--seed {2**64}: give 0 to {2**32 - 1} (it seeds torch's draws; every seed here "
+            "is below 2^32)") in capsys.readouterr().err
     monkeypatch.setenv("COLUMNS", "200")
     with pytest.raises(SystemExit):
         planning_gap.main(["--help"])
