@@ -222,14 +222,14 @@ def test_every_committed_record_agrees_with_the_committed_spec(tmp_path):
     # a fresh checkout has no sweeps/, only results/runs/: `python sweep.py NAME` compares each
     # record's config with what the spec resolves to now and refuses the whole sweep at the first
     # difference. A field added after a run (plan_int8, session 33) must read, through
-    # config.BEFORE, as what the run did, or every README sweep command stops there.
+    # config.BEFORE, as what the run did, or `python sweep.py NAME` stops there.
     checked = 0
     for name in experiments.experiment_names():
         runs = expand_spec(name, tmp_path, records=experiments.ROOT / "results" / "runs")
-        recorded = [r for r in runs if r.saved_config() is not None]
-        assert {r.name: experiments.contradictions(r) for r in recorded if
-                experiments.contradictions(r)} == {}, name
-        checked += len(recorded)
+        found = {r.name: experiments.contradictions(r) for r in runs
+                 if r.saved_config() is not None}
+        assert {run: c for run, c in found.items() if c} == {}, name
+        checked += len(found)
     assert checked >= 60  # dense 27, sparse 18, suboptimal 9, ablation's own, planner's own
 
 

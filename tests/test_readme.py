@@ -62,9 +62,10 @@ def test_expand_reads_optional_parts_and_choices():
 
 
 def test_readme_shows_commands_of_every_entry_point():
-    scripts = {script for script, _ in readme_commands()}
+    commands = readme_commands()
+    scripts = {script for script, _ in commands}
     assert {"train", "baselines", "experts", "sweep", "plot"} <= scripts, scripts
-    assert len(readme_commands()) > 30
+    assert len(commands) > 30
 
 
 @pytest.mark.parametrize("script,argv", readme_commands(),
