@@ -815,6 +815,33 @@ def test_sac_settings_it_cannot_train_with_are_refused_before_any_folder(flags, 
     assert not (tmp_path / "run").exists() and not (tmp_path / "p").exists()
 
 
+# (field, values allowed, values refused): the bounds of sac.SAC_RANGES, each side of them
+SAC_BOUNDS = [("start_steps", [0], [-1]), ("lr", [1e-9], [0.0, -1.0]),
+              ("gamma", [0.0, 1.0], [-0.01, 1.01]), ("tau", [1e-9, 1.0], [0.0, 1.01]),
+              ("upright_shaping", [0.0], [-0.01]), ("episode_steps", [0], [-1])]
+
+
+@pytest.mark.parametrize("name,allowed,refused", SAC_BOUNDS)
+def test_each_sac_range_holds_its_bound_and_names_it(name, allowed, refused):
+    assert [n for n, _, _ in sac.SAC_RANGES] == [n for n, _, _ in SAC_BOUNDS]
+    what = {n: w for n, _, w in sac.SAC_RANGES}[name]
+    for value in allowed:
+        sac.SACConfig(**{name: value}).check()
+    for value in refused:
+        with pytest.raises(ValueError) as e:
+            sac.SACConfig(**{name: value}).check()
+        assert str(e.value) == f"--{name.replace('_', '-')} {value} must be {what}"
+
+
+@pytest.mark.parametrize("name", ["steps", "batch", "hidden", "buffer", "eval_every",
+                                  "eval_episodes", "checkpoint_every"])
+def test_each_sac_count_must_be_at_least_one(name):
+    sac.SACConfig(**{name: 1}).check()
+    with pytest.raises(ValueError) as e:
+        sac.SACConfig(**{name: 0}).check()
+    assert str(e.value) == f"--{name.replace('_', '-')} must be >= 1"
+
+
 @pytest.mark.parametrize("argv,message", [
     (["righting", "--task", "quadruped_walk", "--hold", "0"], "--hold 0: give 1 or more"),
     (["righting", "--task", "quadruped_walk", "--states", "0"], "--states 0: give 1 or more"),
