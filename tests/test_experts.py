@@ -860,6 +860,27 @@ def test_righting_and_record_settings_are_refused_before_any_work(argv, message,
     assert e.value.code == 2 and message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv,work,given", [
+    (["righting", "--task", "quadruped_walk", "--horizon", "3", "--hold", "3", "--states", "1",
+      "--band", "1e-9"], "make_righting", (1, 3, 3, 1e-9)),  # one action held for the horizon
+    (["record", "--task", "walker_walk", "--noise", "0", "--episodes", "1", "--out", "OUT"],
+     "record", (1, 0.0)),
+])
+def test_the_righting_and_record_settings_at_their_bounds_reach_the_work(argv, work, given,
+                                                                         tmp_path, monkeypatch):
+    class Reached(Exception):
+        pass
+
+    def reached(*a):
+        raise Reached(a)
+
+    monkeypatch.setattr(experts, work, reached)
+    with pytest.raises(Reached) as e:
+        experts.main([str(tmp_path / "out") if a == "OUT" else a for a in argv])
+    args = e.value.args[0]
+    assert args[2:6] == given if work == "make_righting" else (args[2], args[4]) == given
+
+
 @pytest.mark.parametrize("argv,flag", [
     (["record", "--task", "walker_walk", "--out", "FILE/out"], "--out"),
     (["train", "--task", "walker_walk", "--run-dir", "FILE/run"], "--run-dir"),
