@@ -355,12 +355,13 @@ def main(argv=None):
             returns = evaluate_policy(load_policy(args.task, args.expert), args.task,
                                       args.episodes, seed=args.seed)
             print(f"{args.task} {args.expert}: return {np.mean(returns):.1f} +- "
-                  f"{np.std(returns):.1f} over {args.episodes} episodes")
+                  f"{np.std(returns):.1f} over {args.episodes} "
+                  f"episode{'s' * (args.episodes != 1)}")
         elif args.command == "record":
             out = record(args.task, args.expert, args.episodes,
                          args.out or default_data_dir(args.task, args.expert), args.noise,
                          args.seed)
-            print(f"wrote {args.episodes} episodes to {out}")
+            print(f"wrote {args.episodes} episode{'s' * (args.episodes != 1)} to {out}")
     except (ValueError, MissingPolicyError, replay.EpisodeError, rundir.CheckpointError) as e:
         sys.exit(f"error: {e}")
     except KeyboardInterrupt:

@@ -308,7 +308,8 @@ class Run:
                  f"; policy prior {test['test/prior_return_mean']:.1f} +- "
                  f"{test['test/prior_return_std']:.1f}")
         bar.write(f"  test return {test['test/return_mean']:.1f} +- "
-                  f"{test['test/return_std']:.1f} over {self.cfg.eval_episodes} episodes{prior}")
+                  f"{test['test/return_std']:.1f} over {self.cfg.eval_episodes} "
+                  f"episode{'s' * (self.cfg.eval_episodes != 1)}{prior}")
 
 
 def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):

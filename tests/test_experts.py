@@ -716,6 +716,10 @@ def test_each_command_hands_its_flags_on(tmp_path, monkeypatch, capsys):
                           ("evaluate", ("POLICY", "cheetah_run", 2), {"seed": 4})]
     assert capsys.readouterr().out == \
         "cheetah_run suboptimal: return 2.0 +- 1.0 over 2 episodes\n"
+    experts.main(["evaluate", "--task", "cheetah_run", "--episodes", "1"])
+    experts.main(["record", "--task", "walker_walk", "--episodes", "1", "--out", "one"])
+    assert capsys.readouterr().out == ("cheetah_run optimal: return 2.0 +- 1.0 over 1 episode\n"
+                                       f"wrote 1 episode to {tmp_path / 'out'}\n")
     experts.main(["export", "--task", "cheetah_run", "--run-dir", str(tmp_path / "run"),
                   "--episodes", "4", "--candidates", "2"])
     assert calls.pop() == ("export", ("cheetah_run", tmp_path / "run", 4), {"candidates": 2})

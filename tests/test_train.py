@@ -1023,6 +1023,10 @@ def test_an_evaluation_logs_its_time_saves_each_minute_and_says_its_returns(tmp_
     run.counters = {"episode": 4, "test_partial": {"episode": 3, "done": done, "seconds": 50.0}}
     train.Run.evaluate(run, bar)
     assert calls[0][2] == {} and rows[0]["time/test_s"] == 90.0
+    lines.clear()
+    run.cfg = SimpleNamespace(video=False, eval_episodes=1)
+    train.Run.evaluate(run, bar)
+    assert lines == ["  test return 3.0 +- 0.5 over 1 episode; policy prior 1.0 +- 0.2"]
 
 
 def test_beliefs_are_drawn_from_episodes_the_evaluation_s_number_picks(tmp_path, monkeypatch):
