@@ -30,8 +30,8 @@ class Config:
                     default="imitation_rl")
     expert: str = doc("expert quality for D_E, Sec. 4.3: 'optimal' or 'suboptimal'",
                       default="optimal")
-    expert_dir: Optional[str] = doc("directory of expert .npz episodes (V-D4RL style works); "
-                                    "overrides --expert", default=None)
+    expert_dir: Optional[str] = doc("directory of expert .npz episodes, V-D4RL's too; unset: "
+                                    "D_E recorded by --expert's shipped policy", default=None)
     seed: int = doc("seed for random, numpy, torch and the environment", default=0)
     device: str = doc("'auto' (cuda when available), 'cpu' or 'cuda'", default="auto")
     logdir: str = doc("parent directory of run directories", default="runs")
@@ -41,8 +41,8 @@ class Config:
                         "not converged' loop of Algorithm 1)", default=500)
     # -- Algorithm 1 inputs, Appendix A ------------------------------------------------------
     seed_episodes: int = doc("S, random seed episodes in D_A (paper 40)", default=40)
-    expert_episodes: int = doc("N, expert episodes in D_E (paper 10,000; default 100 so a run "
-                               "starts in minutes)", default=100)
+    expert_episodes: int = doc("N, expert episodes in D_E (paper 10,000; 100 here, so that a "
+                               "run starts in minutes)", default=100)
     collect_interval: int = doc("C, update steps per collected episode (paper 100)",
                                 default=100)
     batch_size: Optional[int] = doc("B, chunks per dataset; default 25 for imitation_rl, 50 for "
@@ -79,7 +79,7 @@ class Config:
     pretrain_episodes: int = doc("imitation_pretrained_rl only: episodes of F_IL before F_RL "
                                  "takes over (paper silent)", default=100)
     prior_on_agent_data: bool = doc("fit the policy prior -ln p(a_t|u_t,h_t) on agent data too, "
-                                    "as F_t is written (Sec. 3.3); off (default): on expert data "
+                                    "as F_t is written (Sec. 3.3); off: on expert data "
                                     "only, the prior 'encodes experts' behavior' (Sec. 3.1; "
                                     "NOTES decision 11)", default=False)
     # -- weights of the terms of G (paper: all 1) --------------------------------------------
@@ -283,8 +283,8 @@ def value_index(argv, name):
 
 def add_arguments(parser, cls=Config):
     """One flag per field: --chunk-length, --sparse/--no-sparse, ..."""
-    for f in dataclasses.fields(cls):
-        helptext = f"{f.metadata['help']} (default: {f.default})"
+    for f in dataclasses.fields(cls):  # a None default is left to the help, which says it
+        helptext = f.metadata["help"] + ("" if f.default is None else f" (default: {f.default})")
         if f.type is bool:
             parser.add_argument(flag(f.name), action=argparse.BooleanOptionalAction,
                                 default=f.default, help=helptext)

@@ -163,6 +163,9 @@ def test_flags_are_generated_from_the_fields_with_their_help_and_types():
     assert "sparse rewards, Sec. 4.2: simulator-step rewards below 0.5 become 0 (default: False)" \
         in words
     assert "--sparse, --no-sparse" in helptext
+    assert "default: None" not in words  # each None's help says what decides it instead
+    assert ("B, chunks per dataset; default 25 for imitation_rl, 50 for the other modes (paper) "
+            "--chunk-length") in words
     args = parser.parse_args(["--sparse", "--threads", "2", "--lr", "0.5", "--no-video"])
     cfg = config.from_args(args)
     assert (cfg.sparse, cfg.threads, cfg.lr, cfg.video, cfg.gamma) == (True, 2, 0.5, False, 0.99)
