@@ -75,7 +75,7 @@ def main(argv=None):
     p.add_argument("--handover", type=int, nargs="*", default=[], metavar="K",
                    help="also the prior for the first K policy steps, then the posterior")
     p.add_argument("--seed", type=int, default=SEED, help="the test environments' seed")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: 1)")
     p.add_argument("--csv", help="also write one row per episode here")
     args = p.parse_args(argv)
     refuse_below_one(p, args, ("episodes", "threads"))

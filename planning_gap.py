@@ -89,8 +89,8 @@ def main(argv=None):
     p.add_argument("--every", type=int, default=24, help="a window every K steps (default 24)")
     p.add_argument("--paper-planner", action="store_true",
                    help="also plan with the paper's CEM (J=1000, K=100, I=10)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0, help="the draws' seed (default 0)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: 1)")
     args = p.parse_args(argv)
     refuse_below_one(p, args, ("episodes", "every", "threads"))
     refuse_bad_seed(p, args.seed, why="it seeds torch's draws; every seed here is below 2^32")

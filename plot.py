@@ -354,7 +354,7 @@ def main(argv=None):
     p.add_argument("runs", nargs="+", help="run directories made by train.py or baselines.py, "
                    "a sweep's records of them (results/runs/NAME/RUN.json), or folders of "
                    "those (sweeps/NAME, results/runs/NAME)")
-    p.add_argument("--out", default="curves.png")
+    p.add_argument("--out", default="curves.png", help="the figure (default: curves.png)")
     p.add_argument("--csv", default=None, help="also write the curves as CSV here")
     p.add_argument("--x", choices=tuple(X_AXES), default="env_steps",
                    help="horizontal axis: environment steps (seed episodes included) or "

@@ -247,11 +247,11 @@ def main(argv=None):
     p.add_argument("experiments", nargs="+", metavar="experiment",
                    help="entries of experiments.toml (dense, sparse, suboptimal, ablation, "
                         "planner); several run in one queue, in the order given")
-    p.add_argument("--obs", choices=("state", "pixels"), default="state")
+    p.add_argument("--obs", choices=("state", "pixels"), default="state", help="(default: state)")
     p.add_argument("--episodes", type=int, help="collected episodes per run (default: spec)")
     p.add_argument("--seeds", type=int, help="seeds per agent and task (default: spec)")
-    p.add_argument("--device", default="auto")
-    p.add_argument("--gpus", type=float, default=0.0, help="GPUs per run (Ray num_gpus)")
+    p.add_argument("--device", default="auto", help="each run's: auto, cpu, cuda (default: auto)")
+    p.add_argument("--gpus", type=float, default=0.0, help="GPUs per run (Ray num_gpus, default 0)")
     p.add_argument("--address", help="join this Ray cluster (`ray start --head` on a node)")
     p.add_argument("--cpus", type=int, help="cores of this machine for a local Ray, one run "
                                             "each (default: all)")
@@ -261,11 +261,11 @@ def main(argv=None):
                         "core would not finish it within a job's time; a begun run resumes at "
                         "this value")
     p.add_argument("--root", default=str(experiments.ROOT / "sweeps"),
-                   help="where the runs live")
+                   help="where the runs live (default: sweeps/)")
     p.add_argument("--results", default=str(experiments.ROOT / "results"),
                    help="where the summaries (NAME.csv, .png, .md) and the finished runs' "
-                        "records (runs/NAME/RUN.json, to commit) go")
-    p.add_argument("--spec", default=str(experiments.SPEC))
+                        "records (runs/NAME/RUN.json, to commit) go (default: results/)")
+    p.add_argument("--spec", default=str(experiments.SPEC), help="(default: experiments.toml)")
     p.add_argument("--tiny", action="store_true", help="--tiny runs: checks the machinery")
     p.add_argument("--status", action="store_true", help="print each run's progress and last "
                    "test return, and run nothing")
