@@ -262,8 +262,9 @@ def planet_act(tiny, obs_shape, device, amp=False, planner=()):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
+    p.add_argument("--repeats", type=int, default=2,
+                   help="calls averaged per timing, after a warm-up (default 2)")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--parts", default="update,cycle,cem,env,kaixhin",
                    help=f"comma-separated, of {', '.join(PARTS)}")

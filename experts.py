@@ -280,40 +280,53 @@ def ensure_demonstrations(task, expert, episodes, out_dir=None, progress=True, m
     return out_dir
 
 
+TASK = "DeepMind Control task, domain_task (the paper's: cheetah_run, walker_walk, quadruped_walk)"
+
+
 def main(argv=None):
     envs.use_headless_gl()
     stop_on_sigterm()
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train a SAC expert from states (resumable)")
-    t.add_argument("--task", required=True)
+    t.add_argument("--task", required=True, help=TASK)
     t.add_argument("--run-dir", default=None, help="default runs/experts/TASK")
     add_arguments(t, SACConfig)
     t.add_argument("--no-export", action="store_true", help="do not export when done")
     t.add_argument("--policy-dir", default=None,
                    help="where the progress checkpoint and exported actors go (default experts/)")
     x = sub.add_parser("export", help="ship optimal and suboptimal actors from a training run")
-    x.add_argument("--task", required=True)
-    x.add_argument("--run-dir", default=None)
-    x.add_argument("--episodes", type=int, default=10)
+    x.add_argument("--task", required=True, help=TASK)
+    x.add_argument("--run-dir", default=None, help="the training run (default runs/experts/TASK)")
+    x.add_argument("--episodes", type=int, default=10, help="test episodes a candidate is "
+                   "measured over (default 10)")
     x.add_argument("--candidates", type=int, default=3,
-                   help="how many of the best snapshots by the training curve to measure")
+                   help="how many of the best snapshots by the training curve to measure "
+                        "(default 3)")
     g = sub.add_parser("righting", help="find an open-loop righting sequence for the optimal "
                                         "expert (quadruped); `export` then ships it")
-    g.add_argument("--task", required=True)
-    g.add_argument("--states", type=int, default=6, help="side states the sequence must right")
-    g.add_argument("--horizon", type=int, default=30, help="agent steps of the sequence")
-    g.add_argument("--hold", type=int, default=3, help="agent steps each action is held")
+    g.add_argument("--task", required=True, help=TASK)
+    g.add_argument("--states", type=int, default=6,
+                   help="side states the sequence must right (default 6)")
+    g.add_argument("--horizon", type=int, default=30,
+                   help="agent steps of the sequence (default 30)")
+    g.add_argument("--hold", type=int, default=3,
+                   help="agent steps each action is held (default 3)")
     g.add_argument("--band", type=float, default=0.3,
-                   help="play the sequence while |torso_upright| < band")
-    g.add_argument("--seed", type=int, default=0)
+                   help="play the sequence while |torso_upright| < band (default 0.3)")
+    g.add_argument("--seed", type=int, default=0,
+                   help="of the environment the side states are found in (default 0)")
     for name, h in (("evaluate", "mean and std of an expert's return"),
                     ("record", "record demonstrations")):
         c = sub.add_parser(name, help=h)
-        c.add_argument("--task", required=True)
-        c.add_argument("--expert", choices=("optimal", "suboptimal"), default="optimal")
-        c.add_argument("--episodes", type=int, default=10)
-        c.add_argument("--seed", type=int, default=1)
+        c.add_argument("--task", required=True, help=TASK)
+        c.add_argument("--expert", choices=("optimal", "suboptimal"), default="optimal",
+                       help="the shipped actor (default optimal)")
+        c.add_argument("--episodes", type=int, default=10, help="episodes (default 10)")
+        c.add_argument("--seed", type=int, default=1,
+                       help="the environment's seed (default 1)" + (
+                           "; a recording resumed after k episodes seeds it with seed + k"
+                           if name == "record" else ""))
         if name == "record":
             c.add_argument("--out", default=None, help="default data/experts/TASK_EXPERT")
             c.add_argument("--noise", type=float, default=0.0,
@@ -328,7 +341,7 @@ def main(argv=None):
                 "below it)")
     if args.command == "record" and args.noise < 0:
         p.error(f"--noise {args.noise}: give 0 (none) or more (the std of the action noise)")
-    if hasattr(args, "seed"):  # record seeds its episode i with seed + i
+    if hasattr(args, "seed"):  # a record resumed after k episodes seeds with seed + k
         refuse_bad_seed(p, args.seed, 2**32 - (args.episodes if args.command == "record" else 1))
     try:
         envs.split_task(args.task)
