@@ -1,6 +1,7 @@
 """Every `python SCRIPT.py ...` command README.md shows parses with that script's own flags, so
 a flag renamed or dropped in a script fails here, not in a reader's shell. Only the parse: each
-script's main() is run up to its first parse_args, which then stops it (nothing is trained)."""
+script's main() is run up to its first parse_args, which then stops it (nothing is trained).
+And every flag of every entry point has help text, so that `--help` says what each does."""
 import argparse
 import importlib
 import itertools
@@ -85,3 +86,28 @@ def test_each_readme_command_parses(script, argv, monkeypatch):
         assert e.code == 0 and "--help" in argv, f"python {script}.py {' '.join(argv)}: {e}"
         return
     pytest.fail(f"python {script}.py {' '.join(argv)} returned before parsing its flags")
+
+
+ENTRY_POINTS = ["train", "baselines", "experts", "sweep", "plot", "handover", "planning_gap",
+                "bench"]
+
+
+def options(parser, name):
+    """('SCRIPT [COMMAND] --flag', its help) for each option of parser and its subcommands."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for command, sub in action.choices.items():
+                yield from options(sub, f"{name} {command}")
+        elif action.option_strings:
+            yield f"{name} {action.option_strings[-1]}", action.help
+
+
+@pytest.mark.parametrize("script", ENTRY_POINTS)
+def test_every_flag_of_an_entry_point_says_what_it_does(script, monkeypatch):
+    def stop(self, args=None, namespace=None):
+        raise Parsed(self)  # the parser main() built, before it parses anything
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", stop)
+    with pytest.raises(Parsed) as e:
+        importlib.import_module(script).main([])
+    flags = dict(options(e.value.args[0], script))
+    assert len(flags) > 3 and [flag for flag, text in flags.items() if text is None] == []
