@@ -9,6 +9,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Optional
 
+import envs
+
 MODES = ("imitation_rl", "imitation_pretrained_rl", "rl_only", "imitation_only")  # Sec. 4.4
 DEVICES = ("auto", "cpu", "cuda")  # --device: runtime.resolve_device turns "auto" into another
 
@@ -178,10 +180,17 @@ class Config:
             if getattr(self, name) < 1 and data in used:
                 raise ValueError(f"{given}: {self.learner()} draws {need} from its first "
                                  "update on, so give at least 1")
-        if self.max_episode_steps is not None and self.max_episode_steps + 1 < self.chunk_length:
-            raise ValueError(f"--max-episode-steps {self.max_episode_steps} gives episodes of "
-                             f"{self.max_episode_steps + 1} rows, fewer than --chunk-length "
-                             f"{self.chunk_length}: raise it or lower --chunk-length")
+        envs.split_task(self.task)  # a ValueError naming the valid tasks
+        repeat = self.action_repeat or envs.default_action_repeat(self.task)
+        rows = envs.episode_steps(self.task, repeat, self.max_episode_steps) + 1  # o_0 .. o_T
+        if rows < self.chunk_length:  # no chunk could be drawn, after the seed episodes
+            cut = self.max_episode_steps is not None and rows == self.max_episode_steps + 1
+            raise ValueError(
+                f"--max-episode-steps {self.max_episode_steps} gives episodes of {rows} rows, "
+                f"fewer than --chunk-length {self.chunk_length}: raise it or lower --chunk-length"
+                if cut else f"{self.task}'s episodes at action repeat {repeat} have {rows} rows "
+                f"({envs.SIM_STEPS} simulator steps), fewer than --chunk-length "
+                f"{self.chunk_length}: lower --chunk-length")
 
     def learner(self):
         """What learns, in an error message."""

@@ -463,7 +463,6 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
         agent_cls, datasets_of = FENet, None
     try:
         cfg = cfg.resolved(given)  # a resumed config was resolved when saved: all "given"
-        envs.split_task(cfg.task)
         resolve_device(cfg.device)
     except ValueError as e:
         parser.error(str(e))

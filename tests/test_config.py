@@ -77,7 +77,8 @@ def test_start_chunk_weight_may_be_below_one_but_must_be_positive():
                                   "hidden_size", "cnn_depth", "embed_size", "threads",
                                   "action_repeat", "max_episode_steps"])
 def test_counts_must_be_at_least_one(name):
-    assert getattr(Config(**{name: 60}).resolved(), name) == 60
+    value = 8 if name == "action_repeat" else 60  # R = 60: 17 steps, too short for a chunk
+    assert getattr(Config(**{name: value}).resolved(), name) == value
     with pytest.raises(ValueError) as e:
         Config(**{name: 0}).resolved()
     assert str(e.value) == f"{config.flag(name)} must be >= 1"
@@ -111,6 +112,21 @@ def test_an_episode_must_hold_a_chunk():
         Config(chunk_length=8, burn_in=2, max_episode_steps=6).resolved()
     assert str(e.value) == ("--max-episode-steps 6 gives episodes of 7 rows, fewer than "
                             "--chunk-length 8: raise it or lower --chunk-length")
+    with pytest.raises(ValueError) as e:  # a cut longer than walker's own 500 steps cuts nothing
+        Config(max_episode_steps=600, chunk_length=502).resolved()
+    assert str(e.value).startswith("walker_walk's episodes at action repeat 2 have 501 rows")
+    # without --max-episode-steps: the task's own length, 1000 simulator steps over R
+    assert Config(task="walker_walk", chunk_length=501).resolved()  # 500 agent steps: 501 rows
+    for task, given, repeat, rows in (("walker_walk", None, 2, 501), ("cheetah_run", None, 4, 251),
+                                      ("walker_walk", 4, 4, 251)):
+        with pytest.raises(ValueError) as e:
+            Config(task=task, action_repeat=given, chunk_length=rows + 1).resolved()
+        assert str(e.value) == (f"{task}'s episodes at action repeat {repeat} have {rows} "
+                                f"rows (1000 simulator steps), fewer than --chunk-length "
+                                f"{rows + 1}: lower --chunk-length")
+    with pytest.raises(ValueError) as e:  # before a run records demonstrations for it
+        Config(task="walker_fly").resolved()
+    assert str(e.value).startswith("unknown task 'walker_fly'; valid tasks are: acrobot_swingup")
 
 
 def test_only_the_replays_of_the_first_update_need_episodes():
