@@ -469,7 +469,8 @@ def main(argv=None, cls=config_lib.Config, agent_cls=FENet, datasets_of=None,
     fresh = run_dir is None
     unread = [config_lib.flag(name) for name in cfg.unread() if name in given]
     if fresh and unread:  # (on --resume, parse warns of every flag it ignores)
-        print(f"warning: {cfg.learner()} does not use {', '.join(unread)}; ignoring them",
+        them = "it" if len(unread) == 1 else "them"
+        print(f"warning: {cfg.learner()} does not use {', '.join(unread)}; ignoring {them}",
               file=sys.stderr)
     try:
         run_dir = run_dir or rundir.new_run_dir(cfg.logdir, rundir.run_name(cfg))

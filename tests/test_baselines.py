@@ -647,11 +647,12 @@ def test_baselines_help_is_its_own(capsys):
 
 
 @pytest.mark.parametrize("agent,warned", [
-    ("bc_rnn", "--mode, --candidates, --plan-amp"), ("planet", "--mode")])
+    ("bc_rnn", "--mode, --candidates, --plan-amp; ignoring them"),
+    ("planet", "--mode; ignoring it")])
 def test_a_flag_the_agent_never_reads_is_a_warning(agent, warned, monkeypatch, tmp_path, capsys):
     import train
     monkeypatch.setattr(train, "train", lambda *a, **k: None)  # the warning comes first
     baselines.main(["--agent", agent, "--tiny", "--mode", "rl_only", "--candidates", "5",
                     "--plan-amp", "--logdir", str(tmp_path)])
-    assert f"warning: --agent {agent} does not use {warned}; ignoring them\n" in \
+    assert f"warning: --agent {agent} does not use {warned}\n" in \
         capsys.readouterr().err

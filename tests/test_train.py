@@ -365,7 +365,7 @@ def test_a_flag_the_mode_never_reads_is_a_warning_on_a_fresh_run_only(tmp_path, 
         (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg)))
     monkeypatch.setattr(train, "train", saves_config)
     train.main(["--tiny", "--pretrain-episodes", "3", "--logdir", str(tmp_path)])
-    assert ("warning: --mode imitation_rl does not use --pretrain-episodes; ignoring them\n"
+    assert ("warning: --mode imitation_rl does not use --pretrain-episodes; ignoring it\n"
             in capsys.readouterr().err)
     train.main(["--tiny", "--mode", "imitation_pretrained_rl", "--pretrain-episodes", "1",
                 "--logdir", str(tmp_path)])
