@@ -54,7 +54,7 @@ class BaselineConfig(Config):
                          "of float32's (NOTES.md section 8); off: float32", default=False)
     plan_int8: bool = doc("int8 products in the CEM rollout only (int8.py; CPU only, not with "
                           "--plan-amp; --amp then keeps its convolutions): returns within int8's "
-                          "rounding of float32's; with --compile 0.69-0.77x --plan-amp's time on "
+                          "rounding of float32's; with --compile 0.69-0.84x --plan-amp's time on "
                           "a CPU with AVX512_VNNI and no AMX; without AVX512_VNNI it plans in "
                           "float32 and says so (NOTES.md section 8)", default=False)
     compile: bool = doc("torch.compile the CEM rollout (Rollout): the same returns up to float "
