@@ -13,10 +13,13 @@ Parts (--parts, comma-separated; default all):
     cycle    one episode cycle of a state run: C imitation-RL updates (B=25+25, L=50) plus one
              500-step walker_walk episode of acting, and one test episode apart; an update's
              FLOPs and the least time the C updates can take at this machine's matmul rate
+             (torch.mm's, and on a CPU oneDNN's linear's)
     cem      one CEM action of the PlaNet baseline (H=12, I=10, J=1000, K=100), fp32 (and with
              --compile): its FLOPs, this machine's fp32 matmul rate timed in the same --rounds
-             and the fraction of that limit reached; --amp where bfloat16 is native (AMX,
-             AVX512_BF16, a GPU), with its bfloat16 products alone (the least any bfloat16
+             and the fraction of that limit reached, and on a CPU the same product through
+             oneDNN's linear (torch.mm's BLAS can run below the machine's fp32 rate: MKL on a
+             Zen 5 AMD ran at AVX2's); --amp where bfloat16 is native (AMX, AVX512_BF16, a
+             GPU), with its bfloat16 products alone (the least any bfloat16
              planner of them can take), and with --compile --amp --compile and, on a CPU,
              --plan-int8 --compile, each against fp32 in the same rounds; and a state-model CEM
              action at the paper's planner against experiments.toml's cpu preset
@@ -144,6 +147,7 @@ def cem_from(directory, tiny, device, amp, flags=()):
 
 
 INT8 = ["--plan-int8", "--compile"]  # PlaNet's CEM rollout with int8 products, compiled
+ONEDNN = "oneDNN's linear"  # timing.onednn_matmul_work: torch.mm's product, not through MKL
 
 
 def baseline_knows(field):
@@ -342,17 +346,22 @@ def main(argv=None):
     if "cycle" in parts:
         C = 2 if tiny else args.updates
         up, act, test, steps, flops = bench_cycle(base, device, C, 20 if tiny else None)
-        rate = timing.matmul_gflops(device)
+        rate, onednn = timing.matmul_gflops(device), timing.onednn_matmul_gflops(device)
         print(f"cycle walker_walk state: {C} imitation-RL updates {up:.1f} s + one {steps}-step "
               f"episode of acting {act:.1f} s = {up + act:.1f} s per episode cycle; a test "
               f"episode {test:.1f} s; an update is {flops / 1e9:.2f} GFLOP, so at the fp32 "
               f"matmul rate ({rate:.0f} GFLOPS) the {C} updates take at least "
-              f"{C * flops / (rate * 1e9):.1f} s")
+              f"{C * flops / (rate * 1e9):.1f} s" + ("" if onednn is None else
+              f" (at oneDNN's fp32 rate, {onednn:.0f} GFLOPS, at least "
+              f"{C * flops / (onednn * 1e9):.1f} s)"))
     if "cem" in parts:  # the matmul rate measured in the same interleaved rounds as CEM
         act = planet_act(tiny, (64, 64, 3), device)
         flops = timing.flops_of(act)
         products, count = timing.products_work(act)
         works = {"matmul": timing.matmul_work(device), "fp32": act}
+        onednn = timing.onednn_matmul_work(device)  # the same product, not through torch.mm
+        if onednn is not None:
+            works[ONEDNN] = onednn
         if args.compile:  # the warm-up round compiles
             works["--compile"] = planet_act(tiny, (64, 64, 3), device, False, ["--compile"])
         works[f"products alone (its {count} products in its order, nothing between)"] = products
@@ -374,7 +383,7 @@ def main(argv=None):
         rates = [timing.MATMUL_FLOP / t / 1e9 for t in seconds["matmul"]]
         # the compiled form does less: W_hh h_0 once for all candidates (imagined_return)
         shared = " (the plain planner's; this form multiplies W_hh h_0 once, not J times)"
-        for name in [n for n in works if n != "matmul"]:
+        for name in [n for n in works if n not in ("matmul", ONEDNN)]:
             reached = [flops / (r * 1e9) / t for r, t in zip(rates, seconds[name])]
             print(f"CEM action (pixels model){'' if name == 'fp32' else ' ' + name}: "
                   f"{1000 * median(seconds[name]):.0f} ms; {flops / 1e9:.1f} GFLOP"
@@ -382,6 +391,15 @@ def main(argv=None):
                   f"(1000x200)@(200x600) fp32 {median(rates):.0f} GFLOPS, so the fp32 limit is "
                   f"{1000 * flops / (median(rates) * 1e9):.0f} ms: {100 * median(reached):.0f}% "
                   f"of it reached (medians of {rounds} interleaved rounds; per round "
+                  f"{100 * min(reached):.0f}-{100 * max(reached):.0f}%)")
+        if onednn is not None:
+            fast = [timing.MATMUL_FLOP / t / 1e9 for t in seconds[ONEDNN]]
+            best = "--compile" if "--compile" in works else "fp32"
+            reached = [flops / (r * 1e9) / t for r, t in zip(fast, seconds[best])]
+            print(f"matmul (1000x200)@(200x600) fp32 through {ONEDNN}: {median(fast):.0f} "
+                  f"GFLOPS, x{median(f / r for f, r in zip(fast, rates)):.2f} torch.mm's; at that "
+                  f"rate the fp32 limit is {1000 * flops / (median(fast) * 1e9):.0f} ms, and the "
+                  f"CEM action {best} reaches {100 * median(reached):.0f}% of it (per round "
                   f"{100 * min(reached):.0f}-{100 * max(reached):.0f}%)")
         alone = seconds[next(n for n in works if n.startswith("products alone"))]
         over = {n: median(t / a for t, a in zip(seconds[n], alone)) for n in ("fp32", "--compile")

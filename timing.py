@@ -89,6 +89,32 @@ def matmul_gflops(device):
     return MATMUL_FLOP / timed(matmul_work(device), 1) / 1e9
 
 
+def onednn_matmul_work(device):
+    """matmul_work's 50 products through oneDNN's fp32 linear instead of torch.mm's BLAS (MKL),
+    on weights prepacked for it; None where that is not this device's (a GPU, a build without
+    oneDNN). On a Zen 5 AMD MKL's sgemm ran at its AVX2 rate and oneDNN's at 2.2x it (NOTES.md
+    section 8, session 57), so the fp32 limit read from torch.mm alone can be the BLAS's, not the
+    machine's. Each call allocates its output (the op has no out= form). work() returns the last
+    product, x @ w^T (1000x600)."""
+    if torch.device(device).type != "cpu" or not torch.backends.mkldnn.is_available():
+        return None
+    x, w = torch.randn(1000, 200), torch.randn(600, 200)  # w as a linear's weight, (out, in)
+    packed = torch.ops.mkldnn._reorder_linear_weight(w, x.shape[0])
+
+    def work():
+        for _ in range(50):
+            y = torch.ops.mkldnn._linear_pointwise(x, packed, None, "none", [], "")
+        return y
+    return work
+
+
+def onednn_matmul_gflops(device):
+    """This machine's fp32 rate on the same product through oneDNN (onednn_matmul_work), or
+    None where that is not this device's."""
+    work = onednn_matmul_work(device)
+    return None if work is None else MATMUL_FLOP / timed(work, 1) / 1e9
+
+
 def flops_of(work):
     """FLOPs of one call of work() as torch counts them (matmuls: the dense work)."""
     from torch.utils.flop_counter import FlopCounterMode

@@ -466,11 +466,12 @@ def test_a_state_model_plans_from_a_float_observation(stub_checkout):
     assert log[0] == ("parse", ["--tiny"]) and ("PlaNet", (5,), 6, "cpu") in log  # fp32 default
 
 
-def scripted_bench(monkeypatch, per_round=()):
+def scripted_bench(monkeypatch, per_round=(), onednn=False):
     """bench.main's measurements as stand-ins, on a CPU with neither bfloat16 nor int8
     products; what main asks of them lands in the list returned. Each answer is fixed, so each
     printed number can be checked by hand. per_round: {work's name: its seconds in each round,
-    repeated as the rounds need}, beside and over the defaults below."""
+    repeated as the rounds need}, beside and over the defaults below. onednn: the product also
+    through oneDNN's linear (timing.onednn_matmul_work), at 250 GFLOPS; else none."""
     import timing
     calls = []
 
@@ -504,6 +505,11 @@ def scripted_bench(monkeypatch, per_round=()):
     monkeypatch.setattr(timing, "flops_of", lambda act: 1.2e11)
     monkeypatch.setattr(timing, "products_work", lambda act: (work("products"), 1088))
     monkeypatch.setattr(timing, "matmul_work", lambda device: work("matmul"))
+    monkeypatch.setattr(timing, "onednn_matmul_work",
+                        lambda device: work("onednn") if onednn else None)
+    monkeypatch.setattr(timing, "onednn_matmul_gflops",
+                        lambda device: 250.0 if onednn else None)
+    per_round.setdefault(bench.ONEDNN, [timing.MATMUL_FLOP / 250e9])
     monkeypatch.setattr(timing, "interleaved", interleaved)
     monkeypatch.setattr(timing, "timed", lambda fn, repeats: (
         calls.append(("timed", fn.labels, repeats)) or (1.0 if "300" in fn.labels[1] else 6.0)))
@@ -556,6 +562,24 @@ def test_bench_at_its_defaults_times_every_part_at_the_papers_sizes_and_prints_t
     assert ("env cheetah_run R=4: 120.0 agent steps/s with fast 64x64 pixels; raw simulator + "
             "default render 80.0/s") in out
     assert not any("Kaixhin" in line for line in out)
+    assert not any("oneDNN" in line for line in out)  # none on this machine
+
+
+def test_bench_prints_the_fp32_limit_through_onednn_too_where_torch_has_it(monkeypatch, capsys):
+    calls = scripted_bench(monkeypatch, onednn=True)
+    bench.main(["--parts", "cycle,cem", "--compile"])
+    out = capsys.readouterr().out.splitlines()
+    rounds = next(c for c in calls if c[0] == "rounds")
+    assert bench.ONEDNN in rounds[2]  # timed in the same rounds as torch.mm's product
+    assert ("cycle walker_walk state: 100 imitation-RL updates 10.0 s + one 500-step episode of "
+            "acting 5.0 s = 15.0 s per episode cycle; a test episode 2.0 s; an update is 2.00 "
+            "GFLOP, so at the fp32 matmul rate (100 GFLOPS) the 100 updates take at least "
+            "2.0 s (at oneDNN's fp32 rate, 250 GFLOPS, at least 0.8 s)") in out
+    # 120 GFLOP at 250 GFLOPS: 480 ms; --compile's 1.4 s reaches 34% of it
+    assert ("matmul (1000x200)@(200x600) fp32 through oneDNN's linear: 250 GFLOPS, x2.50 "
+            "torch.mm's; at that rate the fp32 limit is 480 ms, and the CEM action --compile "
+            "reaches 34% of it (per round 34-34%)") in out
+    assert not any(line.startswith("CEM action (pixels model) oneDNN") for line in out)
 
 
 def test_bench_names_what_it_refuses_and_the_fix(monkeypatch, capsys, tmp_path):

@@ -80,6 +80,30 @@ def test_the_matmul_rate_times_fifty_products_of_the_cem_shape_into_one_output(m
     assert timed == [(timing.MATMUL_FLOP, 1)]  # one call, after timed's warm-up
 
 
+def test_the_onednn_product_is_torch_mm_s_product_through_onednn_fifty_times(monkeypatch):
+    from torch.utils._python_dispatch import TorchDispatchMode
+    ops = []
+
+    class Ops(TorchDispatchMode):
+        def __torch_dispatch__(self, op, types, args=(), kwargs=None):
+            ops.append(str(op))
+            return op(*args, **(kwargs or {}))
+    torch.manual_seed(0)
+    work = timing.onednn_matmul_work("cpu")
+    torch.manual_seed(0)
+    x, w = torch.randn(1000, 200), torch.randn(600, 200)
+    with Ops():
+        y = work()
+    assert ops == ["mkldnn._linear_pointwise.default"] * 50  # no torch.mm, no copy
+    assert y.shape == (1000, 600) and torch.allclose(y, x @ w.T, rtol=1e-4, atol=1e-3)
+    assert timing.onednn_matmul_work("meta") is None  # not a CPU: no oneDNN product
+    monkeypatch.setattr(torch.backends.mkldnn, "is_available", lambda: False)
+    assert timing.onednn_matmul_work("cpu") is None and timing.onednn_matmul_gflops("cpu") is None
+    monkeypatch.undo()
+    monkeypatch.setattr(timing, "timed", lambda work, repeats: 2.0)
+    assert timing.onednn_matmul_gflops("cpu") == timing.MATMUL_FLOP / 2.0 / 1e9
+
+
 def test_imports_from_builds_from_the_checkout_and_restores_sys_modules_after(tmp_path):
     import bench
     import rssm
