@@ -28,7 +28,8 @@ import replay
 import rundir
 import sac
 from config import add_arguments, flag, from_args
-from runtime import refuse_bad_seed, refuse_below_one, refuse_unwritable, stop_on_sigterm
+from runtime import (counted, refuse_bad_seed, refuse_below_one, refuse_unwritable,
+                     stop_on_sigterm)
 from sac import POLICY_DIR, ROOT, Actor, SACConfig, atomic_torch_save, evaluate_policy
 
 DATA_DIR = Path(os.environ.get("FENET_DATA", ROOT / "data"))
@@ -368,13 +369,12 @@ def main(argv=None):
             returns = evaluate_policy(load_policy(args.task, args.expert), args.task,
                                       args.episodes, seed=args.seed)
             print(f"{args.task} {args.expert}: return {np.mean(returns):.1f} +- "
-                  f"{np.std(returns):.1f} over {args.episodes} "
-                  f"episode{'s' * (args.episodes != 1)}")
+                  f"{np.std(returns):.1f} over {counted(args.episodes, 'episode')}")
         elif args.command == "record":
             out = record(args.task, args.expert, args.episodes,
                          args.out or default_data_dir(args.task, args.expert), args.noise,
                          args.seed)
-            print(f"wrote {args.episodes} episode{'s' * (args.episodes != 1)} to {out}")
+            print(f"wrote {counted(args.episodes, 'episode')} to {out}")
     except (ValueError, MissingPolicyError, replay.EpisodeError, rundir.CheckpointError) as e:
         sys.exit(f"error: {e}")
     except KeyboardInterrupt:

@@ -6,6 +6,7 @@ import numpy as np
 
 import envs
 from config import value_index
+from runtime import counted
 
 
 def status(runs):
@@ -242,7 +243,7 @@ def time_left_line(runs, pool=None, cores=None, short=False):
         return "nothing left"
 
     def count(n):
-        return f"{n} run{'s' * (n != 1)}"
+        return counted(n, "run")
     parts = []
     if left > len(untimed):
         parts.append(f"about {seconds / 3600:.1f} core-hours left for {count(left - len(untimed))}"

@@ -8,6 +8,12 @@ from pathlib import Path
 
 from config import flag
 
+def counted(n, noun):
+    """'1 episode', '3 episodes': n and its noun, plural unless n is 1, for the entry points'
+    messages."""
+    return f"{n} {noun}{'s' * (n != 1)}"
+
+
 _stop_asked = False  # set by the handler; also when the KeyboardInterrupt it raised was lost
 
 

@@ -29,7 +29,7 @@ import replay
 import rundir
 import schedule
 from fenet import FENet, NonFiniteLoss
-from runtime import check_stop, machine, resolve_device, stop_on_sigterm
+from runtime import check_stop, counted, machine, resolve_device, stop_on_sigterm
 
 
 def obs_key(cfg):
@@ -308,8 +308,8 @@ class Run:
                  f"; policy prior {test['test/prior_return_mean']:.1f} +- "
                  f"{test['test/prior_return_std']:.1f}")
         bar.write(f"  test return {test['test/return_mean']:.1f} +- "
-                  f"{test['test/return_std']:.1f} over {self.cfg.eval_episodes} "
-                  f"episode{'s' * (self.cfg.eval_episodes != 1)}{prior}")
+                  f"{test['test/return_std']:.1f} over {counted(self.cfg.eval_episodes, 'episode')}"
+                  f"{prior}")
 
 
 def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):

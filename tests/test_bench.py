@@ -486,7 +486,7 @@ def scripted_bench(monkeypatch, per_round=(), onednn=False):
 
     # seconds: matmul at 100 GFLOPS; fp32 1.5 s, compiled 1.4 s; any other (products) 1.25 s
     per_round = {"matmul": [timing.MATMUL_FLOP / 100e9], "fp32": [1.5], "--compile": [1.4],
-                 **dict(per_round)}
+                 bench.ONEDNN: [timing.MATMUL_FLOP / 250e9], **dict(per_round)}
 
     def interleaved(works, rounds):
         calls.append(("rounds", rounds, list(works)))
@@ -509,7 +509,6 @@ def scripted_bench(monkeypatch, per_round=(), onednn=False):
                         lambda device: work("onednn") if onednn else None)
     monkeypatch.setattr(timing, "onednn_matmul_gflops",
                         lambda device: 250.0 if onednn else None)
-    per_round.setdefault(bench.ONEDNN, [timing.MATMUL_FLOP / 250e9])
     monkeypatch.setattr(timing, "interleaved", interleaved)
     monkeypatch.setattr(timing, "timed", lambda fn, repeats: (
         calls.append(("timed", fn.labels, repeats)) or (1.0 if "300" in fn.labels[1] else 6.0)))

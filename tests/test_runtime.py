@@ -169,3 +169,8 @@ def test_the_machine_is_the_gpus_name_or_the_cpus_model_kernels_and_cores(monkey
     monkeypatch.setattr(runtime.os.path, "exists", lambda path: False)  # no /proc/cpuinfo
     assert runtime.machine("cpu") == f"cpu, {kernels}"
     assert runtime.machine("tpu") == "unknown"  # never an error: a label for estimates
+
+
+def test_counted_says_one_noun_singular_and_any_other_count_plural():
+    assert [runtime.counted(n, "episode") for n in (0, 1, 2)] == ["0 episodes", "1 episode",
+                                                                  "2 episodes"]
