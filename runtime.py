@@ -8,6 +8,7 @@ from pathlib import Path
 
 from config import flag
 
+
 def counted(n, noun):
     """'1 episode', '3 episodes': n and its noun, plural unless n is 1, for the entry points'
     messages."""
