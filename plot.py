@@ -148,9 +148,12 @@ NOT_SPLIT = {"seed", "logdir", "device", "threads", "video", "checkpoint_every",
 
 
 def settings_that_differ(cfgs):
-    """Config keys, outside NOT_SPLIT and LABELLED, whose values differ among `cfgs`."""
+    """Config keys, outside NOT_SPLIT and LABELLED, whose values differ among `cfgs`. A key a
+    run's config predates counts as what that run did (config.BEFORE: e.g. plan_int8 False),
+    so runs of before and after a field was added share a line where they computed alike."""
+    from config import BEFORE
     keys = set().union(*cfgs) - NOT_SPLIT - set(LABELLED)
-    return sorted(k for k in keys if len({json.dumps(c.get(k)) for c in cfgs}) > 1)
+    return sorted(k for k in keys if len({json.dumps(c.get(k, BEFORE.get(k))) for c in cfgs}) > 1)
 
 
 def group_runs(run_dirs, x="env_steps"):

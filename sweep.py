@@ -361,12 +361,16 @@ def main(argv=None):
     written = set()
     # a tiny or pixel sweep's summary lies beside the states' one, never over it
     stem = "".join(["_pixels" if args.obs == "pixels" else "", "_tiny" if args.tiny else ""])
+    # the budget given over the spec's, named in each summary's "Written by" command
+    budget = "".join(f" --{k} {getattr(args, k)}" for k in ("seeds", "episodes")
+                     if getattr(args, k) is not None)
 
     def summarise_finished(_run=None):  # every experiment whose runs are all done, once
         for name, rs in runs.items():
             if name not in written and all(r.done for r in rs):
                 written.add(name)
-                print(verdicts.summarise(name, specs[name], rs, Path(args.results), stem))
+                print(verdicts.summarise(name, specs[name], rs, Path(args.results), stem,
+                                         budget))
     summarise_finished()  # those finished before this command
     try:
         failed = run_all(every, args.address, args.gpus, cpus=args.cpus,

@@ -93,16 +93,17 @@ def verdicts(name, final):
             for task, text, ok, pairs in checks], numbers
 
 
-def summarise(name, spec, runs, results, suffix=""):
+def summarise(name, spec, runs, results, suffix="", budget=""):
     """results/NAME{suffix}.{csv,png} and NAME{suffix}.md once every run is done (suffix:
-    "_tiny", "_pixels" for sweeps beside the states' one)."""
+    "_tiny", "_pixels" for sweeps beside the states' one; budget: the sweep's --seeds and
+    --episodes where given, e.g. " --seeds 5", so that the .md names the command that made it)."""
     results.mkdir(parents=True, exist_ok=True)
     sources = [r.results() for r in runs]  # run directories, else records
     out = results / f"{name}{suffix}"
     plot.plot(sources, out.with_suffix(".png"), x="episode", expert=spec.get("expert_line"))
     plot.write_csv(sources, out.with_suffix(".csv"), x="episode")
     lines, numbers = verdicts(name, final_returns(runs))
-    flags = suffix.replace("_pixels", " --obs pixels").replace("_tiny", " --tiny")
+    flags = suffix.replace("_pixels", " --obs pixels").replace("_tiny", " --tiny") + budget
     text = [f"# {name}: Sec. {spec['section']}", "", f"Claim: {spec['claim']}.", "",
             f"Runs: {len(runs)} ({', '.join(spec['agents'])} on {', '.join(spec['tasks'])}); "
             f"final test return, mean over seeds (each seed): {numbers}.", "", *lines, "",

@@ -134,6 +134,10 @@ def test_runs_share_a_line_only_where_their_settings_agree(tmp_path, capsys):
     assert by_episode[0][0].tolist() == [10]
     assert plot.settings_that_differ([{"seed": 0, "obs": "a", "lr": 1}, {"seed": 1, "obs": "b"}]) \
         == ["lr"]  # seed never splits, obs is in the label, lr is missing from one
+    # a field a run predates is what it did then (config.BEFORE), not a setting of its own
+    old, new = {"seed": 0, "candidates": 300}, {"seed": 1, "candidates": 300}
+    assert plot.settings_that_differ([old, {**new, "plan_int8": False}]) == []
+    assert plot.settings_that_differ([old, {**new, "plan_int8": True}]) == ["plan_int8"]
 
 
 def test_the_mean_and_band_of_runs_of_unequal_length(capsys):

@@ -618,7 +618,7 @@ def test_main_summarises_each_experiment_once_and_beside_the_states_one(tmp_path
     spec = make_sweep_spec(tmp_path)
     said = []
     real = verdicts.summarise
-    monkeypatch.setattr(verdicts, "summarise", lambda *a: said.append(a[-1]) or real(*a))
+    monkeypatch.setattr(verdicts, "summarise", lambda *a: said.append(a[4]) or real(*a))
     monkeypatch.setattr(sweep, "run_all", RunAll(finish=("fenet_rl_only", "planet")))
     sweep.main(args(tmp_path, spec) + ["--obs", "pixels"])
     assert said == ["_pixels_tiny"]  # once, when both runs are done
@@ -629,6 +629,13 @@ def test_main_summarises_each_experiment_once_and_beside_the_states_one(tmp_path
             str(tmp_path / "results")]
     sweep.main(["two", *root])  # not tiny: the states' summary
     assert said == [""] and (tmp_path / "results" / "two.md").exists()
+    assert "`python sweep.py two` on" in (tmp_path / "results" / "two.md").read_text()
+    said.clear()  # more seeds than the spec's: the same summary, which names its command
+    monkeypatch.setattr(sweep, "run_all", RunAll(finish=("fenet_rl_only", "planet")))
+    sweep.main(["two", *root, "--seeds", "2"])
+    assert said == [""]
+    md = (tmp_path / "results" / "two.md").read_text()
+    assert "`python sweep.py two --seeds 2` on" in md and "Runs: 4 " in md
     said.clear()  # each experiment once, as its last run ends: one's when fenet's twin ends
     monkeypatch.setattr(verdicts, "summarise", lambda *a: said.append(a[0]) or real(*a))
     monkeypatch.setattr(sweep, "run_all", RunAll(finish=("fenet_rl_only", "planet")))

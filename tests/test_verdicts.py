@@ -1,4 +1,6 @@
 """verdicts.py: each claim of Sec. 4.1-4.4 checked on final test returns."""
+import re
+
 import pytest
 
 import experiments
@@ -232,6 +234,9 @@ def test_summarise_writes_the_curves_and_the_claims_of_an_experiment(tmp_path, m
     assert md.read_text().splitlines()[-1] == ("Written by `python sweep.py sparse --obs pixels` "
                                                "on 2026-12-22.")
     assert verdicts.summarise("sparse", spec, runs, results).name == "sparse.md"
+    md = verdicts.summarise("sparse", spec, runs, results, "", " --seeds 5 --episodes 40")
+    assert md.read_text().splitlines()[-1] == ("Written by `python sweep.py sparse --seeds 5 "
+                                               "--episodes 40` on 2026-12-22.")
 
 
 @pytest.mark.parametrize("name", ["dense", "sparse", "suboptimal", "ablation", "planner"])
@@ -240,13 +245,19 @@ def test_the_committed_results_are_what_the_committed_records_give(name, tmp_pat
     # from results/runs/ by this code: a record or a verdict changed without the other fails
     results, records = experiments.ROOT / "results", experiments.ROOT / "results" / "runs"
 
-    def runs_of(n):
-        return experiments.expand(n, experiments.load_spec(n), tmp_path, records=records)
-    everything = [r for n in experiments.experiment_names() for r in runs_of(n)]
-    runs = experiments.share_twins(runs_of(name), everything)  # dense's runs serve the ablation
+    committed = (results / f"{name}.md").read_text()
+    # the seeds the summary was written with: the spec's, or those its command gave
+    given = re.search(r"Written by `python sweep.py \w+(?: --seeds (\d+))?` on", committed)
+    assert given, "the summary's last line names the command that wrote it"
+
+    def runs_of(n, seeds=None):
+        return experiments.expand(n, experiments.load_spec(n), tmp_path, seeds=seeds,
+                                  records=records)
+    seeds = given[1] and int(given[1])
+    everything = [r for n in experiments.experiment_names() for r in runs_of(n, seeds)]
+    runs = experiments.share_twins(runs_of(name, seeds), everything)  # dense's serve the ablation
     assert runs and all(r.done for r in runs)
     lines, numbers = verdicts.verdicts(name, verdicts.final_returns(runs))
-    committed = (results / f"{name}.md").read_text()
     assert f"final test return, mean over seeds (each seed): {numbers}." in committed
     assert all(f"\n{line}\n" in committed for line in lines) and len(lines) >= 2
     plot.write_csv([r.results() for r in runs], tmp_path / "curves.csv", x="episode")
