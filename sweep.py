@@ -20,7 +20,9 @@ on. A run that two experiments ask for alike (the same agent, flags and budget, 
 ablation's imitation-RL FENet and the dense comparison's) runs once, in one folder, and both
 read it (experiments.share_twins). When every run of an experiment is done (at once,
 also while the runs of another experiment named in the same command go on):
-results/NAME.{csv,png} (plot.py) and results/NAME.md, a verdict line per claim (verdicts.py).
+results/NAME.{csv,png} (plot.py) and results/NAME.md, a verdict line per claim (verdicts.py);
+fewer --seeds or other --episodes than the spec's write beside them (NAME_seeds1_episodes10.*),
+more seeds over them, each .md naming its command.
 --status and the bar tell where the sweep stands and the time it has left (progress.py).
 """
 import argparse
@@ -365,12 +367,18 @@ def main(argv=None):
     budget = "".join(f" --{k} {getattr(args, k)}" for k in ("seeds", "episodes")
                      if getattr(args, k) is not None)
 
+    def beside(spec):  # fewer seeds or other episodes than the spec's: a summary of its own
+        fewer = args.seeds is not None and args.seeds < spec["seeds"]
+        other = args.episodes is not None and args.episodes != spec["episodes"]
+        return ("_seeds%d" % args.seeds if fewer else "") + (
+            "_episodes%d" % args.episodes if other else "")
+
     def summarise_finished(_run=None):  # every experiment whose runs are all done, once
         for name, rs in runs.items():
             if name not in written and all(r.done for r in rs):
                 written.add(name)
-                print(verdicts.summarise(name, specs[name], rs, Path(args.results), stem,
-                                         budget))
+                print(verdicts.summarise(name, specs[name], rs, Path(args.results),
+                                         stem + beside(specs[name]), budget))
     summarise_finished()  # those finished before this command
     try:
         failed = run_all(every, args.address, args.gpus, cpus=args.cpus,

@@ -9,10 +9,12 @@ import plot
 
 
 def final_returns(runs):
-    """{task: {agent: [last test return of each seed]}} of the finished runs."""
+    """{task: {agent: [last test return of each seed]}} of the finished runs: the last within
+    the episodes asked for (a sweep of --episodes 10 reads a 30-episode run at its 10th)."""
     out = {}
     for r in runs:
-        tests = [x["test/return_mean"] for x in r.metrics() if "test/return_mean" in x]
+        tests = [x["test/return_mean"] for x in r.metrics()
+                 if "test/return_mean" in x and x.get("episode", 0) <= r.episodes]
         if tests:
             out.setdefault(r.task, {}).setdefault(r.agent, []).append(tests[-1])
     return out
@@ -95,15 +97,17 @@ def verdicts(name, final):
 
 def summarise(name, spec, runs, results, suffix="", budget=""):
     """results/NAME{suffix}.{csv,png} and NAME{suffix}.md once every run is done (suffix:
-    "_tiny", "_pixels" for sweeps beside the states' one; budget: the sweep's --seeds and
-    --episodes where given, e.g. " --seeds 5", so that the .md names the command that made it)."""
+    "_pixels", "_tiny", "_seeds1", "_episodes10" for sweeps beside the spec's states' one;
+    budget: the sweep's --seeds and --episodes where given, e.g. " --seeds 5", so that the .md
+    names the command that made it)."""
     results.mkdir(parents=True, exist_ok=True)
     sources = [r.results() for r in runs]  # run directories, else records
     out = results / f"{name}{suffix}"
     plot.plot(sources, out.with_suffix(".png"), x="episode", expert=spec.get("expert_line"))
     plot.write_csv(sources, out.with_suffix(".csv"), x="episode")
     lines, numbers = verdicts(name, final_returns(runs))
-    flags = suffix.replace("_pixels", " --obs pixels").replace("_tiny", " --tiny") + budget
+    flags = (" --obs pixels" if "_pixels" in suffix else "") + (
+        " --tiny" if "_tiny" in suffix else "") + budget
     text = [f"# {name}: Sec. {spec['section']}", "", f"Claim: {spec['claim']}.", "",
             f"Runs: {len(runs)} ({', '.join(spec['agents'])} on {', '.join(spec['tasks'])}); "
             f"final test return, mean over seeds (each seed): {numbers}.", "", *lines, "",

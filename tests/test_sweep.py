@@ -636,6 +636,12 @@ def test_main_summarises_each_experiment_once_and_beside_the_states_one(tmp_path
     assert said == [""]
     md = (tmp_path / "results" / "two.md").read_text()
     assert "`python sweep.py two --seeds 2` on" in md and "Runs: 4 " in md
+    said.clear()  # fewer episodes than the spec's 2: beside it, read at the episodes asked for
+    monkeypatch.setattr(sweep, "run_all", RunAll(finish=("fenet_rl_only", "planet")))
+    sweep.main(["two", *root, "--episodes", "1"])
+    assert said == ["_episodes1"] and (tmp_path / "results" / "two.md").read_text() == md
+    assert "`python sweep.py two --episodes 1` on" in (
+        tmp_path / "results" / "two_episodes1.md").read_text()
     said.clear()  # each experiment once, as its last run ends: one's when fenet's twin ends
     monkeypatch.setattr(verdicts, "summarise", lambda *a: said.append(a[0]) or real(*a))
     monkeypatch.setattr(sweep, "run_all", RunAll(finish=("fenet_rl_only", "planet")))

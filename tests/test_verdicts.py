@@ -175,8 +175,9 @@ def test_ablation_on_walker_and_a_dense_tie_name_their_sides():
 class Record:
     """A finished run as verdicts reads it: a sweep's record (config and metrics in one JSON)."""
 
-    def __init__(self, folder, agent, task, seed, returns, mode="imitation_rl"):
+    def __init__(self, folder, agent, task, seed, returns, mode="imitation_rl", episodes=None):
         self.agent, self.task = agent, task
+        self.episodes = 10 * len(returns) if episodes is None else episodes  # asked for
         cfg = {"task": task, "seed": seed, "mode": mode}
         if agent != "fenet":
             cfg["agent"] = agent
@@ -199,6 +200,9 @@ def test_final_returns_are_each_runs_last_test_by_task_and_agent(tmp_path):
     assert verdicts.final_returns(runs) == {"walker_walk": {"fenet": [700, 720], "planet": [5]},
                                             "cheetah_run": {"planet_demos": [30]}}
     assert verdicts.final_returns([]) == {}
+    # a sweep asking for 20 episodes of a run that went on to 30 reads its test at 20
+    longer = Record(tmp_path, "planet", "walker_walk", 1, [10, 700, 900], episodes=20)
+    assert verdicts.final_returns([longer]) == {"walker_walk": {"planet": [700]}}
 
 
 def test_summarise_writes_the_curves_and_the_claims_of_an_experiment(tmp_path, monkeypatch):
