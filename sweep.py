@@ -370,8 +370,8 @@ def main(argv=None):
     def beside(spec):  # fewer seeds or other episodes than the spec's: a summary of its own
         fewer = args.seeds is not None and args.seeds < spec["seeds"]
         other = args.episodes is not None and args.episodes != spec["episodes"]
-        return ("_seeds%d" % args.seeds if fewer else "") + (
-            "_episodes%d" % args.episodes if other else "")
+        return (f"_seeds{args.seeds}" if fewer else "") + (
+            f"_episodes{args.episodes}" if other else "")
 
     def summarise_finished(_run=None):  # every experiment whose runs are all done, once
         for name, rs in runs.items():
