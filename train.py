@@ -355,7 +355,11 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             run.evaluate(bar)  # the evaluation that a stop cut short, before going on
         while n["episode"] < cfg.episodes:  # Algorithm 1: "while not converged"
             datasets = datasets_of(n["episode"])
-            sums, t0, n_updates = collections.defaultdict(float), time.time(), 0
+            # this episode's update terms so far, in the checkpoint's counters, so that a stop
+            # between its updates and the end of its episode loses none of its logged row
+            part = n.get("update_partial", {"sums": {}, "updates": 0, "seconds": 0.0})
+            sums, n_updates = collections.defaultdict(float, part["sums"]), part["updates"]
+            t0 = time.time() - part["seconds"]
             while n["c"] < cfg.collect_interval:  # "for update step c = 1..C"
                 # "Draw expert data ~ D_E" (IL) and "Draw agent data ~ D_A" (RL): B chunks of L
                 expert = run.draw(run.data_e, datasets, "expert")
@@ -365,6 +369,8 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
                 for k, v in agent.update(expert, own, datasets).items():
                     sums[k] += v
                 n["c"], n["update"], n_updates = n["c"] + 1, n["update"] + 1, n_updates + 1
+                n["update_partial"] = {"sums": dict(sums), "updates": n_updates,
+                                       "seconds": time.time() - t0}
                 bar.update(1)
                 check_stop()
             # Algorithm 1, "Environment interaction": u_t <- q_phi(u_t|h_t, o_t), a_t <- q_psi,
@@ -373,6 +379,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             episode, ret = run_episode(run.env, agent, True, run.rng)
             run.add_episode(episode)  # "D_A <- D_A u {(o_t, a_t, r_t, o_t+1)}"
             n["episode"], n["c"] = n["episode"] + 1, 0
+            n.pop("update_partial", None)
             line = {k: v / max(n_updates, 1) for k, v in sums.items()}
             now = time.time()
             line.update({"train/return": ret, "train/dense_return": dense_return(episode),

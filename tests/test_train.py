@@ -190,6 +190,44 @@ def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monk
     assert state["counters"]["update"] == 4 and state["counters"]["episode"] == 2
 
 
+def test_a_stop_while_acting_keeps_the_episodes_update_terms(expert_dir, tmp_path,
+                                                            monkeypatch):
+    """A stop after an episode's C updates, while it acts (where PlaNet's planner spends most
+    of an episode): the resumed episode's row still averages those C updates' terms."""
+    seen, real_update = [], train.FENet.update
+
+    def update(self, *a):  # each update's terms, as logged
+        out = real_update(self, *a)
+        seen.append(out)
+        return out
+    monkeypatch.setattr(train.FENet, "update", update)
+    acted, real_episode = [], train.run_episode
+
+    def run_episode(env, agent, explore, *a, **k):
+        if agent is not None and explore:
+            acted.append(1)
+            if len(acted) == 2:  # episode 2's collection
+                raise KeyboardInterrupt
+        return real_episode(env, agent, explore, *a, **k)
+    monkeypatch.setattr(train, "run_episode", run_episode)
+    with pytest.raises(SystemExit):
+        run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+            tmp_path)
+    run_dir = next(Path(tmp_path).iterdir())
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert state["counters"]["episode"] == 1 and state["counters"]["c"] == 2
+    assert state["counters"]["update_partial"]["updates"] == 2
+    stopped = seen[-2:]  # episode 2's updates, before the stop
+    train.main(["--resume", str(run_dir)])
+    assert len(seen) == 2 + 4 + 2  # each start-up estimate's 2, 2 an episode: none redone
+    row = next(r for r in metrics(run_dir) if r.get("episode") == 2 and "train/return" in r)
+    assert row["expert/F_IL"] == pytest.approx(
+        (stopped[0]["expert/F_IL"] + stopped[1]["expert/F_IL"]) / 2, rel=1e-6)
+    assert row["updates_per_s"] > 0
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert "update_partial" not in state["counters"] and state["counters"]["update"] == 4
+
+
 def test_a_stop_before_the_seed_episodes_says_what_is_kept(expert_dir, tmp_path, monkeypatch,
                                                             capsys):
     def stop(*args, **kwargs):  # as Ctrl-C or SIGTERM while demonstrations are recorded
