@@ -1,5 +1,6 @@
 """Process set-up shared by the entry points (train.py, baselines.py, experts.py, plot.py, ...):
 below all of them, so imports run one way."""
+import contextlib
 import errno
 import os
 import signal
@@ -16,6 +17,7 @@ def counted(n, noun):
 
 
 _stop_asked = False  # set by the handler; also when the KeyboardInterrupt it raised was lost
+_deferring = 0  # open stop_deferred blocks: the handler only sets _stop_asked
 
 
 def malloc():
@@ -38,7 +40,8 @@ def stop_on_sigterm():
     def handler(signum, frame):
         global _stop_asked
         _stop_asked = True
-        raise KeyboardInterrupt
+        if not _deferring:
+            raise KeyboardInterrupt
     signal.signal(signal.SIGTERM, handler)
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not where ignored
         signal.signal(signal.SIGINT, handler)
@@ -75,10 +78,23 @@ def refuse_unwritable(parser, flag, path, folder=False):
                      f"{'folder' if folder else 'path'}")
 
 
+@contextlib.contextmanager
+def stop_deferred():
+    """Ctrl-C or SIGTERM inside the block only leaves its mark, and the next check_stop after
+    it raises: what the block does (draw a batch, step every optimiser and the target network,
+    count the step) is done whole or not at all, never half when the checkpoint is saved."""
+    global _deferring
+    _deferring += 1
+    try:
+        yield
+    finally:
+        _deferring -= 1
+
+
 def check_stop():
     """Raise KeyboardInterrupt if SIGTERM or Ctrl-C came (its own KeyboardInterrupt may have been
-    swallowed on the way). Cheap: call it once per step."""
-    if _stop_asked:
+    swallowed on the way), outside stop_deferred blocks. Cheap: call it once per step."""
+    if _stop_asked and not _deferring:
         raise KeyboardInterrupt
 
 

@@ -18,7 +18,7 @@ from torch.nn import functional as F
 import envs
 import rundir
 from config import DEVICES, check_fields, doc
-from runtime import resolve_device
+from runtime import check_stop, resolve_device, stop_deferred
 
 ROOT = Path(__file__).resolve().parent
 POLICY_DIR = ROOT / "experts"  # shipped actors (experts.py) and SAC's small progress files
@@ -310,41 +310,45 @@ def _train(task, run_dir, cfg, progress, policy_dir, device):
 
     try:
         while step < cfg.steps:
-            s = row["state"]
-            if step < cfg.start_steps:
-                a = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
-            else:
-                a = sac.actor.act(s, deterministic=False)
-            row = env.step(a)
-            buf.add(s, a, row["reward"], row["state"], float(row["is_terminal"]))
-            if row["is_last"]:
-                row = env.reset()
-            if buf.n >= cfg.start_steps:  # as many steps as a fresh run explores at random
-                s_, a_, r_, s2_, d_ = buf.sample(cfg.batch, rng, sac.device)
-                if cfg.objective == "getup":
-                    r_ = getup_reward(s2_, upright)
-                if cfg.upright_shaping:
-                    r_ = shaped_reward(r_, s_, s2_, upright, cfg.upright_shaping, cfg.gamma)
-                info = sac.update(s_, a_, r_, s2_, d_)
-            step += 1
-            bar.update(1)
-            if step % cfg.eval_every == 0:
-                returns = evaluate_policy(sac.actor, task, cfg.eval_episodes,
-                                          objective=cfg.objective, max_steps=cfg.episode_steps)
-                curve.append({"step": step, "sim_steps": step * env.action_repeat,
-                              "return_mean": float(np.mean(returns)),
-                              "return_std": float(np.std(returns)), **info})
-                actor_cpu = {k: v.cpu() for k, v in sac.actor.state_dict().items()}
-                torch.save({"actor": actor_cpu, "dims": sac.actor.dims,
-                            "step": step, "return_mean": curve[-1]["return_mean"]},
-                           run_dir / "snapshots" / f"step_{step:08d}.pt")
-                with open(run_dir / "curve.csv", "w", newline="") as f:
-                    w = csv.DictWriter(f, fieldnames=list(curve[-1]))
-                    w.writeheader()
-                    w.writerows(curve)
-                bar.set_postfix(test_return=f"{curve[-1]['return_mean']:.0f}")
-            if step % cfg.checkpoint_every == 0:
-                save()
+            # a stop waits for the step to be taken and counted whole (its transition in
+            # the buffer, its update, its evaluation), then check_stop raises it
+            with stop_deferred():
+                s = row["state"]
+                if step < cfg.start_steps:
+                    a = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
+                else:
+                    a = sac.actor.act(s, deterministic=False)
+                row = env.step(a)
+                buf.add(s, a, row["reward"], row["state"], float(row["is_terminal"]))
+                if row["is_last"]:
+                    row = env.reset()
+                if buf.n >= cfg.start_steps:  # as many steps as a fresh run explores at random
+                    s_, a_, r_, s2_, d_ = buf.sample(cfg.batch, rng, sac.device)
+                    if cfg.objective == "getup":
+                        r_ = getup_reward(s2_, upright)
+                    if cfg.upright_shaping:
+                        r_ = shaped_reward(r_, s_, s2_, upright, cfg.upright_shaping, cfg.gamma)
+                    info = sac.update(s_, a_, r_, s2_, d_)
+                step += 1
+                bar.update(1)
+                if step % cfg.eval_every == 0:
+                    returns = evaluate_policy(sac.actor, task, cfg.eval_episodes,
+                                              objective=cfg.objective, max_steps=cfg.episode_steps)
+                    curve.append({"step": step, "sim_steps": step * env.action_repeat,
+                                  "return_mean": float(np.mean(returns)),
+                                  "return_std": float(np.std(returns)), **info})
+                    actor_cpu = {k: v.cpu() for k, v in sac.actor.state_dict().items()}
+                    torch.save({"actor": actor_cpu, "dims": sac.actor.dims,
+                                "step": step, "return_mean": curve[-1]["return_mean"]},
+                               run_dir / "snapshots" / f"step_{step:08d}.pt")
+                    with open(run_dir / "curve.csv", "w", newline="") as f:
+                        w = csv.DictWriter(f, fieldnames=list(curve[-1]))
+                        w.writeheader()
+                        w.writerows(curve)
+                    bar.set_postfix(test_return=f"{curve[-1]['return_mean']:.0f}")
+                if step % cfg.checkpoint_every == 0:
+                    save()
+            check_stop()
     except KeyboardInterrupt:
         print("\ninterrupted: saving checkpoint", file=sys.stderr)
         save()

@@ -29,7 +29,8 @@ import replay
 import rundir
 import schedule
 from fenet import FENet, NonFiniteLoss
-from runtime import check_stop, counted, machine, resolve_device, stop_on_sigterm
+from runtime import (check_stop, counted, machine, resolve_device, stop_deferred,
+                     stop_on_sigterm)
 
 
 def obs_key(cfg):
@@ -361,16 +362,17 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             sums, n_updates = collections.defaultdict(float, part["sums"]), part["updates"]
             t0 = time.time() - part["seconds"]
             while n["c"] < cfg.collect_interval:  # "for update step c = 1..C"
-                # "Draw expert data ~ D_E" (IL) and "Draw agent data ~ D_A" (RL): B chunks of L
-                expert = run.draw(run.data_e, datasets, "expert")
-                own = run.draw(run.data_a, datasets, "agent")
-                # "Compute F_IL (fil), F_RL (frl), L (value_loss)"; "Update parameters"
-                # theta, phi, psi, omega by Adam, then omega_targ toward omega (fenet.Agent.update)
-                for k, v in agent.update(expert, own, datasets).items():
-                    sums[k] += v
-                n["c"], n["update"], n_updates = n["c"] + 1, n["update"] + 1, n_updates + 1
-                n["update_partial"] = {"sums": dict(sums), "updates": n_updates,
-                                       "seconds": time.time() - t0}
+                with stop_deferred():  # a stop waits for the step to be taken and counted
+                    # "Draw expert data ~ D_E" (IL) and "Draw agent data ~ D_A" (RL): B chunks
+                    expert = run.draw(run.data_e, datasets, "expert")
+                    own = run.draw(run.data_a, datasets, "agent")
+                    # "Compute F_IL (fil), F_RL (frl), L (value_loss)"; "Update parameters"
+                    # theta, phi, psi, omega by Adam, omega_targ toward omega (fenet.Agent.update)
+                    for k, v in agent.update(expert, own, datasets).items():
+                        sums[k] += v
+                    n["c"], n["update"], n_updates = n["c"] + 1, n["update"] + 1, n_updates + 1
+                    n["update_partial"] = {"sums": dict(sums), "updates": n_updates,
+                                           "seconds": time.time() - t0}
                 bar.update(1)
                 check_stop()
             # Algorithm 1, "Environment interaction": u_t <- q_phi(u_t|h_t, o_t), a_t <- q_psi,

@@ -395,6 +395,34 @@ def test_train_explores_at_random_then_with_the_stochastic_actor_and_keeps_its_f
     assert sac.train("cheetah_run", run, cfg, progress=False, policy_dir=policies) == curve
 
 
+def test_sigterm_inside_a_sac_step_stops_after_it_is_counted(tmp_path, monkeypatch):
+    import signal
+    import runtime
+    installed = {}  # the handler stop_on_sigterm makes, called here as the signal would
+    monkeypatch.setattr(runtime.signal, "signal", lambda sig, fn: installed.setdefault(sig, fn))
+    monkeypatch.setattr(runtime.signal, "getsignal", lambda sig: signal.SIG_IGN)
+    monkeypatch.setattr(runtime, "_stop_asked", False)
+    runtime.stop_on_sigterm()
+    calls, whole, update = [], [], sac.SAC.update
+
+    def stopped_update(self, *a):
+        calls.append(1)
+        if len(calls) == 3:  # step 22's (the first at step 20, once 20 transitions are in)
+            installed[signal.SIGTERM](signal.SIGTERM, None)
+        out = update(self, *a)
+        whole.append(1)
+        return out
+    monkeypatch.setattr(sac.SAC, "update", stopped_update)
+    cfg = sac.SACConfig(steps=30, start_steps=20, batch=8, hidden=8, eval_every=15,
+                        eval_episodes=1, checkpoint_every=1000, episode_steps=10)
+    with pytest.raises(KeyboardInterrupt):
+        sac.train("cheetah_run", tmp_path / "run", cfg, progress=False,
+                  policy_dir=tmp_path / "policies")
+    state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    assert len(calls) == len(whole) == 3  # the update the signal came in ran to its end
+    assert state["step"] == 22 and state["buffer"]["n"] == 22  # and its step was counted
+
+
 def test_train_keeps_snapshots_curve_and_resumes(trained):
     root, curve, _ = trained
     assert [c["step"] for c in curve] == [60, 120]

@@ -228,6 +228,30 @@ def test_a_stop_while_acting_keeps_the_episodes_update_terms(expert_dir, tmp_pat
     assert "update_partial" not in state["counters"] and state["counters"]["update"] == 4
 
 
+def test_sigterm_during_an_update_stops_after_it_is_taken_and_counted(expert_dir, tmp_path,
+                                                                     monkeypatch):
+    import runtime
+    import signal
+    monkeypatch.setattr(runtime, "_stop_asked", False)
+    calls, whole, real = [], [], train.FENet.update
+
+    def update(self, *a):
+        calls.append(1)
+        if len(calls) == 4:  # episode 1's second update (after the start-up estimate's two)
+            signal.getsignal(signal.SIGTERM)(signal.SIGTERM, None)  # train.main's handler
+        out = real(self, *a)  # what the signal would have cut short
+        whole.append(1)
+        return out
+    monkeypatch.setattr(train.FENet, "update", update)
+    with pytest.raises(SystemExit) as e:
+        run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
+            tmp_path)
+    assert e.value.code == 130 and len(calls) == len(whole) == 4
+    state = torch.load(next(Path(tmp_path).iterdir()) / "checkpoint.pt", weights_only=False)
+    assert state["counters"]["update"] == 2 and state["counters"]["c"] == 2  # counted
+    assert state["counters"]["update_partial"]["updates"] == 2 and state["counters"]["episode"] == 0
+
+
 def test_a_stop_before_the_seed_episodes_says_what_is_kept(expert_dir, tmp_path, monkeypatch,
                                                             capsys):
     def stop(*args, **kwargs):  # as Ctrl-C or SIGTERM while demonstrations are recorded
