@@ -40,6 +40,17 @@ def metrics(run_dir):
     return [json.loads(x) for x in (Path(run_dir) / "metrics.jsonl").read_text().splitlines()]
 
 
+def stopped_run(expert_dir, tmp_path, *flags):
+    """A tiny cheetah state run that a stop (KeyboardInterrupt, what SIGTERM becomes) ended with
+    exit status 130: its folder and its checkpoint's counters."""
+    with pytest.raises(SystemExit) as e:
+        run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir), *flags],
+            tmp_path)
+    assert e.value.code == 130
+    run_dir = next(Path(tmp_path).iterdir())
+    return run_dir, torch.load(run_dir / "checkpoint.pt", weights_only=False)["counters"]
+
+
 @pytest.mark.parametrize("mode", MODES)
 def test_tiny_run_each_mode_on_states(mode, expert_dir, tmp_path):
     run_dir = run(["--task", "cheetah_run", "--obs", "state", "--mode", mode,
@@ -175,15 +186,10 @@ def fail_update(monkeypatch, error):
 def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monkeypatch,
                                                       capsys):
     real = fail_update(monkeypatch, KeyboardInterrupt)
-    with pytest.raises(SystemExit) as e:
-        run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
-            tmp_path)
-    assert e.value.code == 130
-    run_dir = next(Path(tmp_path).iterdir())
+    run_dir, counters = stopped_run(expert_dir, tmp_path)
     assert (f"interrupted: checkpoint saved; continue with `python {Path(sys.argv[0]).name} "
             f"--resume {run_dir}`") in capsys.readouterr().err
-    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
-    assert state["counters"]["update"] == 2 and state["counters"]["episode"] == 1
+    assert counters["update"] == 2 and counters["episode"] == 1
     monkeypatch.setattr(train.FENet, "update", real)
     train.main(["--resume", str(run_dir)])
     state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
@@ -210,13 +216,9 @@ def test_a_stop_while_acting_keeps_the_episodes_update_terms(expert_dir, tmp_pat
                 raise KeyboardInterrupt
         return real_episode(env, agent, explore, *a, **k)
     monkeypatch.setattr(train, "run_episode", run_episode)
-    with pytest.raises(SystemExit):
-        run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
-            tmp_path)
-    run_dir = next(Path(tmp_path).iterdir())
-    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
-    assert state["counters"]["episode"] == 1 and state["counters"]["c"] == 2
-    assert state["counters"]["update_partial"]["updates"] == 2
+    run_dir, counters = stopped_run(expert_dir, tmp_path)
+    assert counters["episode"] == 1 and counters["c"] == 2
+    assert counters["update_partial"]["updates"] == 2
     stopped = seen[-2:]  # episode 2's updates, before the stop
     train.main(["--resume", str(run_dir)])
     assert len(seen) == 2 + 4 + 2  # each start-up estimate's 2, 2 an episode: none redone
@@ -243,13 +245,10 @@ def test_sigterm_during_an_update_stops_after_it_is_taken_and_counted(expert_dir
         whole.append(1)
         return out
     monkeypatch.setattr(train.FENet, "update", update)
-    with pytest.raises(SystemExit) as e:
-        run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
-            tmp_path)
-    assert e.value.code == 130 and len(calls) == len(whole) == 4
-    state = torch.load(next(Path(tmp_path).iterdir()) / "checkpoint.pt", weights_only=False)
-    assert state["counters"]["update"] == 2 and state["counters"]["c"] == 2  # counted
-    assert state["counters"]["update_partial"]["updates"] == 2 and state["counters"]["episode"] == 0
+    _, counters = stopped_run(expert_dir, tmp_path)
+    assert len(calls) == len(whole) == 4
+    assert counters["update"] == 2 and counters["c"] == 2  # counted
+    assert counters["update_partial"]["updates"] == 2 and counters["episode"] == 0
 
 
 def test_a_stop_before_the_seed_episodes_says_what_is_kept(expert_dir, tmp_path, monkeypatch,
@@ -304,12 +303,8 @@ def test_an_evaluation_a_stop_cut_short_runs_again_on_resume(expert_dir, tmp_pat
     def stopped(*a, **k):
         raise KeyboardInterrupt
     monkeypatch.setattr(train, "evaluate", stopped)
-    with pytest.raises(SystemExit):
-        run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir)],
-            tmp_path)
-    run_dir = next(Path(tmp_path).iterdir())
-    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
-    assert state["counters"]["episode"] == 2  # tiny: 2 episodes, evaluated after the 2nd
+    run_dir, counters = stopped_run(expert_dir, tmp_path)
+    assert counters["episode"] == 2  # tiny: 2 episodes, evaluated after the 2nd
     assert not [r for r in metrics(run_dir) if "test/return_mean" in r]
     monkeypatch.setattr(train, "evaluate", real)
     train.main(["--resume", str(run_dir)])
@@ -334,13 +329,9 @@ def test_a_stopped_evaluation_plays_only_its_missing_test_episodes_on_resume(
             return out
         return real(env, agent, explore, rng, frames, policy)
     monkeypatch.setattr(train, "run_episode", counted)
-    flags = ["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
-             "--eval-episodes", "3", "--eval-every", "5"]  # tiny: one evaluation, after ep. 2
-    with pytest.raises(SystemExit):
-        run(flags, tmp_path)
-    run_dir = next(Path(tmp_path).iterdir())
-    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
-    assert state["counters"]["test_partial"]["done"] == {"posterior": [[tests[0][1], ANY]]}
+    run_dir, counters = stopped_run(expert_dir, tmp_path, "--eval-episodes", "3",
+                                    "--eval-every", "5")  # tiny: one evaluation, after ep. 2
+    assert counters["test_partial"]["done"] == {"posterior": [[tests[0][1], ANY]]}
     stop["at"] = None
     train.main(["--resume", str(run_dir)])
     assert [p for p, _ in tests] == ["posterior"] * 3 + ["prior"] * 3  # 1 before, 5 resumed
