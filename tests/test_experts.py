@@ -395,20 +395,14 @@ def test_train_explores_at_random_then_with_the_stochastic_actor_and_keeps_its_f
     assert sac.train("cheetah_run", run, cfg, progress=False, policy_dir=policies) == curve
 
 
-def test_sigterm_inside_a_sac_step_stops_after_it_is_counted(tmp_path, monkeypatch):
-    import signal
-    import runtime
-    installed = {}  # the handler stop_on_sigterm makes, called here as the signal would
-    monkeypatch.setattr(runtime.signal, "signal", lambda sig, fn: installed.setdefault(sig, fn))
-    monkeypatch.setattr(runtime.signal, "getsignal", lambda sig: signal.SIG_IGN)
-    monkeypatch.setattr(runtime, "_stop_asked", False)
-    runtime.stop_on_sigterm()
+def test_sigterm_inside_a_sac_step_stops_after_it_is_counted(tmp_path, monkeypatch,
+                                                              stop_handler):
     calls, whole, update = [], [], sac.SAC.update
 
     def stopped_update(self, *a):
         calls.append(1)
         if len(calls) == 3:  # step 22's (the first at step 20, once 20 transitions are in)
-            installed[signal.SIGTERM](signal.SIGTERM, None)
+            stop_handler()  # SIGTERM now
         out = update(self, *a)
         whole.append(1)
         return out

@@ -94,17 +94,11 @@ def test_sigterm_and_ctrl_c_become_a_stop_except_an_ignored_sigint(monkeypatch):
     assert set(installed) == {signal.SIGTERM}  # its ignored SIGINT stays ignored
 
 
-def test_a_stop_inside_a_deferred_block_waits_for_its_end(monkeypatch):
-    import signal
-    installed = {}
-    monkeypatch.setattr(runtime.signal, "signal", lambda sig, fn: installed.setdefault(sig, fn))
-    monkeypatch.setattr(runtime.signal, "getsignal", lambda sig: signal.SIG_IGN)
-    monkeypatch.setattr(runtime, "_stop_asked", False)
-    runtime.stop_on_sigterm()
+def test_a_stop_inside_a_deferred_block_waits_for_its_end(stop_handler):
     done = []
     with runtime.stop_deferred():
         with runtime.stop_deferred():  # nested: the outer block's end decides
-            installed[signal.SIGTERM](signal.SIGTERM, None)  # no KeyboardInterrupt here
+            stop_handler()  # no KeyboardInterrupt here
             runtime.check_stop()  # nor here
         runtime.check_stop()
         done.append("the rest of the block")
@@ -112,11 +106,11 @@ def test_a_stop_inside_a_deferred_block_waits_for_its_end(monkeypatch):
     with pytest.raises(KeyboardInterrupt):  # the first check after it
         runtime.check_stop()
     with pytest.raises(KeyboardInterrupt):  # outside a block the handler raises at once
-        installed[signal.SIGTERM](signal.SIGTERM, None)
+        stop_handler()
     with pytest.raises(ValueError), runtime.stop_deferred():  # an error leaves the block too
         raise ValueError
     with pytest.raises(KeyboardInterrupt):
-        installed[signal.SIGTERM](signal.SIGTERM, None)
+        stop_handler()
 
 
 def test_the_first_count_below_one_is_refused_naming_its_flag(capsys):
