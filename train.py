@@ -135,6 +135,34 @@ def load_agent(run_dir, cls=config_lib.Config, agent_cls=FENet):
     return cfg, env, agent
 
 
+class EpisodeTerms:
+    """The sums of one collected episode's update terms for its metrics row. They live in the
+    checkpoint's counters ("update_partial"), so that a stop between an episode's updates and
+    its end loses none of its row: the resumed run goes on from them."""
+
+    def __init__(self, counters):
+        self.counters = counters
+        part = counters.get("update_partial", {"sums": {}, "updates": 0, "seconds": 0.0})
+        self.sums = collections.defaultdict(float, part["sums"])
+        self.updates, self.t0 = part["updates"], time.time() - part["seconds"]
+
+    def add(self, metrics):
+        """One update's terms (name -> float)."""
+        for k, v in metrics.items():
+            self.sums[k] += v
+        self.updates += 1
+        self.counters["update_partial"] = {"sums": dict(self.sums), "updates": self.updates,
+                                           "seconds": time.time() - self.t0}
+
+    def row(self):
+        """The episode's mean terms and its update rate; it has ended, so the sums leave the
+        counters."""
+        self.counters.pop("update_partial", None)
+        seconds = time.time() - self.t0  # its updates and its acting
+        return {**{k: v / max(self.updates, 1) for k, v in self.sums.items()},
+                "updates_per_s": self.updates / max(seconds, 1e-9), "time/collect_s": seconds}
+
+
 class Run:
     """The state of one run: config, agent, environments, D_E, D_A, counters, logs, checkpoint."""
 
@@ -356,11 +384,7 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             run.evaluate(bar)  # the evaluation that a stop cut short, before going on
         while n["episode"] < cfg.episodes:  # Algorithm 1: "while not converged"
             datasets = datasets_of(n["episode"])
-            # this episode's update terms so far, in the checkpoint's counters, so that a stop
-            # between its updates and the end of its episode loses none of its logged row
-            part = n.get("update_partial", {"sums": {}, "updates": 0, "seconds": 0.0})
-            sums, n_updates = collections.defaultdict(float, part["sums"]), part["updates"]
-            t0 = time.time() - part["seconds"]
+            terms = EpisodeTerms(n)  # this episode's update terms so far (a resumed run's too)
             while n["c"] < cfg.collect_interval:  # "for update step c = 1..C"
                 with stop_deferred():  # a stop waits for the step to be taken and counted
                     # "Draw expert data ~ D_E" (IL) and "Draw agent data ~ D_A" (RL): B chunks
@@ -368,11 +392,8 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
                     own = run.draw(run.data_a, datasets, "agent")
                     # "Compute F_IL (fil), F_RL (frl), L (value_loss)"; "Update parameters"
                     # theta, phi, psi, omega by Adam, omega_targ toward omega (fenet.Agent.update)
-                    for k, v in agent.update(expert, own, datasets).items():
-                        sums[k] += v
-                    n["c"], n["update"], n_updates = n["c"] + 1, n["update"] + 1, n_updates + 1
-                    n["update_partial"] = {"sums": dict(sums), "updates": n_updates,
-                                           "seconds": time.time() - t0}
+                    terms.add(agent.update(expert, own, datasets))
+                    n["c"], n["update"] = n["c"] + 1, n["update"] + 1
                 bar.update(1)
                 check_stop()
             # Algorithm 1, "Environment interaction": u_t <- q_phi(u_t|h_t, o_t), a_t <- q_psi,
@@ -381,13 +402,10 @@ def train(cfg, run_dir, agent_cls=FENet, datasets_of=None, progress=True):
             episode, ret = run_episode(run.env, agent, True, run.rng)
             run.add_episode(episode)  # "D_A <- D_A u {(o_t, a_t, r_t, o_t+1)}"
             n["episode"], n["c"] = n["episode"] + 1, 0
-            n.pop("update_partial", None)
-            line = {k: v / max(n_updates, 1) for k, v in sums.items()}
-            now = time.time()
+            line = terms.row()  # the mean of each term, updates_per_s, time/collect_s
             line.update({"train/return": ret, "train/dense_return": dense_return(episode),
                          "episode": n["episode"], "update": n["update"],
-                         "updates_per_s": n_updates / max(now - t0, 1e-9),
-                         "time/collect_s": now - t0, "time/act_s": now - t_act,
+                         "time/act_s": time.time() - t_act,
                          "machine": run.machine, "threads": torch.get_num_threads(),
                          **agent.episode_scalars()})
             run.log(line)
