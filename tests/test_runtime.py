@@ -166,6 +166,22 @@ def test_an_output_path_under_a_file_is_a_one_line_error_and_nothing_is_made(tmp
     assert list(tmp_path.iterdir()) == [tmp_path / "file"]
 
 
+def test_an_existing_file_may_be_written_over_and_a_read_only_folder_is_refused(tmp_path,
+                                                                                capsys):
+    parser = argparse.ArgumentParser()
+    (tmp_path / "curves.png").write_text("old")  # a second `plot.py --out curves.png`
+    runtime.refuse_unwritable(parser, "--out", tmp_path / "curves.png")
+    assert (tmp_path / "curves.png").read_text() == "old"
+    if not Path("/sys").is_dir():
+        pytest.skip("no /sys: no folder here that even root cannot write in")
+    for path, folder in ((Path("/sys/curves.png"), False), (Path("/sys"), True)):
+        with pytest.raises(SystemExit):  # sysfs takes no new file, not even from root
+            runtime.refuse_unwritable(parser, "--out", path, folder)
+        assert capsys.readouterr().err.endswith(
+            f"error: --out {path}: cannot write there (Permission denied); give a writable "
+            f"{'folder' if folder else 'path'}\n")
+
+
 def test_the_machine_is_the_gpus_name_or_the_cpus_model_kernels_and_cores(monkeypatch):
     cpu = runtime.machine("cpu")
     model = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo")

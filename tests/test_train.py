@@ -196,6 +196,23 @@ def test_interrupted_run_saves_checkpoint_and_resumes(expert_dir, tmp_path, monk
     assert state["counters"]["update"] == 4 and state["counters"]["episode"] == 2
 
 
+def test_an_episodes_terms_go_on_from_those_its_checkpoint_kept():
+    # a resumed episode: 2 updates and 100 s of it before the stop, terms a = 3 and 1
+    counters = {"update_partial": {"sums": {"a": 4.0}, "updates": 2, "seconds": 100.0}}
+    terms = train.EpisodeTerms(counters)
+    terms.add({"a": 6.0, "b": 1.0})  # a term the stopped updates did not log counts from here
+    assert counters["update_partial"]["sums"] == {"a": 10.0, "b": 1.0}
+    assert counters["update_partial"]["updates"] == 3
+    assert 100.0 <= counters["update_partial"]["seconds"] < 110.0
+    row = terms.row()
+    assert row["a"] == pytest.approx(10 / 3) and row["b"] == pytest.approx(1 / 3)
+    assert 100.0 <= row["time/collect_s"] < 110.0  # the seconds before the stop count
+    assert row["updates_per_s"] == pytest.approx(3 / row["time/collect_s"], rel=1e-3)
+    assert "update_partial" not in counters  # the episode has ended
+    fresh = train.EpisodeTerms({})
+    assert fresh.row()["updates_per_s"] == 0 and fresh.row()["time/collect_s"] < 10
+
+
 def test_a_stop_while_acting_keeps_the_episodes_update_terms(expert_dir, tmp_path,
                                                             monkeypatch):
     """A stop after an episode's C updates, while it acts (where PlaNet's planner spends most
