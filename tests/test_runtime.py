@@ -5,6 +5,7 @@ import io
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -172,13 +173,18 @@ def test_an_existing_file_may_be_written_over_and_a_read_only_folder_is_refused(
     (tmp_path / "curves.png").write_text("old")  # a second `plot.py --out curves.png`
     runtime.refuse_unwritable(parser, "--out", tmp_path / "curves.png")
     assert (tmp_path / "curves.png").read_text() == "old"
-    if not Path("/sys").is_dir():
+    try:  # sysfs takes no new file, not even from root (here: "Permission denied")
+        tempfile.TemporaryFile(dir="/sys").close()  # no /sys: FileNotFoundError
+        pytest.skip("/sys takes new files here: no folder that even root cannot write in")
+    except FileNotFoundError:
         pytest.skip("no /sys: no folder here that even root cannot write in")
+    except OSError as e:
+        why = e.strerror  # a read-only mount of /sys (a container) says so instead
     for path, folder in ((Path("/sys/curves.png"), False), (Path("/sys"), True)):
-        with pytest.raises(SystemExit):  # sysfs takes no new file, not even from root
+        with pytest.raises(SystemExit):
             runtime.refuse_unwritable(parser, "--out", path, folder)
         assert capsys.readouterr().err.endswith(
-            f"error: --out {path}: cannot write there (Permission denied); give a writable "
+            f"error: --out {path}: cannot write there ({why}); give a writable "
             f"{'folder' if folder else 'path'}\n")
 
 
