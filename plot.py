@@ -317,8 +317,14 @@ def plot_terms(run_dirs, out):
     rows = -(-len(drawn) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(15, 3.6 * rows), squeeze=False)
     for ax, (title, unit, lines) in zip(axes.flat, drawn):
-        for name, data, key, x, y in lines:
+        # a term constant over the whole run (G^IL's entropy of a fixed-std likelihood) beside
+        # ones that vary would flatten them at its distance: named with its value, not drawn
+        varies = [len(y) > 1 and np.ptp(y) > 0 for *_, y in lines]
+        for (name, data, key, x, y), v in zip(lines, varies):
             label = (f"{name}: " if len(runs) > 1 else "") + f"{data}{key}"
+            if any(varies) and not v and len(y) > 1:
+                ax.plot([], [], " ", label=f"{label} = {y[0]:.4g} throughout")
+                continue
             ax.plot(x, y, linestyle="--" if data == "agent/" else "-", marker="." if len(x) < 3
                     else None, label=label)
         ax.set(title=title, xlabel="environment steps", ylabel=unit)

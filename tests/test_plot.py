@@ -275,6 +275,16 @@ def test_terms_are_drawn_by_family_expert_solid_agent_dashed(tmp_path, monkeypat
     assert [ax.get_visible() for ax in kept[2].axes] == [True] * 4 + [False] * 2
     assert kept[2].axes[0].get_lines()[0].get_marker() == "None"  # three points: a line alone
     assert png_size(tmp_path / "long.png") == (1500, 720)
+    assert [len(ln.get_xdata()) for ln in kept[2].axes[1].get_lines()] == [3]  # alone: drawn
+    beside = write_record(tmp_path / "beside.json", {}, [  # G^IL's constant entropy, a KL
+        {"env_steps": 100 * i, "expert/G_IL/policy_kl": 1.0 / (i + 1),
+         "expert/G_IL/entropy": 34.05} for i in range(3)])
+    plot.plot_terms([beside], tmp_path / "beside.png")
+    lines = kept[3].axes[0].get_lines()
+    assert [(ln.get_label(), len(ln.get_xdata())) for ln in lines] == [
+        ("expert/G_IL/policy_kl", 3), ("expert/G_IL/entropy = 34.05 throughout", 0)]
+    assert [t.get_text() for t in kept[3].axes[0].get_legend().get_texts()] == [
+        ln.get_label() for ln in lines]  # named in the legend, with its value
     with pytest.raises(SystemExit) as e:
         plot.plot_terms([tmp_path / "nope"], tmp_path / "none.png")
     assert str(e.value) == "error: no run directory or record among the given paths"
