@@ -262,7 +262,10 @@ def curves(run_dirs, x="env_steps", expert=None):
 # plot.py --terms: one panel per family of logged terms (NOTES.md section 7), y unit, keys
 TERM_FAMILIES = (
     ("F_t (Eq. proposed_fe)", "nats", ("F/obs", "F/reward", "F/policy_prior", "F/kl",
-                                       "F/kl_unfloored", "F")),
+                                       "F/kl_unfloored")),
+    ("objectives: F_t, F_IL (Eq. fil), F_RL (Eq. frl), loss", "nats",
+     ("F", "F_IL", "F_RL", "loss")),
+    ("behavioural cloning (baselines.BCAgent)", "nats", ("BC/policy_prior", "BC/obs")),
     ("G^IL (Eq. imitationG)", "nats", ("G_IL/policy_kl", "G_IL/policy_kl_unfloored",
                                        "G_IL/policy_kl_filtered", "G_IL/entropy")),
     ("G^RL (Eq. rlG)", "nats", ("G_RL/epistemic", "G_RL/reward", "G_RL/policy_kl",
@@ -275,7 +278,7 @@ TERM_FAMILIES = (
                                                                      "mse/posterior")),
     ("gradient norms", "L2 norm before clipping", ("grad_norm/theta", "grad_norm/phi",
                                                    "grad_norm/psi", "grad_norm/omega",
-                                                   "grad_norm/model")),
+                                                   "grad_norm/model", "grad_norm/policy")),
     ("speed", "updates per second", ("updates_per_s",)),
     ("wall-clock time", "seconds", ("time/collect_s", "time/act_s", "time/test_s")),
     ("test return", "return", ("test/return_mean", "test/prior_return_mean")),

@@ -8,6 +8,7 @@ import torch
 
 import baselines
 import losses
+import plot
 import replay
 from baselines import AGENTS, BaselineConfig, BCAgent, Rollout, cem, imagined_return
 from data import record_random
@@ -40,6 +41,11 @@ def test_each_baseline_runs_tiny_on_states(agent, expert_dir, tmp_path, capsys):
     assert ("expert/F/obs" in keys) == (agent == "planet_demos")
     assert ("agent/F/obs" in keys) == agent.startswith("planet")
     assert ("expert/BC/obs" in keys) == (agent == "bc_rnn_decoder")
+    # every loss term and gradient norm it logs has its panel in `plot.py --terms`
+    drawn = {k for _, _, family in plot.TERM_FAMILIES for k in family}
+    logged = {k.split("/", 1)[1] if k.startswith(("expert/", "agent/")) else k for k in keys}
+    assert {k for k in logged if k == "loss" or k.startswith(("F", "BC/", "grad_norm/"))} \
+        <= drawn and "loss" in logged
 
 
 def test_planet_defaults():

@@ -285,6 +285,20 @@ def test_terms_are_drawn_by_family_expert_solid_agent_dashed(tmp_path, monkeypat
         ("expert/G_IL/policy_kl", 3), ("expert/G_IL/entropy = 34.05 throughout", 0)]
     assert [t.get_text() for t in kept[3].axes[0].get_legend().get_texts()] == [
         ln.get_label() for ln in lines]  # named in the legend, with its value
+    bc = write_record(tmp_path / "bc.json", {}, [  # what baselines.BCAgent and FENet log
+        {"env_steps": 100, "expert/BC/policy_prior": 2.0, "expert/BC/obs": 9.0, "loss": 29.0,
+         "grad_norm/policy": 3.0}])
+    fenet = write_record(tmp_path / "fenet.json", {}, [
+        {"env_steps": 100, "expert/F/obs": 9.0, "expert/F": 50.0, "expert/F_IL": 51.0,
+         "agent/F_RL": 60.0}])
+    _, titles = plot.plot_terms([bc], tmp_path / "bc.png")
+    assert titles == ["objectives: F_t, F_IL (Eq. fil), F_RL (Eq. frl), loss",
+                      "behavioural cloning (baselines.BCAgent)", "gradient norms"]
+    assert [[ln.get_label() for ln in ax.get_lines()] for ax in kept[4].axes[:3]] == [
+        ["loss"], ["expert/BC/policy_prior", "expert/BC/obs"], ["grad_norm/policy"]]
+    _, titles = plot.plot_terms([fenet], tmp_path / "fenet.png")
+    assert [[ln.get_label() for ln in ax.get_lines()] for ax in kept[5].axes[:2]] == [
+        ["expert/F/obs"], ["expert/F", "expert/F_IL", "agent/F_RL"]]  # the sums apart
     with pytest.raises(SystemExit) as e:
         plot.plot_terms([tmp_path / "nope"], tmp_path / "none.png")
     assert str(e.value) == "error: no run directory or record among the given paths"

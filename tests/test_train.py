@@ -711,7 +711,8 @@ def test_plot_terms_draws_every_logged_family(expert_dir, tmp_path):
                 tmp_path)
     out, panels = plot.plot_terms([fenet], tmp_path / "terms.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert panels == [title for title, _, _ in plot.TERM_FAMILIES]  # imitation RL logs all
+    assert panels == [title for title, _, _ in plot.TERM_FAMILIES  # imitation RL logs all
+                      if not title.startswith("behavioural cloning")]  # but the BC baselines'
     only = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
                 "--mode", "imitation_only"], tmp_path)
     _, panels = plot.plot_terms([fenet, only], tmp_path / "both.png")
