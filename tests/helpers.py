@@ -93,6 +93,15 @@ def evaluations(returns, std=1.0, prior=None):
     return rows
 
 
+def terms_without_a_panel(keys, terms):
+    """The logged `keys` (expert/ and agent/ prefixes left off) that `terms(key)` calls loss
+    terms and that no panel of `plot.py --terms` draws."""
+    import plot
+    drawn = {k for _, _, family in plot.TERM_FAMILIES for k in family}
+    logged = {k.split("/", 1)[1] if k.startswith(("expert/", "agent/")) else k for k in keys}
+    return {k for k in logged if terms(k)} - drawn
+
+
 def kept_figures(monkeypatch):
     """The figures plt.close is given, kept open to be read: a list that fills as they come."""
     import matplotlib.pyplot as plt

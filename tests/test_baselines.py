@@ -8,11 +8,10 @@ import torch
 
 import baselines
 import losses
-import plot
 import replay
 from baselines import AGENTS, BaselineConfig, BCAgent, Rollout, cem, imagined_return
 from data import record_random
-from helpers import random_batch
+from helpers import random_batch, terms_without_a_panel
 from rssm import ConvDecoder, ConvEncoder, Networks, State
 
 
@@ -42,10 +41,8 @@ def test_each_baseline_runs_tiny_on_states(agent, expert_dir, tmp_path, capsys):
     assert ("agent/F/obs" in keys) == agent.startswith("planet")
     assert ("expert/BC/obs" in keys) == (agent == "bc_rnn_decoder")
     # every loss term and gradient norm it logs has its panel in `plot.py --terms`
-    drawn = {k for _, _, family in plot.TERM_FAMILIES for k in family}
-    logged = {k.split("/", 1)[1] if k.startswith(("expert/", "agent/")) else k for k in keys}
-    assert {k for k in logged if k == "loss" or k.startswith(("F", "BC/", "grad_norm/"))} \
-        <= drawn and "loss" in logged
+    assert not terms_without_a_panel(
+        keys, lambda k: k == "loss" or k.startswith(("F", "BC/", "grad_norm/")))
 
 
 def test_planet_defaults():

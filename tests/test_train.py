@@ -23,6 +23,7 @@ import train
 import demonstrations
 from config import MODES
 from data import record_random
+from helpers import terms_without_a_panel
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -713,11 +714,9 @@ def test_plot_terms_draws_every_logged_family(expert_dir, tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert panels == [title for title, _, _ in plot.TERM_FAMILIES  # imitation RL logs all
                       if not title.startswith("behavioural cloning")]  # but the BC baselines'
-    drawn = {k for _, _, family in plot.TERM_FAMILIES for k in family}
     keys = set().union(*(r for r in metrics(fenet) if "train/return" in r))
-    logged = {k.split("/", 1)[1] if k.startswith(("expert/", "agent/")) else k for k in keys}
-    terms = {k for k in logged if k in ("L", "V") or k.startswith(("F", "G_", "mse/", "grad"))}
-    assert len(terms) > 20 and terms <= drawn  # every loss term and gradient norm in a panel
+    assert len(keys) > 30 and not terms_without_a_panel(  # each loss term, each gradient norm
+        keys, lambda k: k in ("L", "V") or k.startswith(("F", "G_", "mse/", "grad_norm/")))
     only = run(["--task", "cheetah_run", "--obs", "state", "--expert-dir", str(expert_dir),
                 "--mode", "imitation_only"], tmp_path)
     _, panels = plot.plot_terms([fenet, only], tmp_path / "both.png")
