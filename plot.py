@@ -379,6 +379,10 @@ def main(argv=None):
     p.add_argument("--expert", choices=("optimal", "suboptimal"),
                    help="draw that shipped expert's return (experts/TASK.json) on each panel")
     args = p.parse_args(argv)
+    missing = [path for path in args.runs if not Path(path).exists()]
+    if missing:  # a typo, or a shell pattern that matched nothing (`runs/*` with no runs)
+        p.error(f"{missing[0]}: no such file or folder; give run directories made by train.py "
+                "or baselines.py, records of them (.json) or folders of those")
     for flag, path in (("--out", args.out), ("--csv", args.csv)):
         if path is not None:
             refuse_unwritable(p, flag, path)

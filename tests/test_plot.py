@@ -342,3 +342,8 @@ def test_the_command_line_draws_curves_a_csv_or_the_terms(tmp_path, capsys, monk
         with pytest.raises(SystemExit):
             plot.main([str(runs), *flags])
         assert message in capsys.readouterr().err and len(drawn) == before  # nothing drawn
+    with pytest.raises(SystemExit) as e:  # a typo, or `runs/*` where there are no runs
+        plot.main([str(runs), "runs/*", "--terms"])
+    assert e.value.code == 2 and capsys.readouterr().err.endswith(
+        "error: runs/*: no such file or folder; give run directories made by train.py or "
+        "baselines.py, records of them (.json) or folders of those\n")
