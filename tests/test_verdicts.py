@@ -258,8 +258,13 @@ def test_the_committed_results_are_what_the_committed_records_give(name, tmp_pat
         return experiments.expand(n, experiments.load_spec(n), tmp_path, seeds=seeds,
                                   records=records)
     seeds = given[1] and int(given[1])
+    # the tasks it summarises: the spec's, or fewer where a task joined the spec since (sparse's
+    # quadruped_walk, session 65: the summary is rewritten once that task's runs are done)
+    tasks = re.search(r"^Runs: \d+ \(.* on ([\w, ]+)\);", committed, re.M)[1].split(", ")
+    assert set(tasks) <= set(experiments.load_spec(name)["tasks"])
     everything = [r for n in experiments.experiment_names() for r in runs_of(n, seeds)]
     runs = experiments.share_twins(runs_of(name, seeds), everything)  # dense's serve the ablation
+    runs = [r for r in runs if r.task in tasks]
     assert runs and all(r.done for r in runs)
     lines, numbers = verdicts.verdicts(name, verdicts.final_returns(runs))
     assert f"final test return, mean over seeds (each seed): {numbers}." in committed
