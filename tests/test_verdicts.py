@@ -271,3 +271,20 @@ def test_the_committed_results_are_what_the_committed_records_give(name, tmp_pat
     assert all(f"\n{line}\n" in committed for line in lines) and len(lines) >= 2
     plot.write_csv([r.results() for r in runs], tmp_path / "curves.csv", x="episode")
     assert (tmp_path / "curves.csv").read_text() == (results / f"{name}.csv").read_text()
+
+
+@pytest.mark.parametrize("name", ["dense", "sparse", "suboptimal", "ablation", "planner"])
+def test_readme_quotes_each_seeds_final_return_of_the_committed_summary(name):
+    # README's results row for results/NAME.md gives each agent's final test return per seed as
+    # the summary does (e.g. "706, 696, 652, 606, 688"): a summary rewritten by a sweep (sparse
+    # with quadruped_walk) fails here until README's row says the new numbers too
+    results = experiments.ROOT / "results"
+    runs = re.search(r"^Runs: .*$", (results / f"{name}.md").read_text(), re.M)[0]
+    per_seed = re.findall(r"(\w+) -?\d+ \((-?\d+(?:, -?\d+)*)\)", runs)  # (agent, "s0, s1, ...")
+    assert len(per_seed) >= 3
+    readme = (experiments.ROOT / "README.md").read_text()
+    link = f"[results/{name}.md](results/{name}.md)"
+    row = [line for line in readme.splitlines() if link in line]
+    assert len(row) == 1, f"one README row links results/{name}.md"
+    missing = [f"{agent} ({seeds})" for agent, seeds in per_seed if seeds not in row[0]]
+    assert not missing, f"README's {name} row lacks these per-seed returns: {missing}"
