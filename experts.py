@@ -252,6 +252,16 @@ def record(task, expert, episodes, out_dir, noise=0.0, seed=1, size=64, progress
     return out_dir
 
 
+def demonstration_returns(out_dir, episodes):
+    """The dense and the sparse (Sec. 4.2) return of each of the first `episodes` recorded
+    demonstrations in `out_dir`, as a run's D_E takes them: the expert's score on the very data a
+    run imitates, the reference a sparse run's return is read against."""
+    paths = sorted(Path(out_dir).glob("*.npz"))[:episodes]
+    eps = [replay.load_episode(p, keys=("dense_reward", "sparse_reward")) for p in paths]
+    return {kind: [float(ep[f"{kind}_reward"].sum()) for ep in eps]
+            for kind in ("dense", "sparse")}
+
+
 def default_data_dir(task, expert, max_steps=None):
     """The cache of recorded demonstrations; shortened episodes (--tiny) get their own."""
     suffix = f"_{max_steps}steps" if max_steps else ""
@@ -318,7 +328,8 @@ def main(argv=None):
     g.add_argument("--seed", type=int, default=0,
                    help="of the environment the side states are found in (default 0)")
     for name, h in (("evaluate", "mean and std of an expert's return"),
-                    ("record", "record demonstrations")):
+                    ("record", "record demonstrations (those in the folder kept) and print "
+                               "their dense and sparse return")):
         c = sub.add_parser(name, help=h)
         c.add_argument("--task", required=True, help=TASK)
         c.add_argument("--expert", choices=("optimal", "suboptimal"), default="optimal",
@@ -371,10 +382,13 @@ def main(argv=None):
             print(f"{args.task} {args.expert}: return {np.mean(returns):.1f} +- "
                   f"{np.std(returns):.1f} over {counted(args.episodes, 'episode')}")
         elif args.command == "record":
-            out = record(args.task, args.expert, args.episodes,
-                         args.out or default_data_dir(args.task, args.expert), args.noise,
-                         args.seed)
-            print(f"wrote {counted(args.episodes, 'episode')} to {out}")
+            out = args.out or default_data_dir(args.task, args.expert)
+            new = missing_demonstrations(args.task, args.expert, args.episodes, out)
+            out = record(args.task, args.expert, args.episodes, out, args.noise, args.seed)
+            r = demonstration_returns(out, args.episodes)
+            print(f"{counted(args.episodes, 'episode')} in {out} ({new} recorded now); their "
+                  "return: " + ", ".join(f"{k} {np.mean(v):.1f} +- {np.std(v):.1f}"
+                                         for k, v in r.items()))
     except (ValueError, MissingPolicyError, replay.EpisodeError, rundir.CheckpointError) as e:
         sys.exit(f"error: {e}")
     except KeyboardInterrupt:

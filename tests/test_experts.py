@@ -540,6 +540,23 @@ def test_record_writes_episodes_that_load_as_expert_data(trained, tmp_path):
     assert np.abs(ep["action"]).max() <= 1
 
 
+def test_demonstration_returns_sums_each_of_the_first_episodes_rewards(tmp_path):
+    # the dense and the sparse return of the episodes D_E takes (the first N by name), by hand
+    from data import record_random
+    record_random("walker_walk", tmp_path, episodes=3, steps=4)
+    for i, (dense, sparse) in enumerate([([0, 0.9, 0.2, 0.6, 0.8], [0, 0.9, 0, 0.6, 0.8]),
+                                         ([0, 0.1, 0.1, 0.1, 0.1], [0, 0, 0, 0, 0]),
+                                         ([0, 5, 5, 5, 5], [0, 5, 5, 5, 5])]):
+        path = tmp_path / f"{i:06d}.npz"
+        ep = replay.load_episode(path)
+        ep["dense_reward"], ep["sparse_reward"] = (np.array(x, np.float32) for x in (dense, sparse))
+        replay.save_episode(path, ep)
+    r = experts.demonstration_returns(tmp_path, 2)  # the third is not among them
+    assert r.keys() == {"dense", "sparse"}
+    np.testing.assert_allclose(r["dense"], [2.5, 0.4], rtol=1e-6)
+    np.testing.assert_allclose(r["sparse"], [2.3, 0.0], rtol=1e-6)
+
+
 def _expert_rows(actor, seed, steps, noise=0.0):
     """An expert episode by hand as record makes it: env and noise seeded `seed`."""
     import envs
@@ -719,15 +736,20 @@ def test_each_command_hands_its_flags_on(tmp_path, monkeypatch, capsys):
         return lambda *a, **kw: calls.append((name, a, kw)) or result
     monkeypatch.setattr(experts, "record", stub("record", tmp_path / "out"))
     monkeypatch.setattr(experts, "evaluate_policy", stub("evaluate", [1.0, 3.0]))
+    monkeypatch.setattr(experts, "demonstration_returns",
+                        stub("returns", {"dense": [1.0, 3.0], "sparse": [0.0, 1.0]}))
     monkeypatch.setattr(experts, "load_policy", stub("load", "POLICY"))
     monkeypatch.setattr(experts, "export", stub("export", {"optimal": 1}))
     monkeypatch.setattr(sac, "train", stub("train", []))
     experts.main(["record", "--task", "walker_walk", "--expert", "suboptimal", "--episodes", "3",
                   "--seed", "5", "--noise", "0.2", "--out", str(tmp_path / "out")])
+    assert calls.pop() == ("returns", (tmp_path / "out", 3), {})  # of the first 3 in the folder
     assert calls.pop() == ("record", ("walker_walk", "suboptimal", 3, str(tmp_path / "out"),
                                       0.2, 5), {})
-    assert capsys.readouterr().out == f"wrote 3 episodes to {tmp_path / 'out'}\n"
+    assert capsys.readouterr().out == (f"3 episodes in {tmp_path / 'out'} (3 recorded now); "
+                                       "their return: dense 2.0 +- 1.0, sparse 0.5 +- 0.5\n")
     experts.main(["record", "--task", "walker_walk"])  # the defaults: 10 optimal, no noise
+    assert calls.pop()[0] == "returns"
     assert calls.pop() == ("record", ("walker_walk", "optimal", 10,
                                       experts.default_data_dir("walker_walk", "optimal"),
                                       0.0, 1), {})
@@ -741,7 +763,8 @@ def test_each_command_hands_its_flags_on(tmp_path, monkeypatch, capsys):
     experts.main(["evaluate", "--task", "cheetah_run", "--episodes", "1"])
     experts.main(["record", "--task", "walker_walk", "--episodes", "1", "--out", "one"])
     assert capsys.readouterr().out == ("cheetah_run optimal: return 2.0 +- 1.0 over 1 episode\n"
-                                       f"wrote 1 episode to {tmp_path / 'out'}\n")
+                                       f"1 episode in {tmp_path / 'out'} (1 recorded now); their "
+                                       "return: dense 2.0 +- 1.0, sparse 0.5 +- 0.5\n")
     experts.main(["export", "--task", "cheetah_run", "--run-dir", str(tmp_path / "run"),
                   "--episodes", "4", "--candidates", "2"])
     assert calls.pop() == ("export", ("cheetah_run", tmp_path / "run", 4), {"candidates": 2})
