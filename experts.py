@@ -256,8 +256,8 @@ def demonstration_returns(out_dir, episodes):
     """The dense and the sparse (Sec. 4.2) return of each of the first `episodes` recorded
     demonstrations in `out_dir`, as a run's D_E takes them: the expert's score on the very data a
     run imitates, the reference a sparse run's return is read against."""
-    paths = sorted(Path(out_dir).glob("*.npz"))[:episodes]
-    eps = [replay.load_episode(p, keys=("dense_reward", "sparse_reward")) for p in paths]
+    data = replay.EpisodeDataset(out_dir, keys=("dense_reward", "sparse_reward"), limit=episodes)
+    eps = [data.episode(i) for i in range(len(data))]  # D_E's episodes, in D_E's order
     return {kind: [float(ep[f"{kind}_reward"].sum()) for ep in eps]
             for kind in ("dense", "sparse")}
 
