@@ -8,6 +8,8 @@ import plot
 import verdicts
 from helpers import evaluations, write_record
 
+SUMMARIES = experiments.experiment_names()  # each has its results/NAME.{md,csv,png}
+
 
 def test_verdicts_follow_the_papers_claims():
     lines, numbers = verdicts.verdicts("sparse", {
@@ -243,7 +245,7 @@ def test_summarise_writes_the_curves_and_the_claims_of_an_experiment(tmp_path, m
                                                "--episodes 40` on 2026-12-22.")
 
 
-@pytest.mark.parametrize("name", ["dense", "sparse", "suboptimal", "ablation", "planner"])
+@pytest.mark.parametrize("name", SUMMARIES)
 def test_the_committed_results_are_what_the_committed_records_give(name, tmp_path):
     # results/NAME.{md,csv} (README's results table quotes them) against a summary written anew
     # from results/runs/ by this code: a record or a verdict changed without the other fails
@@ -273,7 +275,7 @@ def test_the_committed_results_are_what_the_committed_records_give(name, tmp_pat
     assert (tmp_path / "curves.csv").read_text() == (results / f"{name}.csv").read_text()
 
 
-@pytest.mark.parametrize("name", ["dense", "sparse", "suboptimal", "ablation", "planner"])
+@pytest.mark.parametrize("name", SUMMARIES)
 def test_readme_quotes_each_seeds_final_return_of_the_committed_summary(name):
     # README's results row for results/NAME.md gives each agent's final test return per seed as
     # the summary does (e.g. "706, 696, 652, 606, 688"): a summary rewritten by a sweep (sparse
